@@ -1,0 +1,24 @@
+//! The core on the probe board, in a static so that its RAM shows in `.bss`/`.data`.
+#![no_std]
+#![no_main]
+
+use core::ptr::addr_of_mut;
+
+use kneexo_avr_probe::ProbeBoard;
+use kneexo_firmware::{Board, Controller};
+use kneexo_protocol::sensor::SensorCalibration;
+
+static mut CONTROLLER: Controller = Controller::new(ProbeBoard::KIND, SensorCalibration::DEFAULT);
+
+#[unsafe(no_mangle)]
+extern "C" fn main() -> ! {
+    // SAFETY: the only reference to CONTROLLER, taken once before the loop that never returns.
+    let controller = unsafe { &mut *addr_of_mut!(CONTROLLER) };
+    kneexo_firmware::run(&mut ProbeBoard, controller)
+}
+
+// The soft-float routines (`__addsf3`, `__mulsf3`, `__divsf3`, conversions) from avr-libc's
+// hand-written libm instead of compiler_builtins' generic ones: ~1 KB instead of ~7.5 KB of
+// flash. Linked here, before compiler_builtins, so the linker resolves them from libm.
+#[link(name = "m")]
+unsafe extern "C" {}

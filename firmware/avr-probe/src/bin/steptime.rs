@@ -1,0 +1,156 @@
+//! Execution time of the control step on the ATmega2560, in cycles of Timer1 (clk/8,
+//! 0.5 µs at 16 MHz), under simavr: a session is opened, assisted mode armed, and 4000
+//! steps run on a synthetic charging trace with telemetry every 10 ms and a heartbeat every
+//! 100 ms. Reported on USART0 as text: the first step, then worst and mean of the steps
+//! that queued no frame and the worst of those that did (telemetry, events); then the CPU
+//! sleeps with interrupts off, which ends the simulation.
+#![no_std]
+#![no_main]
+#![feature(asm_experimental_arch)]
+
+use core::ptr::{addr_of_mut, read_volatile, write_volatile};
+
+use kneexo_avr_probe as _;
+use kneexo_firmware::Controller;
+use kneexo_protocol::handshake::Identity;
+use kneexo_protocol::plant::SensorSample;
+use kneexo_protocol::sensor::SensorCalibration;
+use kneexo_protocol::{Board as BoardKind, Command, HostToDevice, Mode, frame};
+
+static mut CONTROLLER: Controller =
+    Controller::new(BoardKind::Mega2560Emulated, SensorCalibration::DEFAULT);
+
+const TCCR1B: *mut u8 = 0x81 as *mut u8;
+const TCNT1L: *mut u8 = 0x84 as *mut u8;
+const TCNT1H: *mut u8 = 0x85 as *mut u8;
+const UCSR0A: *mut u8 = 0xC0 as *mut u8;
+const UCSR0B: *mut u8 = 0xC1 as *mut u8;
+const UDR0: *mut u8 = 0xC6 as *mut u8;
+
+fn timer1() -> u16 {
+    // SAFETY: Timer1 registers of the ATmega2560; the low byte first latches the high byte.
+    unsafe {
+        let lo = read_volatile(TCNT1L) as u16;
+        let hi = read_volatile(TCNT1H) as u16;
+        hi << 8 | lo
+    }
+}
+
+fn put(byte: u8) {
+    // SAFETY: USART0 registers; wait for an empty data register, then write.
+    unsafe {
+        while read_volatile(UCSR0A) & (1 << 5) == 0 {}
+        write_volatile(UDR0, byte);
+    }
+}
+
+fn put_str(s: &str) {
+    s.bytes().for_each(put);
+}
+
+fn put_u32(mut v: u32) {
+    let mut digits = [0u8; 10];
+    let mut n = 0;
+    loop {
+        digits[n] = b'0' + (v % 10) as u8;
+        n += 1;
+        v /= 10;
+        if v == 0 {
+            break;
+        }
+    }
+    digits[..n].iter().rev().for_each(|&d| put(d));
+}
+
+fn send(controller: &mut Controller, now_us: u64, request_id: u16, command: Command) {
+    let mut buf = [0u8; frame::MAX_FRAME_LEN];
+    if let Ok(n) = frame::encode(
+        &HostToDevice {
+            request_id,
+            command,
+        },
+        &mut buf,
+    ) {
+        controller.handle_rx(now_us, &buf[..n]);
+    }
+}
+
+#[unsafe(no_mangle)]
+extern "C" fn main() -> ! {
+    // SAFETY: Timer1 at clk/8, USART0 transmitter on; the only reference to CONTROLLER.
+    let controller = unsafe {
+        write_volatile(TCCR1B, 0x02);
+        write_volatile(UCSR0B, 1 << 3);
+        &mut *addr_of_mut!(CONTROLLER)
+    };
+    let hello = Command::Hello {
+        protocol_version: Identity::LOCAL.protocol_version,
+        schema_id: Identity::LOCAL.schema_id,
+    };
+    controller.prepare();
+    send(controller, 0, 1, hello);
+    send(controller, 0, 2, Command::SetMode(Mode::Assisted));
+    send(controller, 0, 3, Command::Arm);
+    let cal = SensorCalibration::DEFAULT;
+    let mut first: u32 = 0;
+    let mut quiet_worst: u32 = 0;
+    let mut quiet_total: u32 = 0;
+    let mut quiet_steps: u32 = 0;
+    let mut framing_worst: u32 = 0;
+    const STEPS: u32 = 4_000;
+    for i in 0..STEPS {
+        let now_us = 1_000 * (i as u64 + 1);
+        if i % 100 == 0 {
+            send(controller, now_us, 4, Command::Heartbeat);
+        }
+        let bar = if i < 1_000 {
+            0.0
+        } else {
+            (i - 1_000) as f32 * 1e-3
+        };
+        let sample = SensorSample {
+            angle_counts: [2_162, 2_162],
+            pressure_adc: cal.adc_from_pressure_pa(101_325.0 + bar * 1e5),
+            force_adc: [512, 512],
+        };
+        let start = timer1();
+        let out = controller.step(now_us, &sample);
+        let cycles8 = timer1().wrapping_sub(start) as u32;
+        // SAFETY: keeps the output alive.
+        unsafe { write_volatile(addr_of_mut!(SINK), out.bits()) };
+        let n = controller.pending_tx().len();
+        controller.consume_tx(n);
+        if i == 0 {
+            first = cycles8;
+        } else if n == 0 {
+            quiet_worst = quiet_worst.max(cycles8);
+            quiet_total += cycles8;
+            quiet_steps += 1;
+        } else {
+            framing_worst = framing_worst.max(cycles8);
+        }
+    }
+    put_str("steps=");
+    put_u32(STEPS);
+    put_str(" first_us=");
+    put_u32(first / 2);
+    put_str(" quiet_worst_us=");
+    put_u32(quiet_worst / 2);
+    put_str(" quiet_mean_us=");
+    put_u32(quiet_total / quiet_steps.max(1) / 2);
+    put_str(" framing_worst_us=");
+    put_u32(framing_worst / 2);
+    put_str(" phase=");
+    put_u32(controller.phase(kneexo_protocol::Leg::Left) as u32);
+    put_str(" faults=");
+    put_u32(controller.faults().0 as u32);
+    put(b'\n');
+    // SAFETY: sleep with interrupts disabled ends the simulation.
+    unsafe { core::arch::asm!("cli", "sleep") };
+    loop {}
+}
+
+static mut SINK: u8 = 0;
+
+#[link(name = "m")]
+unsafe extern "C" {}

@@ -1,0 +1,446 @@
+//! [`Controller`]: the sans-IO core a board drives, and the policy of every host command.
+//!
+//! Per control tick the caller feeds the received bytes ([`Controller::handle_rx`]), runs
+//! one [`Controller::step`] with the tick's time and sensor sample, drives the returned
+//! actuator word, sends [`Controller::pending_tx`] and reports the tick's execution time
+//! ([`Controller::record_step_time`]). `step` runs, in order: measurement, the supervisor
+//! (sensor rules, then the watchdog), latching of what it found, knee estimation, the
+//! mode's control law, and the final gate — while a fault is latched or the device is
+//! disarmed the output is `Actuators::SAFE`, whatever the control law asked for.
+//!
+//! Commands (WIRE.md §5): `SetMode` and `Configure` only while disarmed; `Arm` refused while
+//! a fault is latched; a fault, the watchdog and the emergency stop disarm; `ClearFault`
+//! clears the latched faults whose condition is gone and nacks `FaultPersists` if any
+//! remain; `Bench` only armed in bench mode, and its pump is refused (and cut) at the
+//! setpoint ceiling. A new hello disarms.
+
+use kneexo_protocol::plant::SensorSample;
+use kneexo_protocol::sensor::SensorCalibration;
+use kneexo_protocol::{
+    Actuators, Board as BoardKind, Cause, Command, DeviceMessage, EventKind, Fault, FaultFlags,
+    Leg, LegTelemetry, Mode, NackReason, Phase, Telemetry,
+};
+
+use crate::cycle::Cycle;
+use crate::detect::{Knee, KneeState};
+use crate::endpoint::{Admission, Endpoint, Session};
+use crate::limits::SETPOINT_CEILING_PA;
+use crate::measure::{Measurements, Scaling};
+use crate::outbox::Outbox;
+use crate::pump::{self, PressureBand, Pump};
+use crate::settings::Settings;
+use crate::supervisor::{Supervisor, angle_fault};
+use crate::timing::StepTiming;
+
+/// What the step needs from the calibration and the settings in ADC counts. Computed on
+/// first use and again after each `Configure` (the calibration's functions are not `const`,
+/// so this cannot happen in [`Controller::new`]).
+#[derive(Debug, Clone, Copy)]
+struct Derived {
+    scaling: Scaling,
+    band: PressureBand,
+    /// Lowest pressure reading at or above the setpoint ceiling: a bench pump stops there.
+    ceiling_adc: u16,
+}
+
+impl Derived {
+    fn new(calibration: &SensorCalibration, settings: &Settings) -> Derived {
+        let scaling = Scaling::new(calibration);
+        Derived {
+            scaling,
+            band: PressureBand::new(settings, &scaling),
+            ceiling_adc: scaling.pressure_adc_at_or_above(SETPOINT_CEILING_PA as f32),
+        }
+    }
+}
+
+/// The control core.
+pub struct Controller {
+    calibration: SensorCalibration,
+    derived: Option<Derived>,
+    settings: Settings,
+    endpoint: Endpoint,
+    outbox: Outbox,
+    supervisor: Supervisor,
+    faults: FaultFlags,
+    mode: Mode,
+    armed: bool,
+    bench: Actuators,
+    knees: [Knee; 2],
+    knee_states: [KneeState; 2],
+    sample: SensorSample,
+    cycle: Cycle,
+    pump: Pump,
+    output: Actuators,
+    timing: StepTiming,
+    next_telemetry_us: u64,
+}
+
+impl Controller {
+    /// A core at boot: unassisted, disarmed, default settings, no session.
+    pub const fn new(board: BoardKind, calibration: SensorCalibration) -> Controller {
+        Controller {
+            calibration,
+            derived: None,
+            settings: Settings::DEFAULT,
+            endpoint: Endpoint::new(board),
+            outbox: Outbox::new(),
+            supervisor: Supervisor::new(),
+            faults: FaultFlags::NONE,
+            mode: Mode::Unassisted,
+            armed: false,
+            bench: Actuators::SAFE,
+            knees: [Knee::new(), Knee::new()],
+            knee_states: [KneeState {
+                angle_counts: 0,
+                velocity: 0,
+                posture: crate::detect::Posture::Unknown,
+                became: None,
+            }; 2],
+            sample: SensorSample {
+                angle_counts: [0; 2],
+                pressure_adc: 0,
+                force_adc: [0; 2],
+            },
+            cycle: Cycle::new(),
+            pump: Pump::new(),
+            output: Actuators::SAFE,
+            timing: StepTiming::new(),
+            next_telemetry_us: 0,
+        }
+    }
+
+    /// Derives the count thresholds from the calibration now instead of in the first step
+    /// (≈ 2 ms of soft-float on the ATmega2560). [`crate::run`] calls it before its loop.
+    pub fn prepare(&mut self) {
+        self.derived();
+    }
+
+    /// Feeds bytes received from the host at `now_us`; every complete request is carried
+    /// out and answered at once.
+    pub fn handle_rx(&mut self, now_us: u64, bytes: &[u8]) {
+        let mut input = bytes;
+        while let Some((request, rest)) = self.endpoint.receive(input) {
+            input = rest;
+            self.supervisor.host_frame(now_us);
+            match self.endpoint.admit(request, &mut self.outbox) {
+                Admission::Hello { accepted } => {
+                    if self.armed {
+                        self.disarm(now_us, Cause::Command);
+                    }
+                    if accepted {
+                        self.supervisor.open_session(now_us);
+                        self.next_telemetry_us = now_us;
+                    } else {
+                        self.supervisor.close_session();
+                    }
+                }
+                Admission::Command {
+                    request_id,
+                    command,
+                } => self.command(now_us, request_id, command),
+                Admission::Handled => {}
+            }
+        }
+    }
+
+    /// One control step on the sample taken at `now_us`; returns the actuators to drive.
+    pub fn step(&mut self, now_us: u64, sample: &SensorSample) -> Actuators {
+        let derived = self.derived();
+        self.sample = *sample;
+
+        let found = self
+            .supervisor
+            .check(now_us, sample, self.output, &derived.scaling);
+        if let Some(silent_ms) = self
+            .supervisor
+            .check_watchdog(now_us, self.settings.heartbeat_timeout_us)
+        {
+            self.outbox
+                .event(now_us, EventKind::WatchdogExpired { silent_ms });
+            self.latch(now_us, Fault::HeartbeatLost, Cause::Watchdog);
+        }
+        for fault in found.iter() {
+            self.latch(now_us, fault, Cause::Fault);
+        }
+
+        for leg in Leg::BOTH {
+            let i = leg.index();
+            if self.faults.contains(angle_fault(leg)) {
+                self.knees[i].reset();
+            }
+            let angle = derived.scaling.angle_counts(sample.angle_counts[i]);
+            self.knee_states[i] = self.knees[i].update(now_us, angle, &self.settings);
+        }
+
+        let wanted = match self.mode {
+            _ if !self.armed || !self.faults.is_empty() => Actuators::SAFE,
+            Mode::Unassisted => Actuators::SAFE,
+            Mode::Assisted => self.assisted(now_us, sample.pressure_adc, &derived.band),
+            Mode::Bench => self.bench_output(sample.pressure_adc, derived.ceiling_adc),
+        };
+        let output = if self.armed && self.faults.is_empty() {
+            wanted
+        } else {
+            Actuators::SAFE
+        };
+        self.pump.account(now_us, output.pump(), &mut self.outbox);
+        self.output = output;
+
+        self.telemetry(now_us, &derived.scaling);
+        output
+    }
+
+    /// Reports the execution time of the last tick, measured with the board's clock.
+    pub fn record_step_time(&mut self, elapsed_us: u32) {
+        self.timing.record(elapsed_us);
+    }
+
+    /// Bytes waiting to be sent (a contiguous part of the transmit ring).
+    pub fn pending_tx(&self) -> &[u8] {
+        self.outbox.pending()
+    }
+
+    /// Marks `n` bytes of [`Controller::pending_tx`] as sent.
+    pub fn consume_tx(&mut self, n: usize) {
+        self.outbox.consume(n);
+    }
+
+    /// The actuator word of the last step.
+    pub fn actuators(&self) -> Actuators {
+        self.output
+    }
+
+    /// A leg's phase.
+    pub fn phase(&self, leg: Leg) -> Phase {
+        self.cycle.phase(leg)
+    }
+
+    /// The latched faults.
+    pub fn faults(&self) -> FaultFlags {
+        self.faults
+    }
+
+    /// The selected mode.
+    pub fn mode(&self) -> Mode {
+        self.mode
+    }
+
+    /// Whether actuation is enabled.
+    pub fn armed(&self) -> bool {
+        self.armed
+    }
+
+    /// The settings in force.
+    pub fn settings(&self) -> &Settings {
+        &self.settings
+    }
+
+    /// The session state of the link.
+    pub fn session(&self) -> Session {
+        self.endpoint.session()
+    }
+
+    /// A knee as the last step saw it.
+    pub fn knee(&self, leg: Leg) -> KneeState {
+        self.knee_states[leg.index()]
+    }
+
+    /// The last sample in SI units (computed on request; the step works in counts).
+    pub fn measurements(&self) -> Measurements {
+        match self.derived {
+            Some(d) => d.scaling,
+            None => Scaling::new(&self.calibration),
+        }
+        .measure(&self.sample)
+    }
+
+    /// The last raw sample.
+    pub fn sample(&self) -> SensorSample {
+        self.sample
+    }
+
+    /// Total pump-on time since boot up to `now_us`, ms.
+    pub fn pump_on_total_ms(&self, now_us: u64) -> u32 {
+        self.pump.on_total_ms(now_us)
+    }
+
+    /// Worst step time and overruns.
+    pub fn timing(&self) -> StepTiming {
+        self.timing
+    }
+
+    fn derived(&mut self) -> Derived {
+        let (calibration, settings) = (&self.calibration, &self.settings);
+        *self
+            .derived
+            .get_or_insert_with(|| Derived::new(calibration, settings))
+    }
+
+    fn assisted(&mut self, now_us: u64, pressure_adc: u16, band: &PressureBand) -> Actuators {
+        let out = self.cycle.update(
+            now_us,
+            &self.knee_states,
+            pressure_adc,
+            band,
+            &self.settings,
+            &mut self.outbox,
+        );
+        let request = out.charging && pump::may_pump(out.valves);
+        let on = self.pump.regulate(now_us, request, pressure_adc, band);
+        pump::drive(out.valves, on)
+    }
+
+    fn bench_output(&mut self, pressure_adc: u16, ceiling_adc: u16) -> Actuators {
+        if self.bench.pump() && pressure_adc >= ceiling_adc {
+            self.bench = self.bench.with_pump(false);
+        }
+        self.bench
+    }
+
+    fn latch(&mut self, now_us: u64, fault: Fault, cause: Cause) {
+        if !self.faults.contains(fault) {
+            self.faults = self.faults.with(fault);
+            self.outbox.event(now_us, EventKind::FaultRaised { fault });
+        }
+        if self.armed {
+            self.disarm(now_us, cause);
+        }
+    }
+
+    fn disarm(&mut self, now_us: u64, cause: Cause) {
+        self.armed = false;
+        self.bench = Actuators::SAFE;
+        self.outbox
+            .event(now_us, EventKind::ArmChanged { armed: false });
+        self.cycle.to_safe(cause, now_us, &mut self.outbox);
+    }
+
+    fn command(&mut self, now_us: u64, request_id: u16, command: Command) {
+        let result = match command {
+            Command::Hello { .. } | Command::Heartbeat => return,
+            Command::Ping { nonce } => {
+                self.outbox
+                    .answer(DeviceMessage::Pong { request_id, nonce });
+                return;
+            }
+            Command::SetMode(mode) => self.set_mode(now_us, mode),
+            Command::Configure(config) => self.configure(now_us, config),
+            Command::Arm => self.arm(now_us),
+            Command::Disarm => {
+                if self.armed {
+                    self.disarm(now_us, Cause::Command);
+                }
+                Ok(())
+            }
+            Command::EmergencyStop => {
+                self.latch(now_us, Fault::EmergencyStop, Cause::EmergencyStop);
+                Ok(())
+            }
+            Command::ClearFault => self.clear_faults(now_us),
+            Command::Bench { actuators } => self.bench_command(actuators),
+        };
+        self.outbox.answer(match result {
+            Ok(()) => DeviceMessage::Ack { request_id },
+            Err(reason) => DeviceMessage::Nack { request_id, reason },
+        });
+    }
+
+    fn set_mode(&mut self, now_us: u64, mode: Mode) -> Result<(), NackReason> {
+        if self.armed {
+            return Err(NackReason::NotDisarmed);
+        }
+        if mode != self.mode {
+            let from = core::mem::replace(&mut self.mode, mode);
+            self.outbox
+                .event(now_us, EventKind::ModeChanged { from, to: mode });
+        }
+        Ok(())
+    }
+
+    fn configure(
+        &mut self,
+        now_us: u64,
+        config: kneexo_protocol::Config,
+    ) -> Result<(), NackReason> {
+        if self.armed {
+            return Err(NackReason::NotDisarmed);
+        }
+        self.settings = Settings::new(config)?;
+        self.derived = None;
+        self.next_telemetry_us = now_us;
+        Ok(())
+    }
+
+    fn arm(&mut self, now_us: u64) -> Result<(), NackReason> {
+        if !self.faults.is_empty() {
+            return Err(NackReason::FaultLatched);
+        }
+        if !self.armed {
+            self.armed = true;
+            self.outbox
+                .event(now_us, EventKind::ArmChanged { armed: true });
+            self.cycle.arm(self.mode, now_us, &mut self.outbox);
+        }
+        Ok(())
+    }
+
+    fn clear_faults(&mut self, now_us: u64) -> Result<(), NackReason> {
+        let present = self.supervisor.present();
+        for fault in self.faults.iter() {
+            if !present.contains(fault) {
+                self.faults = self.faults.without(fault);
+                self.outbox.event(now_us, EventKind::FaultCleared { fault });
+            }
+        }
+        if self.faults.is_empty() {
+            Ok(())
+        } else {
+            Err(NackReason::FaultPersists)
+        }
+    }
+
+    fn bench_command(&mut self, actuators: Actuators) -> Result<(), NackReason> {
+        if self.mode != Mode::Bench {
+            return Err(NackReason::WrongMode);
+        }
+        if !self.faults.is_empty() {
+            return Err(NackReason::FaultLatched);
+        }
+        if !self.armed {
+            return Err(NackReason::NotArmed);
+        }
+        if actuators.pump() && self.sample.pressure_adc >= self.derived().ceiling_adc {
+            return Err(NackReason::AboveCeiling);
+        }
+        self.bench = actuators;
+        Ok(())
+    }
+
+    fn telemetry(&mut self, now_us: u64, scaling: &Scaling) {
+        let period = self.settings.telemetry_period_us;
+        if !self.outbox.is_open() || period == 0 || now_us < self.next_telemetry_us {
+            return;
+        }
+        self.next_telemetry_us = now_us + period;
+        let leg = |i: usize| LegTelemetry {
+            knee_angle_mrad: crate::measure::mrad_from_counts(self.knee_states[i].angle_counts),
+            knee_velocity_mrad_s: self.knee_states[i].velocity_mrad_s(),
+            cylinder_force_dn: scaling.force_wire_dn(self.sample.force_adc[i]),
+            phase: self.cycle.phase(Leg::BOTH[i]),
+        };
+        let telemetry = Telemetry {
+            time_us: now_us,
+            legs: [leg(0), leg(1)],
+            manifold_pressure_pa: scaling.pressure_wire_pa(self.sample.pressure_adc),
+            actuators: self.output,
+            mode: self.mode,
+            armed: self.armed,
+            faults: self.faults,
+            worst_step_us: self.timing.worst_us().min(u16::MAX as u32) as u16,
+            overruns: self.timing.overruns(),
+            link: self.endpoint.counters(&self.outbox),
+        };
+        self.outbox.telemetry(telemetry);
+    }
+}

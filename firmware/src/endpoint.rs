@@ -1,0 +1,140 @@
+//! The device end of the link: decodes host frames and gates them through the handshake
+//! (`kneexo_protocol::handshake`).
+//!
+//! A `Hello` is always answered with a `HelloReply`; it (re)starts the session, open when
+//! version and schema match, refused otherwise. Before an accepted hello every other
+//! command is refused with `NotConnected` (`VersionMismatch` after a refused hello), except
+//! `Heartbeat`, which is never answered (WIRE.md §5). What passes the gate goes to the
+//! controller.
+
+use kneexo_protocol::decoder::{Decoder, Feed};
+use kneexo_protocol::handshake::{self, Identity};
+use kneexo_protocol::{
+    Board as BoardKind, Command, DeviceMessage, HelloReply, HostToDevice, LinkCounters, NackReason,
+};
+
+use crate::outbox::Outbox;
+use crate::{CONTROL_RATE_HZ, FIRMWARE_VERSION};
+
+/// The state of the link.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Session {
+    /// No hello yet.
+    Closed,
+    /// The last hello did not match.
+    Refused,
+    /// The last hello matched.
+    Open,
+}
+
+/// What a decoded frame means for the controller.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Admission {
+    /// A hello was answered; the session restarted, open or refused.
+    Hello {
+        /// Whether it is open.
+        accepted: bool,
+    },
+    /// A command of an open session, to carry out.
+    Command {
+        /// Echo in the answer.
+        request_id: u16,
+        /// What to do.
+        command: Command,
+    },
+    /// Refused (and answered) or ignored here.
+    Handled,
+}
+
+/// Decoder and session.
+pub struct Endpoint {
+    decoder: Decoder<HostToDevice>,
+    session: Session,
+    board: BoardKind,
+}
+
+impl Endpoint {
+    /// A closed link on a board.
+    pub const fn new(board: BoardKind) -> Endpoint {
+        Endpoint {
+            decoder: Decoder::new(),
+            session: Session::Closed,
+            board,
+        }
+    }
+
+    /// The session state.
+    pub fn session(&self) -> Session {
+        self.session
+    }
+
+    /// Feeds received bytes until a message decodes; returns it and the bytes after it.
+    pub fn receive<'a>(&mut self, mut input: &'a [u8]) -> Option<(HostToDevice, &'a [u8])> {
+        loop {
+            match self.decoder.feed(input) {
+                Feed::Consumed => return None,
+                Feed::Error { rest, .. } => input = rest,
+                Feed::Message { message, rest } => return Some((message, rest)),
+            }
+        }
+    }
+
+    /// Passes a decoded request through the handshake gate, answering what it handles.
+    pub fn admit(&mut self, request: HostToDevice, outbox: &mut Outbox) -> Admission {
+        let request_id = request.request_id;
+        match request.command {
+            Command::Hello {
+                protocol_version,
+                schema_id,
+            } => {
+                let remote = Identity {
+                    protocol_version,
+                    schema_id,
+                };
+                let accepted = handshake::check(Identity::LOCAL, remote).is_ok();
+                self.session = if accepted {
+                    Session::Open
+                } else {
+                    Session::Refused
+                };
+                outbox.set_open(accepted);
+                outbox.answer(DeviceMessage::HelloReply(HelloReply {
+                    request_id,
+                    protocol_version: Identity::LOCAL.protocol_version,
+                    schema_id: Identity::LOCAL.schema_id,
+                    accepted,
+                    firmware_version: FIRMWARE_VERSION,
+                    board: self.board,
+                    control_rate_hz: CONTROL_RATE_HZ,
+                }));
+                Admission::Hello { accepted }
+            }
+            command => match self.session {
+                Session::Open => Admission::Command {
+                    request_id,
+                    command,
+                },
+                _ if command == Command::Heartbeat => Admission::Handled,
+                closed => {
+                    let reason = if closed == Session::Refused {
+                        NackReason::VersionMismatch
+                    } else {
+                        NackReason::NotConnected
+                    };
+                    outbox.answer(DeviceMessage::Nack { request_id, reason });
+                    Admission::Handled
+                }
+            },
+        }
+    }
+
+    /// The link counters for telemetry.
+    pub fn counters(&self, outbox: &Outbox) -> LinkCounters {
+        let stats = self.decoder.stats();
+        LinkCounters {
+            rx_frames: stats.frames,
+            rx_errors: stats.errors(),
+            tx_dropped: outbox.dropped(),
+        }
+    }
+}

@@ -1,0 +1,243 @@
+//! From the board's raw readings to SI quantities, through the shared
+//! [`SensorCalibration`]. Conversion only: whether a reading is believable is the
+//! supervisor's question ([`crate::supervisor`]).
+//!
+//! The ratiometric ADC conversions of the calibration are affine in the counts but divide
+//! on every call; on the ATmega2560 a soft-float division costs ~500 cycles. [`Scaling`]
+//! samples the calibration's own functions once and keeps slope and offset, so that a step
+//! multiplies and adds only, and agrees with the calibration by construction.
+//!
+//! A board that could not read a sensor (encoder not answering on I²C, ADC timeout) puts
+//! [`READ_FAILED`] in that field of the [`SensorSample`]; no real reading has that value
+//! (encoder counts are 12 bit, ADC counts 10 bit).
+
+use kneexo_protocol::plant::SensorSample;
+use kneexo_protocol::sensor::{ADC_MAX, AS5600_COUNTS_PER_REV, SensorCalibration};
+
+/// The value a board reports for a sensor it could not read.
+pub const READ_FAILED: u16 = u16::MAX;
+
+/// One encoder count, rad.
+pub const ANGLE_LSB_RAD: f32 = core::f32::consts::TAU / AS5600_COUNTS_PER_REV as f32;
+
+/// What the control law uses of a sample, in SI units. The load cells are not converted
+/// every step: only the supervisor (in counts) and the telemetry look at them.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Measurements {
+    /// Knee angles, rad, flexion positive (left, right).
+    pub angle_rad: [f32; 2],
+    /// Manifold pressure, absolute Pa.
+    pub pressure_pa: f32,
+}
+
+/// Affine ADC scalings taken from a calibration.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Scaling {
+    calibration: SensorCalibration,
+    pressure_pa_at_zero: f32,
+    pressure_pa_per_count: f32,
+    force_n_at_zero: f32,
+    force_n_per_count: f32,
+    /// The same pressure line in Pa with [`WIRE_FRAC_BITS`], for telemetry.
+    pressure_fixed: (i32, i32),
+    /// The force line in dN with [`WIRE_FRAC_BITS`], for telemetry.
+    force_dn_fixed: (i32, i32),
+}
+
+/// Fractional bits of the integer telemetry conversions (10: 1023 counts × 1222 Pa · 2^10
+/// stays inside `i32`).
+const WIRE_FRAC_BITS: u32 = 10;
+/// mrad per encoder count with 16 fractional bits (1.533981 mrad).
+const MRAD_PER_COUNT_Q16: i32 = (ANGLE_LSB_RAD * 1e3 * 65_536.0 + 0.5) as i32;
+
+/// `x` scaled by 2^[`WIRE_FRAC_BITS`], rounded.
+fn fixed(x: f32) -> i32 {
+    let scaled = x * (1u32 << WIRE_FRAC_BITS) as f32;
+    (if scaled < 0.0 {
+        scaled - 0.5
+    } else {
+        scaled + 0.5
+    }) as i32
+}
+
+/// Knee angle in mrad (the telemetry's unit) from encoder counts, without soft-float.
+pub fn mrad_from_counts(counts: i16) -> i16 {
+    ((counts as i32 * MRAD_PER_COUNT_Q16) >> 16) as i16
+}
+
+impl Scaling {
+    /// Slope and offset of the calibration's pressure and force conversions.
+    pub fn new(calibration: &SensorCalibration) -> Scaling {
+        let full = ADC_MAX as f32;
+        let p0 = calibration.pressure_pa_from_adc(0);
+        let f0 = calibration.force_n_from_adc(0);
+        let dp = (calibration.pressure_pa_from_adc(ADC_MAX) - p0) / full;
+        let df = (calibration.force_n_from_adc(ADC_MAX) - f0) / full;
+        Scaling {
+            calibration: *calibration,
+            pressure_pa_at_zero: p0,
+            pressure_pa_per_count: dp,
+            force_n_at_zero: f0,
+            force_n_per_count: df,
+            pressure_fixed: (fixed(p0), fixed(dp)),
+            force_dn_fixed: (fixed(f0 * 10.0), fixed(df * 10.0)),
+        }
+    }
+
+    /// Manifold pressure in whole Pa (the telemetry's unit) without soft-float; 0 below 0.
+    pub fn pressure_wire_pa(&self, adc: u16) -> u32 {
+        let (b, a) = self.pressure_fixed;
+        let v = (adc.min(ADC_MAX) as i32 * a + b) >> WIRE_FRAC_BITS;
+        v.max(0) as u32
+    }
+
+    /// Cylinder force in dN (the telemetry's unit) without soft-float.
+    pub fn force_wire_dn(&self, adc: u16) -> i16 {
+        let (b, a) = self.force_dn_fixed;
+        let v = (adc.min(ADC_MAX) as i32 * a + b) >> WIRE_FRAC_BITS;
+        v.clamp(i16::MIN as i32, i16::MAX as i32) as i16
+    }
+
+    /// The calibration this scaling came from.
+    pub fn calibration(&self) -> &SensorCalibration {
+        &self.calibration
+    }
+
+    /// Manifold pressure, absolute Pa, from ADC counts.
+    pub fn pressure_pa(&self, adc: u16) -> f32 {
+        self.pressure_pa_at_zero + self.pressure_pa_per_count * adc as f32
+    }
+
+    /// The lowest pressure reading at or above `pa` (absolute Pa); `ADC_MAX + 1` when no
+    /// reading gets there.
+    pub fn pressure_adc_at_or_above(&self, pa: f32) -> u16 {
+        let x = (pa - self.pressure_pa_at_zero) / self.pressure_pa_per_count;
+        let mut c = if x.is_nan() || x <= 0.0 {
+            0
+        } else if x >= ADC_MAX as f32 {
+            ADC_MAX
+        } else {
+            x as u16
+        };
+        // Settle the rounding of the estimate against the conversion itself.
+        while c > 0 && self.pressure_pa(c - 1) >= pa {
+            c -= 1;
+        }
+        while c <= ADC_MAX && self.pressure_pa(c) < pa {
+            c += 1;
+        }
+        c
+    }
+
+    /// Pressure change per ADC count, Pa.
+    pub fn pressure_pa_per_count(&self) -> f32 {
+        self.pressure_pa_per_count
+    }
+
+    /// Cylinder force, N, from ADC counts.
+    pub fn force_n(&self, adc: u16) -> f32 {
+        self.force_n_at_zero + self.force_n_per_count * adc as f32
+    }
+
+    /// Force change per ADC count, N.
+    pub fn force_n_per_count(&self) -> f32 {
+        self.force_n_per_count
+    }
+
+    /// Knee angle in encoder counts from straight, flexion positive, in (−2048, 2048]: the
+    /// integer part of `SensorCalibration::angle_rad_from_counts`.
+    pub fn angle_counts(&self, counts: u16) -> i16 {
+        let rev = AS5600_COUNTS_PER_REV as i16;
+        let mut d = (counts & (AS5600_COUNTS_PER_REV - 1)) as i16
+            - (self.calibration.angle_zero_counts & (AS5600_COUNTS_PER_REV - 1)) as i16;
+        if d > rev / 2 {
+            d -= rev;
+        } else if d <= -rev / 2 {
+            d += rev;
+        }
+        if self.calibration.angle_direction < 0 {
+            -d
+        } else {
+            d
+        }
+    }
+
+    /// Converts a raw sample. Unreadable fields convert to meaningless values; the
+    /// supervisor faults them before anything acts on them.
+    pub fn measure(&self, sample: &SensorSample) -> Measurements {
+        Measurements {
+            angle_rad: sample
+                .angle_counts
+                .map(|c| self.angle_counts(c) as f32 * ANGLE_LSB_RAD),
+            pressure_pa: self.pressure_pa(sample.pressure_adc),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_affine_scaling_agrees_with_the_calibration_over_every_count() {
+        let cal = SensorCalibration::DEFAULT;
+        let s = Scaling::new(&cal);
+        for adc in 0..=ADC_MAX {
+            let p = cal.pressure_pa_from_adc(adc);
+            let f = cal.force_n_from_adc(adc);
+            assert!(
+                (s.pressure_pa(adc) - p).abs() <= 1e-6 * p.abs() + 0.1,
+                "{adc}"
+            );
+            assert!((s.force_n(adc) - f).abs() <= 1e-3, "{adc}");
+        }
+    }
+
+    #[test]
+    fn integer_telemetry_units_agree_with_the_float_conversions() {
+        let s = Scaling::new(&SensorCalibration::DEFAULT);
+        for adc in 0..=ADC_MAX {
+            let pa = s.pressure_pa(adc).max(0.0);
+            assert!((s.pressure_wire_pa(adc) as f32 - pa).abs() <= 2.0, "{adc}");
+            let dn = s.force_n(adc) * 10.0;
+            assert!((s.force_wire_dn(adc) as f32 - dn).abs() <= 1.5, "{adc}");
+        }
+        for counts in -2047i16..=2048 {
+            let mrad = counts as f32 * ANGLE_LSB_RAD * 1e3;
+            assert!(
+                (mrad_from_counts(counts) as f32 - mrad).abs() <= 1.0,
+                "{counts}"
+            );
+        }
+    }
+
+    #[test]
+    fn pressure_thresholds_in_counts_are_exact() {
+        let s = Scaling::new(&SensorCalibration::DEFAULT);
+        for pa in [0.0, 101_325.0, 411_325.0, 421_325.0, 651_325.0, 2e6] {
+            let c = s.pressure_adc_at_or_above(pa);
+            assert!(c > ADC_MAX || s.pressure_pa(c) >= pa, "{pa}");
+            assert!(c == 0 || s.pressure_pa(c - 1) < pa, "{pa}");
+        }
+        assert_eq!(s.pressure_adc_at_or_above(2e6), ADC_MAX + 1);
+    }
+
+    #[test]
+    fn integer_angles_agree_with_the_calibration_over_every_count() {
+        for direction in [1, -1] {
+            let cal = SensorCalibration {
+                angle_direction: direction,
+                ..SensorCalibration::DEFAULT
+            };
+            let s = Scaling::new(&cal);
+            for counts in 0..AS5600_COUNTS_PER_REV {
+                let rad = cal.angle_rad_from_counts(counts);
+                let got = s.measure(&SensorSample {
+                    angle_counts: [counts; 2],
+                    ..SensorSample::default()
+                });
+                assert!((got.angle_rad[0] - rad).abs() < 1e-5, "{counts}: {rad}");
+            }
+        }
+    }
+}

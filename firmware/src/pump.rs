@@ -1,0 +1,210 @@
+//! The shared pump: regulation to the setpoint with hysteresis, valve P, and the pump-on
+//! time (the paper's energy figure).
+//!
+//! - **Hysteresis.** The band is `[setpoint − hysteresis, setpoint]`, held in ADC counts
+//!   ([`PressureBand`]): a charged manifold that falls below the lower edge needs a top-up;
+//!   pumping stops at the upper edge. The cycle turns those into phase changes, the pump
+//!   follows the phases.
+//! - **Valve P** is energised (closed) while the pump runs and de-energised after each
+//!   pumping interval, venting the pump line so that the next start is not against
+//!   back-pressure (paper, Fig. 2). The pump restarts only after the line vented for
+//!   [`PUMP_VENT_US`].
+//! - **Interlock.** The pump runs only while every leg keeps its PAM apart from a sealed
+//!   cylinder and does not vent it ([`may_pump`]): pumping during torque or air return would
+//!   push air straight into a loaded cylinder.
+//! - **Accounting.** [`Pump::account`] sees the actuator word actually driven (any mode) and
+//!   reports each start and stop as `PumpChanged` with the total on-time.
+
+use kneexo_protocol::{Actuators, EventKind, Leg, LegValves, Valve, ValvePosition};
+
+use crate::limits::PUMP_VENT_US;
+use crate::measure::Scaling;
+use crate::outbox::Outbox;
+use crate::settings::Settings;
+
+/// The pressure band in ADC counts of the manifold sensor.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct PressureBand {
+    /// Lowest reading at or above the setpoint.
+    pub setpoint_adc: u16,
+    /// Lowest reading at or above setpoint − hysteresis.
+    pub top_up_adc: u16,
+}
+
+impl PressureBand {
+    /// The band of `settings` as `scaling` reads it.
+    pub fn new(settings: &Settings, scaling: &Scaling) -> PressureBand {
+        PressureBand {
+            setpoint_adc: scaling.pressure_adc_at_or_above(settings.setpoint_pa),
+            top_up_adc: scaling.pressure_adc_at_or_above(settings.top_up_pa),
+        }
+    }
+
+    /// Whether the manifold fell below the band: pump again.
+    pub fn needs_top_up(&self, pressure_adc: u16) -> bool {
+        pressure_adc < self.top_up_adc
+    }
+
+    /// Whether the manifold reached the setpoint: stop pumping.
+    pub fn setpoint_reached(&self, pressure_adc: u16) -> bool {
+        pressure_adc >= self.setpoint_adc
+    }
+}
+
+/// Whether the legs' valves allow pumping: each leg in hold-air (1,2) or damper (2,2),
+/// i.e. its PAM isolated from the cylinder and not vented.
+pub fn may_pump(valves: Actuators) -> bool {
+    Leg::BOTH.iter().all(|&leg| {
+        let v = valves.leg(leg);
+        v == LegValves::HOLD_AIR || v == LegValves::DAMPER
+    })
+}
+
+/// `valves` with the pump and valve P set for a pump state.
+pub fn drive(valves: Actuators, on: bool) -> Actuators {
+    let p = if on {
+        ValvePosition::Two
+    } else {
+        ValvePosition::One
+    };
+    valves.with_pump(on).with_valve(Valve::Pump, p)
+}
+
+/// The pump's state and its on-time account.
+///
+/// The total is kept as whole milliseconds and a microsecond remainder, both `u32`, so that
+/// no 64-bit division is needed (it costs almost 3 KB of flash on the AVR).
+#[derive(Debug, Clone, Copy, Default)]
+pub struct Pump {
+    on: bool,
+    changed_us: u64,
+    on_total_ms: u32,
+    on_total_rem_us: u32,
+}
+
+impl Pump {
+    /// Off since boot, nothing accounted.
+    pub const fn new() -> Pump {
+        Pump {
+            on: false,
+            changed_us: 0,
+            on_total_ms: 0,
+            on_total_rem_us: 0,
+        }
+    }
+
+    /// Whether the pump should run this step, given whether a leg asks for charging (and
+    /// [`may_pump`] allows it).
+    pub fn regulate(
+        &self,
+        now_us: u64,
+        request: bool,
+        pressure_adc: u16,
+        band: &PressureBand,
+    ) -> bool {
+        if !request || band.setpoint_reached(pressure_adc) {
+            false
+        } else {
+            self.on || now_us.saturating_sub(self.changed_us) >= PUMP_VENT_US
+        }
+    }
+
+    /// Records the pump state as driven; emits `PumpChanged` on each change.
+    pub fn account(&mut self, now_us: u64, on: bool, outbox: &mut Outbox) {
+        if on == self.on {
+            return;
+        }
+        if self.on {
+            let (ms, rem_us) = self.split_run(now_us);
+            self.on_total_ms = ms;
+            self.on_total_rem_us = rem_us;
+        }
+        self.on = on;
+        self.changed_us = now_us;
+        outbox.event(
+            now_us,
+            EventKind::PumpChanged {
+                on,
+                pump_on_total_ms: self.on_total_ms(now_us),
+            },
+        );
+    }
+
+    /// Whether the pump runs.
+    pub fn is_on(&self) -> bool {
+        self.on
+    }
+
+    /// Total pump-on time since boot up to `now_us`, ms.
+    pub fn on_total_ms(&self, now_us: u64) -> u32 {
+        if self.on {
+            self.split_run(now_us).0
+        } else {
+            self.on_total_ms
+        }
+    }
+
+    /// The total with the current run added, as (ms, µs remainder). One run is bounded by
+    /// the pump timeout, far below `u32::MAX` µs; longer ones saturate.
+    fn split_run(&self, now_us: u64) -> (u32, u32) {
+        let run_us = now_us.saturating_sub(self.changed_us).min(u32::MAX as u64) as u32;
+        let rem_us = self.on_total_rem_us as u64 + run_us as u64;
+        let rem_us = rem_us.min(u32::MAX as u64) as u32;
+        (
+            self.on_total_ms.saturating_add(rem_us / 1_000),
+            rem_us % 1_000,
+        )
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    use kneexo_protocol::sensor::SensorCalibration;
+
+    fn band() -> (PressureBand, Scaling) {
+        let scaling = Scaling::new(&SensorCalibration::DEFAULT);
+        (PressureBand::new(&Settings::DEFAULT, &scaling), scaling)
+    }
+
+    #[test]
+    fn band_edges_sit_on_the_configured_pressures() {
+        let (b, s) = band();
+        let settings = Settings::DEFAULT;
+        assert!(b.setpoint_reached(b.setpoint_adc) && !b.setpoint_reached(b.setpoint_adc - 1));
+        assert!(s.pressure_pa(b.setpoint_adc) >= settings.setpoint_pa);
+        assert!(s.pressure_pa(b.setpoint_adc - 1) < settings.setpoint_pa);
+        assert!(b.needs_top_up(b.top_up_adc - 1) && !b.needs_top_up(b.top_up_adc));
+        assert!(s.pressure_pa(b.top_up_adc - 1) < settings.top_up_pa);
+        assert!(s.pressure_pa(b.top_up_adc) >= settings.top_up_pa);
+    }
+
+    #[test]
+    fn restarts_only_after_the_pump_line_vented() {
+        let (b, _) = band();
+        let mut outbox = Outbox::new();
+        let mut pump = Pump::new();
+        let low = b.top_up_adc - 40;
+        assert!(pump.regulate(PUMP_VENT_US, true, low, &b));
+        pump.account(PUMP_VENT_US, true, &mut outbox);
+        assert!(!pump.regulate(PUMP_VENT_US + 5, true, b.setpoint_adc, &b));
+        pump.account(2 * PUMP_VENT_US, false, &mut outbox);
+        assert!(!pump.regulate(3 * PUMP_VENT_US - 1, true, low, &b));
+        assert!(pump.regulate(3 * PUMP_VENT_US, true, low, &b));
+        assert_eq!(
+            pump.on_total_ms(10 * PUMP_VENT_US),
+            (PUMP_VENT_US / 1_000) as u32
+        );
+    }
+
+    #[test]
+    fn valve_p_follows_the_pump() {
+        let v = Actuators::SAFE.with_leg(Leg::Left, LegValves::HOLD_AIR);
+        assert!(drive(v, true).energised(Valve::Pump) && drive(v, true).pump());
+        assert!(!drive(v, false).energised(Valve::Pump) && !drive(v, false).pump());
+        assert!(!may_pump(v), "the right leg releases all");
+        assert!(may_pump(v.with_leg(Leg::Right, LegValves::DAMPER)));
+        assert!(!may_pump(v.with_leg(Leg::Right, LegValves::TORQUE)));
+    }
+}

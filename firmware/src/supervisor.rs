@@ -1,0 +1,355 @@
+//! The safety supervisor: rules checked on every control step, independent of the state
+//! machine. It looks only at the raw sample, its SI conversion, the actuator word that was
+//! driven during the period the sample covers, and the host link's silence; it knows no
+//! phase. What it finds the controller latches, which forces the safe state
+//! (`Actuators::SAFE`: every valve de-energised, so PAMs and cylinders vent and the joint is
+//! transparent; pump off).
+//!
+//! | rule | fault | condition present (blocks `ClearFault`) |
+//! | --- | --- | --- |
+//! | manifold above [`MANIFOLD_TRIP_PA`] | `ManifoldOverPressure` | while above |
+//! | load cell above [`CYLINDER_TRIP_FORCE_N`] (8 bar on 490.9 mm²) | `CylinderOverPressure` | while above |
+//! | encoder read failed ([`READ_FAILED`], counts > 4095) or angle outside 145°…−10° | `AngleSensor*` | while so |
+//! | ADC outside the electrical window (open / short / read failed) | `PressureSensor`, `ForceSensor*` | while so |
+//! | step between two samples faster than physics allows (jump) | the sensor's | — |
+//! | pump running into a closed manifold, pressure not rising for 3 s (stuck) | `PressureSensor` | — |
+//! | damper sealed, load cell up by 100 N, encoder unmoved (stuck) | `AngleSensor*` | — |
+//! | pump on longer than [`PUMP_TIMEOUT_US`] | `PumpTimeout` | while on |
+//! | no valid host frame for the heartbeat timeout | `HeartbeatLost` | until a frame arrives |
+//!
+//! A dead pump also trips the pressure-stuck rule: the two are indistinguishable from the
+//! sensors, and either way the device must stop. The emergency stop and the ceilings on
+//! commands are enforced by the controller ([`crate::controller`]).
+
+use kneexo_protocol::plant::SensorSample;
+use kneexo_protocol::sensor::{ADC_MAX, AS5600_COUNTS_PER_REV};
+use kneexo_protocol::{Actuators, Fault, FaultFlags, Leg, LegValves, Valve};
+
+use crate::CONTROL_PERIOD_US;
+use crate::limits::{
+    ANGLE_PLAUSIBLE_MAX_RAD, ANGLE_PLAUSIBLE_MIN_RAD, CYLINDER_TRIP_FORCE_N, FORCE_JUMP_N,
+    KNEE_RATE_MAX_RAD_S, MANIFOLD_TRIP_PA, PRESSURE_JUMP_PA, PUMP_TIMEOUT_US, STUCK_ANGLE_COUNTS,
+    STUCK_ANGLE_FORCE_RISE_N, STUCK_PRESSURE_RISE_COUNTS, STUCK_PRESSURE_WINDOW_US,
+};
+use crate::measure::{ANGLE_LSB_RAD, READ_FAILED, Scaling};
+
+/// The encoder fault of a leg.
+pub const fn angle_fault(leg: Leg) -> Fault {
+    match leg {
+        Leg::Left => Fault::AngleSensorLeft,
+        Leg::Right => Fault::AngleSensorRight,
+    }
+}
+
+/// The load-cell fault of a leg.
+pub const fn force_fault(leg: Leg) -> Fault {
+    match leg {
+        Leg::Left => Fault::ForceSensorLeft,
+        Leg::Right => Fault::ForceSensorRight,
+    }
+}
+
+/// Jump allowance of the encoder per control period, counts: the fastest plausible knee
+/// over one period plus two counts of quantisation.
+const ANGLE_JUMP_COUNTS: u16 =
+    (KNEE_RATE_MAX_RAD_S * (CONTROL_PERIOD_US as f32 * 1e-6) / ANGLE_LSB_RAD) as u16 + 3;
+/// The plausible angle window in encoder counts from straight.
+const ANGLE_MIN_COUNTS: i16 = (ANGLE_PLAUSIBLE_MIN_RAD / ANGLE_LSB_RAD) as i16;
+/// See [`ANGLE_MIN_COUNTS`].
+const ANGLE_MAX_COUNTS: i16 = (ANGLE_PLAUSIBLE_MAX_RAD / ANGLE_LSB_RAD) as i16;
+
+/// The rules' thresholds in ADC counts, derived once from the scaling so that a step
+/// compares integers only (soft-float costs ~130 cycles an operation on the AVR).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct CountLimits {
+    /// Highest pressure reading at or below [`MANIFOLD_TRIP_PA`].
+    pub pressure_trip_adc: u16,
+    /// Highest load-cell reading at or below [`CYLINDER_TRIP_FORCE_N`].
+    pub force_trip_adc: u16,
+    /// [`PRESSURE_JUMP_PA`] in counts, rounded up.
+    pub pressure_jump_adc: u16,
+    /// [`FORCE_JUMP_N`] in counts, rounded up.
+    pub force_jump_adc: u16,
+    /// [`STUCK_ANGLE_FORCE_RISE_N`] in counts, rounded up.
+    pub stuck_force_rise_adc: u16,
+}
+
+impl CountLimits {
+    /// From a scaling (slopes are positive: readings grow with pressure and push force).
+    pub fn new(scaling: &Scaling) -> CountLimits {
+        let p0 = scaling.pressure_pa(0);
+        let f0 = scaling.force_n(0);
+        let dp = scaling.pressure_pa_per_count();
+        let df = scaling.force_n_per_count();
+        CountLimits {
+            pressure_trip_adc: floor_count((MANIFOLD_TRIP_PA - p0) / dp),
+            force_trip_adc: floor_count((CYLINDER_TRIP_FORCE_N - f0) / df),
+            pressure_jump_adc: floor_count(PRESSURE_JUMP_PA / dp) + 1,
+            force_jump_adc: floor_count(FORCE_JUMP_N / df) + 1,
+            stuck_force_rise_adc: floor_count(STUCK_ANGLE_FORCE_RISE_N / df) + 1,
+        }
+    }
+}
+
+/// A count from a non-negative real, clamped to the 10-bit range.
+fn floor_count(x: f32) -> u16 {
+    if x.is_nan() || x <= 0.0 {
+        0
+    } else if x >= ADC_MAX as f32 {
+        ADC_MAX
+    } else {
+        x as u16
+    }
+}
+
+/// The host-silence watchdog: runs while a session is open.
+#[derive(Debug, Clone, Copy, Default)]
+struct Watchdog {
+    last_frame_us: Option<u64>,
+    expired: bool,
+}
+
+/// The readings of the previous step that were believable, for the jump rules.
+#[derive(Debug, Clone, Copy, Default)]
+struct Previous {
+    time_us: u64,
+    angle: [Option<i16>; 2],
+    pressure_adc: Option<u16>,
+    force_adc: [Option<u16>; 2],
+}
+
+/// The supervisor's memory between steps.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct Supervisor {
+    limits: Option<CountLimits>,
+    previous: Option<Previous>,
+    pressure_window: Option<(u64, u16)>,
+    damper_anchor: [Option<(u16, u16)>; 2],
+    pump_on_since_us: Option<u64>,
+    watchdog: Watchdog,
+    present: FaultFlags,
+}
+
+impl Supervisor {
+    /// Nothing seen yet, watchdog idle.
+    pub const fn new() -> Supervisor {
+        Supervisor {
+            limits: None,
+            previous: None,
+            pressure_window: None,
+            damper_anchor: [None; 2],
+            pump_on_since_us: None,
+            watchdog: Watchdog {
+                last_frame_us: None,
+                expired: false,
+            },
+            present: FaultFlags::NONE,
+        }
+    }
+
+    /// The faults whose condition held at the last check: these cannot be cleared.
+    pub fn present(&self) -> FaultFlags {
+        let mut present = self.present;
+        if self.watchdog.expired {
+            present = present.with(Fault::HeartbeatLost);
+        }
+        present
+    }
+
+    /// Starts the watchdog (a hello was accepted).
+    pub fn open_session(&mut self, now_us: u64) {
+        self.watchdog = Watchdog {
+            last_frame_us: Some(now_us),
+            expired: false,
+        };
+    }
+
+    /// Stops the watchdog (no session).
+    pub fn close_session(&mut self) {
+        self.watchdog = Watchdog::default();
+    }
+
+    /// A valid host frame arrived: feeds the watchdog.
+    pub fn host_frame(&mut self, now_us: u64) {
+        if self.watchdog.last_frame_us.is_some() {
+            self.watchdog = Watchdog {
+                last_frame_us: Some(now_us),
+                expired: false,
+            };
+        }
+    }
+
+    /// The watchdog rule: `Some(silent_ms)` on the step it expires, once per silence.
+    pub fn check_watchdog(&mut self, now_us: u64, timeout_us: u64) -> Option<u32> {
+        let last = self.watchdog.last_frame_us?;
+        let silent_us = now_us.saturating_sub(last);
+        if self.watchdog.expired || silent_us <= timeout_us {
+            return None;
+        }
+        self.watchdog.expired = true;
+        Some(silent_us.min(u32::MAX as u64) as u32 / 1_000)
+    }
+
+    /// Runs the sensor and actuator rules on one sample; returns every fault they find.
+    /// `driven` is the actuator word that was applied while the sample was taken.
+    pub fn check(
+        &mut self,
+        now_us: u64,
+        sample: &SensorSample,
+        driven: Actuators,
+        scaling: &Scaling,
+    ) -> FaultFlags {
+        let calibration = scaling.calibration();
+        let limits = *self.limits.get_or_insert_with(|| CountLimits::new(scaling));
+        let mut present = FaultFlags::NONE;
+        let mut found = FaultFlags::NONE;
+
+        // Electrical window, read failures, range.
+        let pressure_ok = calibration.adc_plausible(sample.pressure_adc);
+        if !pressure_ok {
+            present = present.with(Fault::PressureSensor);
+        }
+        let mut angle = [None; 2];
+        let mut force_ok = [false; 2];
+        for leg in Leg::BOTH {
+            let i = leg.index();
+            let counts = sample.angle_counts[i];
+            let a = scaling.angle_counts(counts);
+            if counts != READ_FAILED
+                && counts < AS5600_COUNTS_PER_REV
+                && (ANGLE_MIN_COUNTS..=ANGLE_MAX_COUNTS).contains(&a)
+            {
+                angle[i] = Some(a);
+            } else {
+                present = present.with(angle_fault(leg));
+            }
+            force_ok[i] = calibration.adc_plausible(sample.force_adc[i]);
+            if !force_ok[i] {
+                present = present.with(force_fault(leg));
+            }
+        }
+
+        // Over-pressure, on believable readings only (an implausible one faults above).
+        if pressure_ok && sample.pressure_adc > limits.pressure_trip_adc {
+            present = present.with(Fault::ManifoldOverPressure);
+        }
+        if (0..2).any(|i| force_ok[i] && sample.force_adc[i] > limits.force_trip_adc) {
+            present = present.with(Fault::CylinderOverPressure);
+        }
+
+        // Jumps between consecutive believable readings; allowances grow with the time
+        // between the samples (whole periods, at least one).
+        if let Some(prev) = self.previous {
+            let dt_us = now_us.saturating_sub(prev.time_us);
+            let periods = if dt_us <= CONTROL_PERIOD_US as u64 {
+                1
+            } else {
+                dt_us.min(u16::MAX as u64 * CONTROL_PERIOD_US as u64) as u32 / CONTROL_PERIOD_US + 1
+            };
+            let allowance =
+                |per_period: u16| (per_period as u32 * periods).min(u16::MAX as u32) as u16;
+            if let (true, Some(p)) = (pressure_ok, prev.pressure_adc)
+                && sample.pressure_adc.abs_diff(p) > allowance(limits.pressure_jump_adc)
+            {
+                found = found.with(Fault::PressureSensor);
+            }
+            for leg in Leg::BOTH {
+                let i = leg.index();
+                if let (Some(a), Some(b)) = (angle[i], prev.angle[i])
+                    && a.abs_diff(b) > allowance(ANGLE_JUMP_COUNTS)
+                {
+                    found = found.with(angle_fault(leg));
+                }
+                if let (true, Some(f)) = (force_ok[i], prev.force_adc[i])
+                    && sample.force_adc[i].abs_diff(f) > allowance(limits.force_jump_adc)
+                {
+                    found = found.with(force_fault(leg));
+                }
+            }
+        }
+        let keep = |ok: bool, v: u16| if ok { Some(v) } else { None };
+        self.previous = Some(Previous {
+            time_us: now_us,
+            angle,
+            pressure_adc: keep(pressure_ok, sample.pressure_adc),
+            force_adc: [
+                keep(force_ok[0], sample.force_adc[0]),
+                keep(force_ok[1], sample.force_adc[1]),
+            ],
+        });
+
+        // Pressure stuck: the pump runs into a closed manifold (valve P closed, no leg
+        // venting), so the reading must rise.
+        let closed_manifold = driven.pump()
+            && driven.energised(Valve::Pump)
+            && Leg::BOTH
+                .iter()
+                .all(|&l| driven.leg(l) != LegValves::RELEASE_ALL);
+        self.pressure_window = match self.pressure_window {
+            Some((since, adc)) if closed_manifold && pressure_ok => {
+                if sample.pressure_adc > adc.saturating_add(STUCK_PRESSURE_RISE_COUNTS) {
+                    Some((now_us, sample.pressure_adc))
+                } else {
+                    if now_us.saturating_sub(since) >= STUCK_PRESSURE_WINDOW_US {
+                        found = found.with(Fault::PressureSensor);
+                    }
+                    Some((since, adc))
+                }
+            }
+            None if closed_manifold && pressure_ok => Some((now_us, sample.pressure_adc)),
+            _ => None,
+        };
+
+        // Angle stuck: a sealed damper whose force rises needs a moving knee.
+        for leg in Leg::BOTH {
+            let i = leg.index();
+            let sealed = driven.leg(leg) == LegValves::DAMPER && angle[i].is_some() && force_ok[i];
+            let counts = sample.angle_counts[i];
+            let force = sample.force_adc[i];
+            self.damper_anchor[i] = match self.damper_anchor[i] {
+                Some((c, f)) if sealed && counts.abs_diff(c) <= STUCK_ANGLE_COUNTS => {
+                    if force > f.saturating_add(limits.stuck_force_rise_adc) {
+                        found = found.with(angle_fault(leg));
+                    }
+                    Some((c, f))
+                }
+                _ if sealed => Some((counts, force)),
+                _ => None,
+            };
+        }
+
+        // Pump run time.
+        self.pump_on_since_us = match (driven.pump(), self.pump_on_since_us) {
+            (true, Some(since)) => Some(since),
+            (true, None) => Some(now_us),
+            (false, _) => None,
+        };
+        if let Some(since) = self.pump_on_since_us
+            && now_us.saturating_sub(since) > PUMP_TIMEOUT_US
+        {
+            present = present.with(Fault::PumpTimeout);
+        }
+
+        self.present = present;
+        FaultFlags(found.0 | present.0)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use kneexo_protocol::sensor::SensorCalibration;
+
+    #[test]
+    fn count_limits_sit_on_the_physical_limits() {
+        let s = Scaling::new(&SensorCalibration::DEFAULT);
+        let l = CountLimits::new(&s);
+        assert!(s.pressure_pa(l.pressure_trip_adc) <= MANIFOLD_TRIP_PA);
+        assert!(s.pressure_pa(l.pressure_trip_adc + 1) > MANIFOLD_TRIP_PA);
+        assert!(s.force_n(l.force_trip_adc) <= CYLINDER_TRIP_FORCE_N);
+        assert!(s.force_n(l.force_trip_adc + 1) > CYLINDER_TRIP_FORCE_N);
+        assert!(l.pressure_jump_adc as f32 * s.pressure_pa_per_count() > PRESSURE_JUMP_PA);
+        assert!(l.force_jump_adc as f32 * s.force_n_per_count() > FORCE_JUMP_N);
+        assert!(ANGLE_JUMP_COUNTS as f32 * ANGLE_LSB_RAD > KNEE_RATE_MAX_RAD_S * 1e-3);
+    }
+}

@@ -1,0 +1,298 @@
+//! Test rig: a [`Controller`] on a [`HostBoard`], spoken to through protocol bytes, with
+//! helpers to set the sensors in SI units and to read the device's answers and events.
+#![allow(dead_code)]
+
+use kneexo_firmware::{Board, Controller, HostBoard, run_tick};
+use kneexo_protocol::decoder::{Decoder, Feed};
+use kneexo_protocol::handshake::Identity;
+use kneexo_protocol::plant::SensorSample;
+use kneexo_protocol::sensor::SensorCalibration;
+use kneexo_protocol::units;
+use kneexo_protocol::{
+    Actuators, Cause, Command, DeviceMessage, DeviceToHost, EventKind, Leg, Mode, NackReason,
+    Phase, Telemetry, frame,
+};
+
+pub const CAL: SensorCalibration = SensorCalibration::DEFAULT;
+
+/// Knee angles, manifold pressure and cylinder forces in display units.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Si {
+    pub angle_deg: [f32; 2],
+    pub pressure_bar_gauge: f32,
+    pub force_n: [f32; 2],
+}
+
+impl Si {
+    pub const SEATED_AMBIENT: Si = Si {
+        angle_deg: [100.0; 2],
+        pressure_bar_gauge: 0.0,
+        force_n: [0.0; 2],
+    };
+
+    pub fn sample(&self) -> SensorSample {
+        SensorSample {
+            angle_counts: self
+                .angle_deg
+                .map(|d| CAL.counts_from_angle_rad(d.to_radians())),
+            pressure_adc: CAL
+                .adc_from_pressure_pa(units::pa_from_bar_gauge_f32(self.pressure_bar_gauge)),
+            force_adc: self.force_n.map(|f| CAL.adc_from_force_n(f)),
+        }
+    }
+}
+
+pub struct Rig {
+    pub board: HostBoard,
+    pub ctl: Controller,
+    decoder: Decoder<DeviceToHost>,
+    /// Every device message received, in order.
+    pub inbox: Vec<DeviceToHost>,
+    next_id: u16,
+    /// Send a heartbeat every 50 ms of device time.
+    pub keepalive: bool,
+    last_sent_us: u64,
+    /// Valid request frames queued so far.
+    pub frames_sent: u64,
+    pub si: Si,
+}
+
+impl Default for Rig {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+impl Rig {
+    /// Booted, seated at ambient pressure, no session.
+    pub fn new() -> Rig {
+        let mut rig = Rig {
+            board: HostBoard::new(),
+            ctl: Controller::new(HostBoard::KIND, CAL),
+            decoder: Decoder::new(),
+            inbox: Vec::new(),
+            next_id: 1,
+            keepalive: true,
+            last_sent_us: 0,
+            frames_sent: 0,
+            si: Si::SEATED_AMBIENT,
+        };
+        rig.set(Si::SEATED_AMBIENT);
+        rig
+    }
+
+    /// Connected (hello accepted), telemetry on, events so far dropped.
+    pub fn connected() -> Rig {
+        let mut rig = Rig::new();
+        rig.ticks(5);
+        let reply = rig.request(Command::Hello {
+            protocol_version: Identity::LOCAL.protocol_version,
+            schema_id: Identity::LOCAL.schema_id,
+        });
+        assert!(matches!(reply, DeviceMessage::HelloReply(r) if r.accepted));
+        rig.inbox.clear();
+        rig
+    }
+
+    /// Connected, in `mode`, armed.
+    pub fn armed(mode: Mode) -> Rig {
+        let mut rig = Rig::connected();
+        rig.ok(Command::SetMode(mode));
+        rig.ok(Command::Arm);
+        rig
+    }
+
+    pub fn now_us(&self) -> u64 {
+        self.board.time_us()
+    }
+
+    pub fn set(&mut self, si: Si) {
+        self.si = si;
+        self.board.set_sample(si.sample());
+    }
+
+    pub fn set_raw(&mut self, sample: SensorSample) {
+        self.board.set_sample(sample);
+    }
+
+    pub fn set_pressure(&mut self, bar_gauge: f32) {
+        let mut si = self.si;
+        si.pressure_bar_gauge = bar_gauge;
+        self.set(si);
+    }
+
+    pub fn set_angles(&mut self, deg: f32) {
+        let mut si = self.si;
+        si.angle_deg = [deg; 2];
+        self.set(si);
+    }
+
+    /// Queues a request; returns its id.
+    pub fn send(&mut self, command: Command) -> u16 {
+        let id = self.next_id;
+        self.next_id = self.next_id.wrapping_add(1);
+        let mut buf = [0u8; frame::MAX_FRAME_LEN];
+        let n = frame::encode(
+            &kneexo_protocol::HostToDevice {
+                request_id: id,
+                command,
+            },
+            &mut buf,
+        )
+        .unwrap();
+        self.push_bytes(&buf[..n]);
+        self.frames_sent += 1;
+        id
+    }
+
+    pub fn push_bytes(&mut self, bytes: &[u8]) {
+        assert_eq!(self.board.push_rx(bytes), bytes.len());
+        self.last_sent_us = self.now_us();
+    }
+
+    /// One control tick, then the device's bytes decoded into the inbox.
+    pub fn tick(&mut self) -> Actuators {
+        if self.keepalive && self.now_us() >= self.last_sent_us + 50_000 {
+            self.send(Command::Heartbeat);
+        }
+        self.board.wait_tick();
+        run_tick(&mut self.board, &mut self.ctl);
+        let mut buf = [0u8; 1024];
+        let n = self.board.take_tx(&mut buf);
+        let mut input = &buf[..n];
+        loop {
+            match self.decoder.feed(input) {
+                Feed::Consumed => break,
+                Feed::Message { message, rest } => {
+                    self.inbox.push(message);
+                    input = rest;
+                }
+                Feed::Error { error, .. } => panic!("device sent a bad frame: {error:?}"),
+            }
+        }
+        self.board.driven()
+    }
+
+    pub fn ticks(&mut self, n: u32) -> Actuators {
+        let mut last = self.board.driven();
+        for _ in 0..n {
+            last = self.tick();
+        }
+        last
+    }
+
+    /// Ticks until `pred` holds, at most `max_ms`; panics otherwise.
+    pub fn until(&mut self, max_ms: u32, mut pred: impl FnMut(&Rig) -> bool) {
+        for _ in 0..max_ms {
+            if pred(self) {
+                return;
+            }
+            self.tick();
+        }
+        assert!(pred(self), "condition not reached within {max_ms} ms");
+    }
+
+    /// Sends a request, ticks once, returns its answer.
+    pub fn request(&mut self, command: Command) -> DeviceMessage {
+        let id = self.send(command);
+        self.tick();
+        self.answer(id)
+            .unwrap_or_else(|| panic!("no answer to {command:?}"))
+    }
+
+    pub fn answer(&self, id: u16) -> Option<DeviceMessage> {
+        self.inbox.iter().map(|m| m.message).find(|m| match *m {
+            DeviceMessage::Ack { request_id }
+            | DeviceMessage::Nack { request_id, .. }
+            | DeviceMessage::Pong { request_id, .. } => request_id == id,
+            DeviceMessage::HelloReply(r) => r.request_id == id,
+            _ => false,
+        })
+    }
+
+    /// Sends a request that must be acked.
+    pub fn ok(&mut self, command: Command) {
+        let answer = self.request(command);
+        assert!(
+            matches!(answer, DeviceMessage::Ack { .. }),
+            "{command:?} answered {answer:?}"
+        );
+    }
+
+    /// Sends a request that must be refused for `reason`.
+    pub fn refused(&mut self, command: Command, reason: NackReason) {
+        let answer = self.request(command);
+        assert!(
+            matches!(answer, DeviceMessage::Nack { reason: r, .. } if r == reason),
+            "{command:?} answered {answer:?}, expected {reason:?}"
+        );
+    }
+
+    /// The events received, in order.
+    pub fn events(&self) -> Vec<EventKind> {
+        self.inbox
+            .iter()
+            .filter_map(|m| match m.message {
+                DeviceMessage::Event(e) => Some(e.kind),
+                _ => None,
+            })
+            .collect()
+    }
+
+    /// The phase changes of a leg received, as (from, to, cause).
+    pub fn phase_changes(&self, leg: Leg) -> Vec<(Phase, Phase, Cause)> {
+        self.events()
+            .into_iter()
+            .filter_map(|e| match e {
+                EventKind::PhaseChanged {
+                    leg: l,
+                    from,
+                    to,
+                    cause,
+                } if l == leg => Some((from, to, cause)),
+                _ => None,
+            })
+            .collect()
+    }
+
+    pub fn telemetry(&self) -> Vec<Telemetry> {
+        self.inbox
+            .iter()
+            .filter_map(|m| match m.message {
+                DeviceMessage::Telemetry(t) => Some(t),
+                _ => None,
+            })
+            .collect()
+    }
+
+    pub fn last_telemetry(&self) -> Telemetry {
+        *self.telemetry().last().expect("no telemetry")
+    }
+
+    pub fn phases(&self) -> [Phase; 2] {
+        [self.ctl.phase(Leg::Left), self.ctl.phase(Leg::Right)]
+    }
+}
+
+/// Extension by `deg` over `ms` at constant speed from the current angle, one tick per ms.
+pub fn ramp(rig: &mut Rig, to_deg: f32, ms: u32) {
+    let from = rig.si.angle_deg[0];
+    for i in 1..=ms {
+        rig.set_angles(from + (to_deg - from) * i as f32 / ms as f32);
+        rig.tick();
+    }
+}
+
+/// Manifold pressure to `to_bar` (gauge) over `ms` at a constant rate, one tick per ms.
+pub fn ramp_pressure(rig: &mut Rig, to_bar: f32, ms: u32) {
+    let from = rig.si.pressure_bar_gauge;
+    for i in 1..=ms {
+        rig.set_pressure(from + (to_bar - from) * i as f32 / ms as f32);
+        rig.tick();
+    }
+}
+
+/// Holds the current sensors for `ms`.
+pub fn hold(rig: &mut Rig, ms: u32) -> Actuators {
+    rig.ticks(ms)
+}

@@ -1,0 +1,666 @@
+//! From a [`Recording`] to figures and verdicts: the session cut into repetitions at each
+//! rise, the paper's key figures per repetition and leg (pressures at the named points,
+//! torques, refill times), and each expectation of the scenario checked against them.
+//!
+//! Definitions (also in `docs/SCENARIOS.md`): a repetition of a leg starts when the leg
+//! enters `torque`; its phases are those it enters until its next rise or the end of the
+//! timeline. Values at a transition are read from the first telemetry sample at or after the
+//! transition's device time. Torque is the measured cylinder force times the lever arm of the
+//! plant model at the measured knee angle.
+
+use kneexo_protocol::types::{Cause, Fault, Leg, Phase};
+use kneexo_protocol::{Actuators, EventKind, Telemetry, units};
+
+use crate::scenario::{Check, LegSelection, Point, Scenario, fault_name, nack_name, phase_name};
+use crate::session::Recording;
+
+/// How long after the rise the start-of-rise torque is searched for its largest value, s:
+/// the cylinder fills through valve 2 within a few tens of ms.
+pub const RISE_TORQUE_WINDOW_S: f64 = 0.25;
+
+/// The model quantities the analysis needs from the plant model.
+pub trait Model {
+    /// Joint torque, N·m, of a cylinder force (N) at a knee angle (rad).
+    fn torque_nm(&self, knee_rad: f64, force_n: f64) -> f64;
+    /// Predicted manifold pressure (Pa) and cylinder forces (N, per leg) for the recorded
+    /// knee angles and actuator states, one prediction per telemetry sample.
+    fn replay(&self, telemetry: &[Telemetry]) -> Vec<(f64, [f64; 2])>;
+}
+
+/// One leg's repetition.
+#[derive(Debug, Clone, Default, PartialEq, serde::Serialize)]
+pub struct LegRepetition {
+    /// Host time of the rise, s.
+    pub rise_s: f64,
+    /// Phases entered, with their causes, from the rise on.
+    pub phases: Vec<(Phase, Cause)>,
+    /// Manifold pressure when the setpoint was reached before this rise, Pa.
+    pub charged_pa: Option<f64>,
+    /// Manifold pressure at the rise, Pa.
+    pub rise_pa: Option<f64>,
+    /// Manifold pressure when standing was detected, Pa.
+    pub standing_pa: Option<f64>,
+    /// Manifold pressure at the end of the air return, Pa.
+    pub after_return_pa: Option<f64>,
+    /// Largest torque within [`RISE_TORQUE_WINDOW_S`] of the rise, N·m.
+    pub rise_torque_nm: Option<f64>,
+    /// Torque when standing was detected, N·m.
+    pub standing_torque_nm: Option<f64>,
+    /// Largest torque of the quasi-passive phase, N·m.
+    pub sit_peak_torque_nm: Option<f64>,
+    /// Duration of the top-up after this repetition, s.
+    pub refill_s: Option<f64>,
+}
+
+/// A session cut into repetitions.
+#[derive(Debug, Clone, Default, PartialEq, serde::Serialize)]
+pub struct Analysis {
+    /// Duration of the first charge, s.
+    pub initial_charge_s: Option<f64>,
+    /// Per leg (left, right), the repetitions.
+    pub legs: [Vec<LegRepetition>; 2],
+    /// Pump-on time of the timeline, s.
+    pub pump_on_s: f64,
+    /// Faults raised during the timeline: host time, fault.
+    pub faults: Vec<(f64, Fault)>,
+}
+
+/// One expectation's outcome.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct Outcome {
+    /// The expectation's label.
+    pub label: String,
+    /// Where the scenario states it.
+    pub location: String,
+    /// Whether it held.
+    pub passed: bool,
+    /// Measured against expected, readable.
+    pub detail: String,
+}
+
+struct Transition {
+    t: f64,
+    time_us: u64,
+    leg: Leg,
+    from: Phase,
+    to: Phase,
+    cause: Cause,
+}
+
+impl Analysis {
+    /// Cuts the recording into repetitions and computes the figures.
+    pub fn of(rec: &Recording, model: &dyn Model) -> Analysis {
+        let end = if rec.end_s > 0.0 {
+            rec.end_s
+        } else {
+            f64::INFINITY
+        };
+        let transitions: Vec<Transition> = rec
+            .events
+            .iter()
+            .filter(|e| e.t <= end)
+            .filter_map(|e| match e.value.kind {
+                EventKind::PhaseChanged {
+                    leg,
+                    from,
+                    to,
+                    cause,
+                } => Some(Transition {
+                    t: e.t,
+                    time_us: e.value.time_us,
+                    leg,
+                    from,
+                    to,
+                    cause,
+                }),
+                _ => None,
+            })
+            .collect();
+        let telemetry = rec.telemetry_values();
+        let at = |time_us: u64| sample_at(&telemetry, time_us);
+        let mut out = Analysis::default();
+        for leg in Leg::BOTH {
+            let tr: Vec<&Transition> = transitions.iter().filter(|t| t.leg == leg).collect();
+            let mut reps: Vec<LegRepetition> = Vec::new();
+            let mut last_charged_pa = None;
+            let mut charging_since: Option<u64> = None;
+            for (i, t) in tr.iter().enumerate() {
+                if t.to == Phase::Charging {
+                    charging_since = Some(t.time_us);
+                }
+                if t.from == Phase::Charging && t.to == Phase::Charged {
+                    last_charged_pa = at(t.time_us).map(|s| s.manifold_pressure_pa as f64);
+                    if let Some(since) = charging_since.take() {
+                        let d = (t.time_us - since) as f64 * 1e-6;
+                        match reps.last_mut() {
+                            Some(r) if r.refill_s.is_none() => r.refill_s = Some(d),
+                            None if leg == Leg::Left || out.initial_charge_s.is_none() => {
+                                out.initial_charge_s.get_or_insert(d);
+                            }
+                            _ => {}
+                        }
+                    }
+                }
+                if t.to == Phase::Torque {
+                    let mut r = LegRepetition {
+                        rise_s: t.t,
+                        charged_pa: last_charged_pa,
+                        rise_pa: at(t.time_us).map(|s| s.manifold_pressure_pa as f64),
+                        ..LegRepetition::default()
+                    };
+                    let window_end = t.time_us + (RISE_TORQUE_WINDOW_S * 1e6) as u64;
+                    r.rise_torque_nm = max_torque(rec, model, leg, t.time_us, window_end);
+                    reps.push(r);
+                }
+                let Some(r) = reps.last_mut() else { continue };
+                r.phases.push((t.to, t.cause));
+                match (t.from, t.to) {
+                    (Phase::Torque, Phase::Damper) => {
+                        let s = at(t.time_us);
+                        r.standing_pa = s.map(|s| s.manifold_pressure_pa as f64);
+                        r.standing_torque_nm = s.map(|s| leg_torque(model, s, leg));
+                        let next = tr[i + 1..]
+                            .iter()
+                            .find(|n| n.from == Phase::Damper)
+                            .map(|n| n.time_us)
+                            .unwrap_or(u64::MAX);
+                        r.sit_peak_torque_nm = max_torque(rec, model, leg, t.time_us, next);
+                    }
+                    (Phase::AirReturn, Phase::Holding) => {
+                        r.after_return_pa = at(t.time_us).map(|s| s.manifold_pressure_pa as f64);
+                    }
+                    _ => {}
+                }
+            }
+            out.legs[leg.index()] = reps;
+        }
+        out.pump_on_s = pump_on_s(rec, end);
+        out.faults = rec
+            .events
+            .iter()
+            .filter(|e| e.t <= end)
+            .filter_map(|e| match e.value.kind {
+                EventKind::FaultRaised { fault } => Some((e.t, fault)),
+                _ => None,
+            })
+            .collect();
+        out
+    }
+
+    /// Checks every expectation of the scenario.
+    pub fn verdicts(
+        &self,
+        scenario: &Scenario,
+        rec: &Recording,
+        model: &dyn Model,
+    ) -> Vec<Outcome> {
+        scenario
+            .expectations
+            .iter()
+            .map(|e| {
+                let (passed, detail) = self.check(&e.check, scenario, rec, model);
+                Outcome {
+                    label: e.label.clone(),
+                    location: e.location.to_string(),
+                    passed,
+                    detail,
+                }
+            })
+            .collect()
+    }
+
+    fn check(
+        &self,
+        check: &Check,
+        scenario: &Scenario,
+        rec: &Recording,
+        model: &dyn Model,
+    ) -> (bool, String) {
+        match check {
+            Check::PhaseSequence {
+                legs,
+                sequence,
+                repetitions,
+            } => {
+                let want = repetitions.unwrap_or_else(|| scenario.repetitions());
+                let expected: Vec<&str> = sequence.iter().map(|p| phase_name(*p)).collect();
+                for leg in selected(*legs) {
+                    let reps = &self.legs[leg.index()];
+                    if reps.len() != want as usize {
+                        return (
+                            false,
+                            format!(
+                                "{}: {} repetitions, expected {want}",
+                                leg_name(leg),
+                                reps.len()
+                            ),
+                        );
+                    }
+                    for (i, r) in reps.iter().enumerate() {
+                        let got: Vec<&str> = r.phases.iter().map(|(p, _)| phase_name(*p)).collect();
+                        if got != expected {
+                            return (
+                                false,
+                                format!(
+                                    "{} repetition {}: {} (expected {})",
+                                    leg_name(leg),
+                                    i + 1,
+                                    describe_phases(&r.phases),
+                                    expected.join(" → ")
+                                ),
+                            );
+                        }
+                    }
+                }
+                (
+                    true,
+                    format!("{want} repetitions of {}", expected.join(" → ")),
+                )
+            }
+            Check::PressureAt {
+                point,
+                repetition,
+                pa,
+                tolerance_pa,
+            } => {
+                let values = self.per_rep(LegSelection::Left, *repetition, |r| match point {
+                    Point::Charged => r.charged_pa,
+                    Point::RiseStart => r.rise_pa,
+                    Point::Standing => r.standing_pa,
+                    Point::AfterReturn => r.after_return_pa,
+                    Point::SitPeak => None,
+                });
+                band(
+                    values,
+                    *pa,
+                    *tolerance_pa,
+                    |v| format!("{:.3} bar", units::bar_gauge_from_pa(v)),
+                    |v| format!("{:.3}", v / units::PA_PER_BAR),
+                )
+            }
+            Check::PressureWindow {
+                from_s,
+                to_s,
+                min_pa,
+                max_pa,
+            } => {
+                let (lo, hi) = (rec.start_s + from_s, rec.start_s + to_s);
+                let inside: Vec<f64> = rec
+                    .telemetry
+                    .iter()
+                    .filter(|s| (lo..=hi).contains(&s.t))
+                    .map(|s| s.value.manifold_pressure_pa as f64)
+                    .collect();
+                if inside.is_empty() {
+                    return (false, format!("no telemetry between {from_s} and {to_s} s"));
+                }
+                let (mn, mx) = min_max(&inside);
+                let ok = mn >= *min_pa && mx <= *max_pa;
+                (
+                    ok,
+                    format!(
+                        "{:.3} … {:.3} bar over {from_s}–{to_s} s (allowed {:.3} … {:.3})",
+                        units::bar_gauge_from_pa(mn),
+                        units::bar_gauge_from_pa(mx),
+                        units::bar_gauge_from_pa(*min_pa),
+                        units::bar_gauge_from_pa(*max_pa)
+                    ),
+                )
+            }
+            Check::TorqueAt {
+                point,
+                legs,
+                repetition,
+                nm,
+                tolerance_nm,
+            } => {
+                let values = self.per_rep(*legs, *repetition, |r| match point {
+                    Point::RiseStart => r.rise_torque_nm,
+                    Point::Standing => r.standing_torque_nm,
+                    Point::SitPeak => r.sit_peak_torque_nm,
+                    Point::Charged | Point::AfterReturn => Some(0.0),
+                });
+                band(
+                    values,
+                    *nm,
+                    *tolerance_nm,
+                    |v| format!("{v:.2} N·m"),
+                    |v| format!("{v:.2}"),
+                )
+            }
+            Check::RefillTime {
+                repetition,
+                s,
+                tolerance_s,
+            } => {
+                let values: Vec<Option<f64>> = match repetition {
+                    Some(0) => vec![self.initial_charge_s],
+                    Some(n) => vec![self.legs[0].get(*n as usize - 1).and_then(|r| r.refill_s)],
+                    None => self.legs[0]
+                        .iter()
+                        .map(|r| r.refill_s)
+                        .filter(Option::is_some)
+                        .collect(),
+                };
+                band(
+                    values,
+                    *s,
+                    *tolerance_s,
+                    |v| format!("{v:.2} s"),
+                    |v| format!("{v:.2}"),
+                )
+            }
+            Check::PumpOnTime { max_s } => (
+                self.pump_on_s <= *max_s,
+                format!("pump on {:.2} s (at most {max_s} s)", self.pump_on_s),
+            ),
+            Check::AirRecovered { min_pa } => {
+                let reps = &self.legs[0];
+                if reps.is_empty() {
+                    return (false, "no repetition".into());
+                }
+                let gains: Vec<Option<f64>> = reps
+                    .iter()
+                    .map(|r| Some(r.after_return_pa? - r.standing_pa?))
+                    .collect();
+                if gains.iter().any(Option::is_none) {
+                    return (false, "a repetition has no air return".into());
+                }
+                let gains: Vec<f64> = gains.into_iter().flatten().collect();
+                let (mn, mx) = min_max(&gains);
+                (
+                    mn >= *min_pa,
+                    format!(
+                        "air return raised the PAM pressure by {:.3} … {:.3} bar (at least {:.3})",
+                        mn / units::PA_PER_BAR,
+                        mx / units::PA_PER_BAR,
+                        min_pa / units::PA_PER_BAR
+                    ),
+                )
+            }
+            Check::NoLinkErrors => {
+                let device_rx_errors = rec
+                    .telemetry
+                    .last()
+                    .map(|s| s.value.link.rx_errors)
+                    .unwrap_or(0);
+                let dropped = rec
+                    .telemetry
+                    .last()
+                    .map(|s| s.value.link.tx_dropped)
+                    .unwrap_or(0);
+                let ok = rec.lost_frames == 0
+                    && rec.rejected_frames == 0
+                    && device_rx_errors == 0
+                    && dropped == 0;
+                (
+                    ok,
+                    format!(
+                        "device frames lost {}, rejected by the host {}; host frames rejected by the device {}, not sent by the device {}; requests resent {}",
+                        rec.lost_frames,
+                        rec.rejected_frames,
+                        device_rx_errors,
+                        dropped,
+                        rec.retries
+                    ),
+                )
+            }
+            Check::NoFault => match self.faults.first() {
+                None => (true, "no fault raised".into()),
+                Some((t, f)) => (
+                    false,
+                    format!("{} raised at {:.3} s", fault_name(*f), t - rec.start_s),
+                ),
+            },
+            Check::FaultRaised { fault, within_s } => {
+                let from = rec.action_times.first().copied().unwrap_or(rec.start_s);
+                let raised = self.faults.iter().find(|(t, f)| f == fault && *t >= from);
+                let safe = rec.telemetry.iter().find(|s| {
+                    s.t >= from
+                        && s.value.actuators == Actuators::SAFE
+                        && s.value.faults.contains(*fault)
+                });
+                match (raised, safe) {
+                    (Some((tf, _)), Some(s)) => {
+                        let latency = tf.max(s.t) - from;
+                        (
+                            latency <= *within_s,
+                            format!(
+                                "{} raised after {:.0} ms, safe state seen after {:.0} ms (within {:.0} ms)",
+                                fault_name(*fault),
+                                (tf - from) * 1e3,
+                                (s.t - from) * 1e3,
+                                within_s * 1e3
+                            ),
+                        )
+                    }
+                    (None, _) => (false, format!("{} was never raised", fault_name(*fault))),
+                    (Some(_), None) => (
+                        false,
+                        format!(
+                            "{} raised but the safe state never seen",
+                            fault_name(*fault)
+                        ),
+                    ),
+                }
+            }
+            Check::Nack { reason } => match rec.refusals.iter().find(|r| r.reason == *reason) {
+                Some(r) => (
+                    true,
+                    format!("{:?} refused: {}", r.command, nack_name(r.reason)),
+                ),
+                None => (
+                    false,
+                    if rec.refusals.is_empty() {
+                        format!("no request was refused (expected {})", nack_name(*reason))
+                    } else {
+                        format!(
+                            "refusals were {} (expected {})",
+                            rec.refusals
+                                .iter()
+                                .map(|r| nack_name(r.reason))
+                                .collect::<Vec<_>>()
+                                .join(", "),
+                            nack_name(*reason)
+                        )
+                    },
+                ),
+            },
+            Check::ModelConformance {
+                pressure_band_pa,
+                torque_band_nm,
+            } => conformance(rec, model, *pressure_band_pa, *torque_band_nm),
+        }
+    }
+
+    fn per_rep(
+        &self,
+        legs: LegSelection,
+        repetition: Option<u32>,
+        f: impl Fn(&LegRepetition) -> Option<f64>,
+    ) -> Vec<Option<f64>> {
+        let mut v = Vec::new();
+        for leg in selected(legs) {
+            let reps = &self.legs[leg.index()];
+            match repetition {
+                Some(n) => v.push(reps.get(n as usize - 1).and_then(&f)),
+                None => v.extend(reps.iter().map(&f)),
+            }
+        }
+        v
+    }
+}
+
+impl Recording {
+    /// The telemetry values, without their host times.
+    pub fn telemetry_values(&self) -> Vec<Telemetry> {
+        self.telemetry.iter().map(|s| s.value).collect()
+    }
+}
+
+fn selected(legs: LegSelection) -> Vec<Leg> {
+    match legs {
+        LegSelection::Left => vec![Leg::Left],
+        LegSelection::Right => vec![Leg::Right],
+        LegSelection::Both => vec![Leg::Left, Leg::Right],
+    }
+}
+
+fn leg_name(leg: Leg) -> &'static str {
+    match leg {
+        Leg::Left => "left",
+        Leg::Right => "right",
+    }
+}
+
+fn describe_phases(p: &[(Phase, Cause)]) -> String {
+    p.iter()
+        .map(|(p, c)| format!("{} ({c:?})", phase_name(*p)))
+        .collect::<Vec<_>>()
+        .join(" → ")
+}
+
+fn sample_at(telemetry: &[Telemetry], time_us: u64) -> Option<Telemetry> {
+    let i = telemetry.partition_point(|s| s.time_us < time_us);
+    telemetry.get(i).copied()
+}
+
+/// Torque of one leg in a telemetry sample, N·m.
+pub fn leg_torque(model: &dyn Model, s: Telemetry, leg: Leg) -> f64 {
+    let l = s.legs[leg.index()];
+    model.torque_nm(
+        l.knee_angle_mrad as f64 * 1e-3,
+        l.cylinder_force_dn as f64 * 0.1,
+    )
+}
+
+fn max_torque(
+    rec: &Recording,
+    model: &dyn Model,
+    leg: Leg,
+    from_us: u64,
+    to_us: u64,
+) -> Option<f64> {
+    rec.telemetry
+        .iter()
+        .filter(|s| (from_us..=to_us).contains(&s.value.time_us))
+        .map(|s| leg_torque(model, s.value, leg))
+        .fold(None, |m: Option<f64>, v| Some(m.map_or(v, |m| m.max(v))))
+}
+
+fn pump_on_s(rec: &Recording, end: f64) -> f64 {
+    let mut on_since: Option<f64> = None;
+    let mut total = 0.0;
+    for s in rec
+        .telemetry
+        .iter()
+        .filter(|s| s.t >= rec.start_s && s.t <= end)
+    {
+        match (s.value.actuators.pump(), on_since) {
+            (true, None) => on_since = Some(s.value.time_us as f64 * 1e-6),
+            (false, Some(t)) => {
+                total += s.value.time_us as f64 * 1e-6 - t;
+                on_since = None;
+            }
+            _ => {}
+        }
+    }
+    if let (Some(t), Some(last)) = (on_since, rec.telemetry.iter().rev().find(|s| s.t <= end)) {
+        total += last.value.time_us as f64 * 1e-6 - t;
+    }
+    total
+}
+
+fn min_max(v: &[f64]) -> (f64, f64) {
+    v.iter()
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &x| {
+            (a.min(x), b.max(x))
+        })
+}
+
+fn band(
+    values: Vec<Option<f64>>,
+    expected: f64,
+    tolerance: f64,
+    show: impl Fn(f64) -> String,
+    show_delta: impl Fn(f64) -> String,
+) -> (bool, String) {
+    if values.is_empty() {
+        return (false, "no repetition to measure".into());
+    }
+    if let Some(i) = values.iter().position(Option::is_none) {
+        return (false, format!("repetition {} has no such point", i + 1));
+    }
+    let v: Vec<f64> = values.into_iter().flatten().collect();
+    let worst = v
+        .iter()
+        .copied()
+        .max_by(|a, b| (a - expected).abs().total_cmp(&(b - expected).abs()))
+        .unwrap_or(expected);
+    let (mn, mx) = min_max(&v);
+    let ok = v.iter().all(|x| (x - expected).abs() <= tolerance);
+    let range = if v.len() == 1 {
+        show(mn)
+    } else {
+        format!("{} … {} over {} values", show(mn), show(mx), v.len())
+    };
+    (
+        ok,
+        format!(
+            "{range}; expected {} ± {}, worst deviation {}",
+            show(expected),
+            show_delta(tolerance),
+            show_delta((worst - expected).abs())
+        ),
+    )
+}
+
+fn conformance(
+    rec: &Recording,
+    model: &dyn Model,
+    pressure_band_pa: f64,
+    torque_band_nm: f64,
+) -> (bool, String) {
+    let samples: Vec<Telemetry> = rec
+        .telemetry
+        .iter()
+        .filter(|s| s.t >= rec.start_s && (rec.end_s <= 0.0 || s.t <= rec.end_s))
+        .map(|s| s.value)
+        .collect();
+    if samples.is_empty() {
+        return (false, "no telemetry".into());
+    }
+    let predicted = model.replay(&samples);
+    let mut worst_p: (f64, f64) = (0.0, 0.0);
+    let mut worst_t: (f64, f64) = (0.0, 0.0);
+    for (s, (p, forces)) in samples.iter().zip(&predicted) {
+        let dp = (s.manifold_pressure_pa as f64 - p).abs();
+        if dp > worst_p.0 {
+            worst_p = (dp, s.time_us as f64 * 1e-6);
+        }
+        for leg in Leg::BOTH {
+            let l = s.legs[leg.index()];
+            let knee = l.knee_angle_mrad as f64 * 1e-3;
+            let measured = model.torque_nm(knee, l.cylinder_force_dn as f64 * 0.1);
+            let predicted = model.torque_nm(knee, forces[leg.index()]);
+            let dt = (measured - predicted).abs();
+            if dt > worst_t.0 {
+                worst_t = (dt, s.time_us as f64 * 1e-6);
+            }
+        }
+    }
+    let ok = worst_p.0 <= pressure_band_pa && worst_t.0 <= torque_band_nm;
+    (
+        ok,
+        format!(
+            "largest deviation from the model: pressure {:.3} bar at device time {:.2} s (band {:.3}), torque {:.2} N·m at {:.2} s (band {:.2}) over {} samples",
+            worst_p.0 / units::PA_PER_BAR,
+            worst_p.1,
+            pressure_band_pa / units::PA_PER_BAR,
+            worst_t.0,
+            worst_t.1,
+            torque_band_nm,
+            samples.len()
+        ),
+    )
+}

@@ -1,0 +1,42 @@
+//! # kneexo-harness
+//!
+//! The hardware-in-the-loop harness of the JSI-KneExo: one scripted sit-stand scenario, run
+//! against the real exo over USB serial or against the simulated plant, checked against the
+//! model, traced, and compared by snapshot.
+//!
+//! Where things live:
+//! - [`scenario`]: the scenario file format (TOML) — parse raw, then resolve and validate,
+//!   with `file:line:col` errors.
+//! - [`transport`]: one trait for every target; the serial port. [`sim`]: the virtual exo
+//!   (firmware core and plant in lock-step) and the `sim` target; the plant model the
+//!   analysis uses.
+//! - [`session`]: handshake, configuration, the timeline of cues and actions, heartbeats,
+//!   the safe ending. [`runner`]: a scenario file from start to verdict.
+//! - [`analysis`]: repetitions, key figures, expectations checked. [`report`]: the table and
+//!   verdict a run prints. [`suite`]: a folder of scenarios, JUnit XML.
+//! - [`trace`]: the JSON Lines trace (written as the session goes); [`trace_tools`]: summary
+//!   and diff; [`snapshot`]: the discrete outcome the snapshot tests hold.
+//! - [`cli`]: the `kneexo` command line; [`ports`]: serial port listing.
+#![deny(unsafe_code)]
+#![warn(missing_docs)]
+
+pub mod analysis;
+pub mod cli;
+pub mod ports;
+pub mod report;
+pub mod runner;
+pub mod scenario;
+pub mod session;
+pub mod sim;
+pub mod snapshot;
+pub mod suite;
+pub mod trace;
+pub mod trace_tools;
+pub mod transport;
+
+/// Exit code: every expectation held.
+pub const EXIT_PASSED: u8 = 0;
+/// Exit code: an expectation failed (or two traces differ).
+pub const EXIT_FAILED: u8 = 1;
+/// Exit code: the harness could not run (bad file, no device, version mismatch).
+pub const EXIT_COULD_NOT_RUN: u8 = 2;

@@ -1,0 +1,127 @@
+//! What a run prints: the per-repetition table (phases reached, pressures, torques, refill
+//! time) and the verdict. Pressures in bar gauge here, at the edge.
+
+use std::fmt::Write as _;
+
+use kneexo_protocol::Leg;
+use kneexo_protocol::units::bar_gauge_from_pa;
+
+use crate::analysis::{Analysis, Outcome};
+use crate::scenario::{Scenario, phase_name};
+
+fn bar(v: Option<f64>) -> String {
+    v.map(|p| format!("{:.2}", bar_gauge_from_pa(p)))
+        .unwrap_or_else(|| "–".into())
+}
+
+fn num(v: Option<f64>, digits: usize) -> String {
+    v.map(|x| format!("{x:.digits$}"))
+        .unwrap_or_else(|| "–".into())
+}
+
+/// The per-repetition table of one leg.
+pub fn repetition_table(analysis: &Analysis, leg: Leg) -> String {
+    let reps = &analysis.legs[leg.index()];
+    let mut out = String::new();
+    let _ = writeln!(
+        out,
+        "{:>4}  {:<48} {:>7} {:>7} {:>7} {:>7}  {:>7} {:>7} {:>7}  {:>7}",
+        "rep",
+        "phases from the rise",
+        "p3 bar",
+        "p4 bar",
+        "p5 bar",
+        "p7 bar",
+        "T4 N·m",
+        "T5 N·m",
+        "Tsit",
+        "refill s"
+    );
+    for (i, r) in reps.iter().enumerate() {
+        let phases: Vec<&str> = r.phases.iter().map(|(p, _)| phase_name(*p)).collect();
+        let mut phases = phases.join(" ");
+        if phases.len() > 48 {
+            phases.truncate(45);
+            phases.push_str("...");
+        }
+        let _ = writeln!(
+            out,
+            "{:>4}  {:<48} {:>7} {:>7} {:>7} {:>7}  {:>7} {:>7} {:>7}  {:>7}",
+            i + 1,
+            phases,
+            bar(r.charged_pa),
+            bar(r.rise_pa),
+            bar(r.standing_pa),
+            bar(r.after_return_pa),
+            num(r.rise_torque_nm, 2),
+            num(r.standing_torque_nm, 2),
+            num(r.sit_peak_torque_nm, 2),
+            num(r.refill_s, 2),
+        );
+    }
+    out
+}
+
+/// The whole run report: header, table per leg, pump time, verdicts.
+pub fn run_report(
+    scenario: &Scenario,
+    target: &str,
+    analysis: &Analysis,
+    outcomes: &[Outcome],
+) -> String {
+    let mut out = String::new();
+    let _ = writeln!(out, "scenario {} on {target}", scenario.name);
+    if !scenario.description.is_empty() {
+        let _ = writeln!(out, "  {}", scenario.description);
+    }
+    let _ = writeln!(
+        out,
+        "first charge {} s, pump on {:.2} s in all, faults raised: {}",
+        num(analysis.initial_charge_s, 2),
+        analysis.pump_on_s,
+        if analysis.faults.is_empty() {
+            "none".to_string()
+        } else {
+            analysis
+                .faults
+                .iter()
+                .map(|(_, f)| crate::scenario::fault_name(*f))
+                .collect::<Vec<_>>()
+                .join(", ")
+        }
+    );
+    for leg in Leg::BOTH {
+        if analysis.legs[leg.index()].is_empty() {
+            continue;
+        }
+        let _ = writeln!(
+            out,
+            "\n{} leg (p3 charged, p4 rise, p5 standing, p7 after air return; T4 start of rise, T5 standing, Tsit quasi-passive peak)",
+            match leg {
+                Leg::Left => "left",
+                Leg::Right => "right",
+            }
+        );
+        out.push_str(&repetition_table(analysis, leg));
+    }
+    let _ = writeln!(out);
+    for o in outcomes {
+        let _ = writeln!(
+            out,
+            "{} {} ({}): {}",
+            if o.passed { "PASS" } else { "FAIL" },
+            o.label,
+            o.location,
+            o.detail
+        );
+    }
+    let failed = outcomes.iter().filter(|o| !o.passed).count();
+    let _ = writeln!(
+        out,
+        "\nverdict: {} ({} of {} expectations held)",
+        if failed == 0 { "PASS" } else { "FAIL" },
+        outcomes.len() - failed,
+        outcomes.len()
+    );
+    out
+}

@@ -1,0 +1,178 @@
+//! One scenario file, start to verdict: load, open the target, run the session with a trace,
+//! analyse, check. The CLI's `run` and `suite` and the end-to-end tests all go through
+//! [`run_scenario`].
+
+use std::path::{Path, PathBuf};
+
+use kneexo_protocol::{PROTOCOL_VERSION, SCHEMA_ID};
+
+use crate::analysis::{Analysis, Outcome};
+use crate::scenario::{LoadError, Scenario};
+use crate::session::{Interrupt, Recording, Session, SessionError};
+use crate::sim::{PlantModel, SimTarget, plant_params};
+use crate::trace::{FORMAT, FORMAT_VERSION, Header, Record, TraceError, TraceWriter};
+use crate::transport::{SerialTransport, TargetSpec, Transport, TransportError};
+
+/// Errors that keep a scenario from running (exit code 2), as opposed to a failed
+/// expectation (exit code 1).
+#[derive(Debug, thiserror::Error)]
+pub enum RunError {
+    /// The scenario file is bad.
+    #[error(transparent)]
+    Scenario(#[from] LoadError),
+    /// The target could not be opened.
+    #[error(transparent)]
+    Transport(#[from] TransportError),
+    /// The simulator could not be built.
+    #[error("simulator: {0}")]
+    Plant(#[from] kneexo_plant_sim::PlantError),
+    /// The trace could not be written.
+    #[error(transparent)]
+    Trace(#[from] TraceError),
+    /// The session failed.
+    #[error("{scenario}: {source}")]
+    Session {
+        /// Scenario name.
+        scenario: String,
+        /// Why.
+        source: SessionError,
+    },
+}
+
+/// How to run.
+#[derive(Debug, Clone)]
+pub struct RunOptions {
+    /// Where.
+    pub target: TargetSpec,
+    /// The trace file; `None`: [`default_trace_path`].
+    pub trace: Option<PathBuf>,
+    /// Ctrl-C.
+    pub interrupt: Interrupt,
+}
+
+/// A finished run.
+#[derive(Debug, Clone)]
+pub struct RunResult {
+    /// The scenario.
+    pub scenario: Scenario,
+    /// The target's name.
+    pub target: String,
+    /// What the session saw.
+    pub recording: Recording,
+    /// Figures.
+    pub analysis: Analysis,
+    /// Verdicts.
+    pub outcomes: Vec<Outcome>,
+    /// The trace written.
+    pub trace: PathBuf,
+}
+
+impl RunResult {
+    /// Whether every expectation held.
+    pub fn passed(&self) -> bool {
+        self.outcomes.iter().all(|o| o.passed)
+    }
+}
+
+/// `kneexo-traces/NAME.sim.jsonl` for the simulator, `kneexo-traces/NAME.UNIXTIME.jsonl`
+/// otherwise (a bench run must not overwrite the previous one).
+pub fn default_trace_path(scenario: &Scenario, target: &TargetSpec) -> PathBuf {
+    let stem: String = scenario
+        .name
+        .chars()
+        .map(|c| {
+            if c.is_ascii_alphanumeric() || c == '-' || c == '_' {
+                c
+            } else {
+                '_'
+            }
+        })
+        .collect();
+    match target {
+        TargetSpec::Sim => PathBuf::from(format!("kneexo-traces/{stem}.sim.jsonl")),
+        _ => PathBuf::from(format!("kneexo-traces/{stem}.{}.jsonl", unix_now())),
+    }
+}
+
+fn unix_now() -> u64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.as_secs())
+        .unwrap_or(0)
+}
+
+/// Runs one scenario file.
+pub fn run_scenario(path: &Path, options: &RunOptions) -> Result<RunResult, RunError> {
+    let scenario = Scenario::load(path, kneexo_firmware::DEFAULT_CONFIG)?;
+    let source = std::fs::read_to_string(path).unwrap_or_default();
+    let mut transport: Box<dyn Transport> = match &options.target {
+        TargetSpec::Sim => Box::new(SimTarget::new(&scenario.sim, scenario.seed)?),
+        TargetSpec::Serial { path, baud } => Box::new(SerialTransport::open(path, *baud)?),
+    };
+    let trace_path = options
+        .trace
+        .clone()
+        .unwrap_or_else(|| default_trace_path(&scenario, &options.target));
+    if let Some(dir) = trace_path.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir).map_err(|source| TraceError::Io {
+            path: dir.to_path_buf(),
+            source,
+        })?;
+    }
+    let simulated = matches!(options.target, TargetSpec::Sim);
+    let header = Header {
+        format: FORMAT.into(),
+        format_version: FORMAT_VERSION,
+        scenario: scenario.name.clone(),
+        scenario_file: path.display().to_string(),
+        scenario_source: source,
+        target: transport.describe(),
+        seed: scenario.seed,
+        harness_version: env!("CARGO_PKG_VERSION").into(),
+        protocol_version: PROTOCOL_VERSION,
+        schema_id: SCHEMA_ID,
+        started_unix_s: (!simulated).then(unix_now),
+    };
+    let mut trace = TraceWriter::create(&trace_path, header)?;
+    let (recording, result) = {
+        let mut session = Session::new(transport.as_mut(), &mut trace, options.interrupt.clone());
+        let result = session.run(&scenario);
+        (session.recording.clone(), result)
+    };
+    let end_t = transport.now_s();
+    if let Err(source) = result {
+        let reason = match source {
+            SessionError::Interrupted => "interrupted".to_string(),
+            ref e => format!("failed: {e}"),
+        };
+        trace.write(&Record::End { t: end_t, reason })?;
+        return Err(RunError::Session {
+            scenario: scenario.name.clone(),
+            source,
+        });
+    }
+    let model = PlantModel::new(plant_params(&scenario.sim))?;
+    let analysis = Analysis::of(&recording, &model);
+    let outcomes = analysis.verdicts(&scenario, &recording, &model);
+    for o in &outcomes {
+        trace.write(&Record::Verdict {
+            label: o.label.clone(),
+            location: o.location.clone(),
+            passed: o.passed,
+            detail: o.detail.clone(),
+        })?;
+    }
+    trace.write(&Record::End {
+        t: end_t,
+        reason: "completed".into(),
+    })?;
+    trace.flush()?;
+    Ok(RunResult {
+        scenario,
+        target: transport.describe(),
+        recording,
+        analysis,
+        outcomes,
+        trace: trace_path,
+    })
+}

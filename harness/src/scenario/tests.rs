@@ -1,0 +1,180 @@
+//! Scenario files: what resolves, and how each kind of mistake is reported.
+
+use super::*;
+use kneexo_protocol::{Config, Thresholds};
+
+const DEFAULTS: Config = Config {
+    pressure_setpoint_pa: 421_325,
+    pressure_hysteresis_pa: 10_000,
+    thresholds: Thresholds {
+        seated_angle_mrad: 1_222,
+        standing_angle_mrad: 262,
+        rise_velocity_mrad_s: 524,
+        dwell_ms: 200,
+        air_return_ms: 500,
+        velocity_filter_ms: 30,
+    },
+    heartbeat_timeout_ms: 250,
+    telemetry_period_ms: 10,
+};
+
+fn parse(text: &str) -> Result<Scenario, ScenarioError> {
+    Scenario::parse(text, "s.toml", DEFAULTS)
+}
+
+fn err(text: &str) -> String {
+    parse(text)
+        .expect_err("the file should be refused")
+        .to_string()
+}
+
+const GOOD: &str = r#"
+[scenario]
+name = "two reps"
+seed = 7
+
+[device]
+setpoint_bar_gauge = 3.0
+[device.thresholds]
+seated_angle_deg = 80
+
+[sim]
+pump = "BD-07A-35L"
+
+[[motion]]
+sit_s = 5.0
+
+[[motion]]
+repeat = 2
+steps = [{ stand_up_s = 2.0 }, { stand_s = 3.0 }, { sit_down_s = 2.0 }, { sit_s = 4.0 }]
+
+[[action]]
+at_s = 1.5
+do = "leak"
+chamber = "pam_left"
+diameter_um = 200
+
+[[expect]]
+kind = "pressure"
+at = "standing"
+bar_gauge = 1.85
+tolerance_bar = 0.05
+"#;
+
+#[test]
+fn a_good_file_resolves_into_si_units_and_a_timeline() {
+    let s = parse(GOOD).unwrap();
+    assert_eq!(s.name, "two reps");
+    assert_eq!(s.seed, 7);
+    assert_eq!(s.config.pressure_setpoint_pa, 401_325);
+    assert_eq!(s.config.thresholds.seated_angle_mrad, 1_396);
+    assert_eq!(
+        s.config.thresholds.standing_angle_mrad, 262,
+        "unset keys keep the defaults"
+    );
+    assert_eq!(s.sim.pump, PumpModel::Bd07a35l);
+    assert_eq!(s.motion.len(), 9);
+    assert_eq!(s.repetitions(), 2);
+    assert_eq!(s.motion_end_s(), 5.0 + 2.0 * 11.0);
+    assert_eq!(s.motion[5].start_s, 16.0);
+    assert_eq!(s.motion[5].motion, Motion::StandUp);
+    assert!(s.needs_simulator().is_some());
+    match &s.expectations[0].check {
+        Check::PressureAt {
+            point,
+            pa,
+            tolerance_pa,
+            ..
+        } => {
+            assert_eq!(*point, Point::Standing);
+            assert!((pa - 286_325.0).abs() < 1e-6);
+            assert!((tolerance_pa - 5_000.0).abs() < 1e-6);
+        }
+        other => panic!("{other:?}"),
+    }
+    assert_eq!(
+        s.expectations[0].location.line, 27,
+        "the `[[expect]]` header line"
+    );
+}
+
+#[test]
+fn an_unknown_key_is_an_error_at_its_line() {
+    let e = err("[scenario]\nname = \"x\"\n\n[device]\nsetpoint_bar = 3.2\n");
+    assert!(
+        e.starts_with("s.toml:5:1: unknown field `setpoint_bar`"),
+        "{e}"
+    );
+}
+
+#[test]
+fn a_wrong_type_names_what_was_expected() {
+    let e = err("[scenario]\nname = \"x\"\n[device]\nsetpoint_bar_gauge = \"high\"\n");
+    assert!(e.starts_with("s.toml:4:22:"), "{e}");
+    assert!(e.contains("expected"), "{e}");
+}
+
+#[test]
+fn a_value_out_of_range_points_at_the_value() {
+    let e = err("[scenario]\nname = \"x\"\n[device]\nsetpoint_bar_gauge = -3\n");
+    assert!(
+        e.starts_with("s.toml:4:22: device.setpoint_bar_gauge must be 0.1"),
+        "{e}"
+    );
+}
+
+#[test]
+fn a_key_that_belongs_to_another_expectation_kind_is_refused() {
+    let e = err("[scenario]\nname = \"x\"\n[[expect]]\nkind = \"no_link_errors\"\nnm = 3.0\n");
+    assert_eq!(e, "s.toml:5:6: expectation `no_link_errors` takes no `nm`");
+}
+
+#[test]
+fn a_missing_key_names_the_table() {
+    let e = err(
+        "[scenario]\nname = \"x\"\n\n[[expect]]\nkind = \"torque\"\nat = \"sit_peak\"\nnm = 14.9\n",
+    );
+    assert_eq!(e, "s.toml:4:1: missing key `tolerance_nm`");
+}
+
+#[test]
+fn an_unknown_enum_name_lists_the_choices() {
+    let e = err(
+        "[scenario]\nname = \"x\"\n[[action]]\nat_s = 1\ndo = \"leak\"\nchamber = \"lung\"\ndiameter_um = 3\n",
+    );
+    assert!(
+        e.starts_with("s.toml:6:11: unknown chamber `lung`, expected `pam_left`"),
+        "{e}"
+    );
+    let e = err("[scenario]\nname = \"x\"\n[[expect]]\nkind = \"presure\"\n");
+    assert!(
+        e.starts_with("s.toml:4:8: unknown expectation kind `presure`"),
+        "{e}"
+    );
+}
+
+#[test]
+fn a_motion_entry_with_two_movements_is_refused() {
+    let e = err("[scenario]\nname = \"x\"\n[[motion]]\nsit_s = 1\nstand_s = 2\n");
+    assert!(
+        e.starts_with("s.toml:3:1: a motion entry takes exactly one of"),
+        "{e}"
+    );
+    let e = err("[scenario]\nname = \"x\"\n[[motion]]\nrepeat = 0\nsteps = [{ sit_s = 1 }]\n");
+    assert!(e.starts_with("s.toml:4:10: repeat must be 1"), "{e}");
+}
+
+#[test]
+fn a_toml_syntax_error_has_a_location() {
+    let e = err("[scenario]\nname = \"x\n");
+    assert!(e.starts_with("s.toml:2:"), "{e}");
+}
+
+#[test]
+fn columns_count_characters_not_bytes() {
+    let e = err("[scenario]\nname = \"ö\"\n[device]\nmode = \"fast\" # ö\n");
+    assert!(
+        e.starts_with("s.toml:4:8: unknown device.mode `fast`"),
+        "{e}"
+    );
+}

@@ -1,0 +1,551 @@
+//! A session: one scenario run against one transport. Handshake, configuration, the timeline
+//! of cues and actions with heartbeats in between, and the safe ending — every frame traced.
+//!
+//! The session records what it saw in a [`Recording`], which [`crate::analysis`] turns into
+//! per-repetition figures and verdicts. It ends by putting the device in its safe state
+//! (disarm, mode unassisted) whatever happened, including Ctrl-C.
+
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+
+use kneexo_protocol::handshake::{self, HEARTBEAT_PERIOD_MS, Identity};
+use kneexo_protocol::sim::{Cue, Legs, Motion, SimCommand, SimReply};
+use kneexo_protocol::{
+    Command, Config, Decoder, DeviceMessage, DeviceToHost, Event, Feed, HelloReply, HostToDevice,
+    Mode, NackReason, Telemetry, frame,
+};
+
+use crate::scenario::{Action, Scenario};
+use crate::trace::{self, Direction, Record, TraceError, TraceWriter};
+use crate::transport::{Transport, TransportError};
+
+/// How long the harness waits for an answer before it sends the request again, s.
+pub const REPLY_TIMEOUT_S: f64 = 0.2;
+/// How often a request is sent before the harness gives up.
+pub const REQUEST_ATTEMPTS: u32 = 5;
+/// How long the session runs on after the motion script ends, s.
+pub const SETTLE_S: f64 = 1.0;
+
+/// Why a session could not run.
+#[derive(Debug, thiserror::Error)]
+pub enum SessionError {
+    /// The link failed.
+    #[error(transparent)]
+    Transport(#[from] TransportError),
+    /// The trace could not be written.
+    #[error(transparent)]
+    Trace(#[from] TraceError),
+    /// The device did not answer.
+    #[error("the device did not answer {what} after {attempts} attempts ({timeout_s} s each)")]
+    NoAnswer {
+        /// The request.
+        what: String,
+        /// Attempts made.
+        attempts: u32,
+        /// Wait per attempt, s.
+        timeout_s: f64,
+    },
+    /// Host and device speak different protocols.
+    #[error("version mismatch: {0}")]
+    Version(#[from] handshake::HandshakeError),
+    /// The device refused a request of the set-up.
+    #[error("the device refused {what}: {reason:?}")]
+    Refused {
+        /// The request.
+        what: String,
+        /// Its reason.
+        reason: NackReason,
+    },
+    /// The scenario needs a simulator and the target is not one.
+    #[error("{location}: action `{action}` needs the simulator; target {target} is not simulated")]
+    NeedsSimulator {
+        /// Where the scenario asks for it.
+        location: String,
+        /// The action.
+        action: String,
+        /// The target.
+        target: String,
+    },
+    /// The user interrupted the run.
+    #[error("interrupted")]
+    Interrupted,
+}
+
+/// A device message with the host time it arrived.
+#[derive(Debug, Clone, Copy)]
+pub struct Timed<T> {
+    /// Host time, s.
+    pub t: f64,
+    /// The message.
+    pub value: T,
+}
+
+/// A request the device refused during the timeline.
+#[derive(Debug, Clone, Copy)]
+pub struct Refusal {
+    /// Host time, s.
+    pub t: f64,
+    /// The command.
+    pub command: Command,
+    /// Why.
+    pub reason: NackReason,
+}
+
+/// Everything a session saw, for the analysis.
+#[derive(Debug, Clone, Default)]
+pub struct Recording {
+    /// The device's hello reply.
+    pub hello: Option<HelloReply>,
+    /// Host time at which the timeline began (after arming), s.
+    pub start_s: f64,
+    /// Host time at which the timeline ended, s.
+    pub end_s: f64,
+    /// Telemetry, in arrival order.
+    pub telemetry: Vec<Timed<Telemetry>>,
+    /// Events, in arrival order.
+    pub events: Vec<Timed<Event>>,
+    /// Requests refused during the timeline.
+    pub refusals: Vec<Refusal>,
+    /// Host time of each timeline action, in order, s.
+    pub action_times: Vec<f64>,
+    /// Device frames lost (gaps in `seq`).
+    pub lost_frames: u64,
+    /// Device frames rejected by the host's decoder.
+    pub rejected_frames: u64,
+    /// Requests sent again for want of an answer.
+    pub retries: u64,
+}
+
+impl Recording {
+    /// Host time of a device time in µs, by the telemetry's clock relation (the first
+    /// telemetry after the hello anchors it).
+    pub fn host_time_of(&self, device_time_us: u64) -> f64 {
+        match self.telemetry.first() {
+            Some(first) => first.t + (device_time_us as f64 - first.value.time_us as f64) * 1e-6,
+            None => device_time_us as f64 * 1e-6,
+        }
+    }
+}
+
+/// A flag that Ctrl-C sets; the session checks it between waits.
+#[derive(Debug, Clone, Default)]
+pub struct Interrupt(Arc<AtomicBool>);
+
+impl Interrupt {
+    /// A flag that is not set.
+    pub fn new() -> Interrupt {
+        Interrupt::default()
+    }
+
+    /// Sets it (from a signal handler).
+    pub fn raise(&self) {
+        self.0.store(true, Ordering::SeqCst);
+    }
+
+    /// Whether it was set.
+    pub fn raised(&self) -> bool {
+        self.0.load(Ordering::SeqCst)
+    }
+}
+
+/// A running session.
+pub struct Session<'a> {
+    transport: &'a mut dyn Transport,
+    trace: &'a mut TraceWriter,
+    interrupt: Interrupt,
+    decoder: Decoder<DeviceToHost>,
+    raw: Vec<u8>,
+    rx: Vec<u8>,
+    next_request_id: u16,
+    last_sent_s: f64,
+    silent_until_s: f64,
+    last_seq: Option<u16>,
+    last_config: Config,
+    /// What the session saw.
+    pub recording: Recording,
+    answers: Vec<(u16, DeviceMessage)>,
+}
+
+impl<'a> Session<'a> {
+    /// A session over `transport`, tracing into `trace`.
+    pub fn new(
+        transport: &'a mut dyn Transport,
+        trace: &'a mut TraceWriter,
+        interrupt: Interrupt,
+    ) -> Session<'a> {
+        Session {
+            transport,
+            trace,
+            interrupt,
+            decoder: Decoder::new(),
+            raw: Vec::with_capacity(frame::MAX_FRAME_LEN),
+            rx: Vec::with_capacity(4096),
+            next_request_id: 1,
+            last_sent_s: f64::NEG_INFINITY,
+            silent_until_s: f64::NEG_INFINITY,
+            last_seq: None,
+            last_config: kneexo_firmware::DEFAULT_CONFIG,
+            recording: Recording::default(),
+            answers: Vec::new(),
+        }
+    }
+
+    /// Runs the whole scenario: set-up, timeline, and the safe ending, which is attempted
+    /// whatever happened before it.
+    pub fn run(&mut self, scenario: &Scenario) -> Result<(), SessionError> {
+        let result = self.run_inner(scenario);
+        let safe = self.make_safe();
+        result.and(safe)
+    }
+
+    fn run_inner(&mut self, scenario: &Scenario) -> Result<(), SessionError> {
+        if let Some(a) = scenario.needs_simulator()
+            && self.transport.simulator().is_none()
+        {
+            return Err(SessionError::NeedsSimulator {
+                location: a.location.to_string(),
+                action: format!("{:?}", a.action),
+                target: self.transport.describe(),
+            });
+        }
+        self.handshake()?;
+        self.setup(scenario.mode, scenario.config)?;
+        self.recording.start_s = self.transport.now_s();
+        self.timeline(scenario)?;
+        self.recording.end_s = self.transport.now_s();
+        Ok(())
+    }
+
+    /// Sends the hello and checks the reply.
+    pub fn handshake(&mut self) -> Result<HelloReply, SessionError> {
+        let local = Identity::LOCAL;
+        let reply = self.request(
+            Command::Hello {
+                protocol_version: local.protocol_version,
+                schema_id: local.schema_id,
+            },
+            "hello",
+        )?;
+        let DeviceMessage::HelloReply(hello) = reply else {
+            return Err(SessionError::NoAnswer {
+                what: "hello".into(),
+                attempts: REQUEST_ATTEMPTS,
+                timeout_s: REPLY_TIMEOUT_S,
+            });
+        };
+        self.recording.hello = Some(hello);
+        handshake::check(
+            local,
+            Identity {
+                protocol_version: hello.protocol_version,
+                schema_id: hello.schema_id,
+            },
+        )?;
+        Ok(hello)
+    }
+
+    fn setup(&mut self, mode: Mode, config: Config) -> Result<(), SessionError> {
+        self.command_ok(Command::Disarm, "disarm")?;
+        self.command_ok(Command::ClearFault, "clear fault")
+            .or_else(|e| match e {
+                // A fault whose condition persists is the scenario's business, not set-up's.
+                SessionError::Refused {
+                    reason: NackReason::FaultPersists,
+                    ..
+                } => Ok(()),
+                e => Err(e),
+            })?;
+        self.command_ok(Command::SetMode(mode), "the mode")?;
+        self.command_ok(Command::Configure(config), "the configuration")?;
+        self.command_ok(Command::Arm, "arming")?;
+        Ok(())
+    }
+
+    fn command_ok(&mut self, command: Command, what: &str) -> Result<(), SessionError> {
+        match self.request(command, what)? {
+            DeviceMessage::Nack { reason, .. } => Err(SessionError::Refused {
+                what: what.to_string(),
+                reason,
+            }),
+            _ => Ok(()),
+        }
+    }
+
+    fn timeline(&mut self, scenario: &Scenario) -> Result<(), SessionError> {
+        let t0 = self.recording.start_s;
+        let end = t0 + scenario.motion_end_s() + SETTLE_S;
+        let mut cues = scenario.motion.iter().peekable();
+        let mut actions = scenario.actions.iter().peekable();
+        loop {
+            let now = self.transport.now_s();
+            while let Some(m) = cues.next_if(|m| t0 + m.start_s <= now) {
+                self.cue(m.motion, m.duration_s)?;
+            }
+            while let Some(a) = actions.next_if(|a| t0 + a.at_s <= now) {
+                self.recording.action_times.push(now);
+                self.act(a.action)?;
+            }
+            if now >= end {
+                return Ok(());
+            }
+            let next_event = [
+                cues.peek().map(|m| t0 + m.start_s),
+                actions.peek().map(|a| t0 + a.at_s),
+                Some(end),
+                Some(self.next_heartbeat_s()),
+            ]
+            .into_iter()
+            .flatten()
+            .fold(f64::INFINITY, f64::min);
+            self.pump(next_event.max(now))?;
+            self.heartbeat_if_due()?;
+        }
+    }
+
+    fn next_heartbeat_s(&self) -> f64 {
+        let due = self.last_sent_s + HEARTBEAT_PERIOD_MS as f64 * 1e-3 / 2.0;
+        due.max(self.silent_until_s)
+    }
+
+    fn heartbeat_if_due(&mut self) -> Result<(), SessionError> {
+        let now = self.transport.now_s();
+        if now >= self.next_heartbeat_s() {
+            self.send(Command::Heartbeat)?;
+        }
+        Ok(())
+    }
+
+    fn cue(&mut self, motion: Motion, duration_s: f64) -> Result<(), SessionError> {
+        let t = self.transport.now_s();
+        self.trace.write(&Record::Cue {
+            t,
+            motion: motion_name(motion).to_string(),
+            duration_s,
+        })?;
+        if let Some(sim) = self.transport.simulator() {
+            let command = SimCommand::Cue(Cue {
+                legs: Legs::Both,
+                motion,
+                duration_ms: (duration_s * 1e3).round() as u32,
+            });
+            let reply = sim.request(command)?;
+            self.trace.write(&Record::Sim { t, command, reply })?;
+            if let SimReply::Nack { reason, .. } = reply {
+                return Err(SessionError::Transport(TransportError::Simulator(format!(
+                    "cue refused: {reason:?}"
+                ))));
+            }
+        } else {
+            tracing::info!(target: "operator", "{} now, for {duration_s:.1} s", motion_name(motion));
+            eprintln!(
+                ">>> {} now ({duration_s:.1} s)",
+                motion_name(motion).to_uppercase()
+            );
+        }
+        Ok(())
+    }
+
+    fn act(&mut self, action: Action) -> Result<(), SessionError> {
+        let t = self.transport.now_s();
+        self.trace.write(&Record::Action {
+            t,
+            action: format!("{action:?}"),
+        })?;
+        match action {
+            Action::InjectFault(fault) => self.sim(SimCommand::InjectFault(fault))?,
+            Action::ClearPlantFaults => self.sim(SimCommand::ClearFaults)?,
+            Action::SilenceHost { duration_s } => self.silent_until_s = t + duration_s,
+            Action::EmergencyStop => self.timeline_command(Command::EmergencyStop)?,
+            Action::ClearFault => self.timeline_command(Command::ClearFault)?,
+            Action::Disarm => self.timeline_command(Command::Disarm)?,
+            Action::Arm => self.timeline_command(Command::Arm)?,
+            Action::SetSetpoint { setpoint_pa } => {
+                let mut config = self.current_config();
+                config.pressure_setpoint_pa = setpoint_pa;
+                self.timeline_command(Command::Disarm)?;
+                self.timeline_command(Command::Configure(config))?;
+                self.timeline_command(Command::Arm)?;
+            }
+        }
+        Ok(())
+    }
+
+    fn current_config(&self) -> Config {
+        self.last_config
+    }
+
+    fn sim(&mut self, command: SimCommand) -> Result<(), SessionError> {
+        let t = self.transport.now_s();
+        let sim = self
+            .transport
+            .simulator()
+            .ok_or_else(|| TransportError::Simulator("this target has no simulator".into()))?;
+        let reply = sim.request(command)?;
+        self.trace.write(&Record::Sim { t, command, reply })?;
+        Ok(())
+    }
+
+    /// A command during the timeline: a refusal is recorded for the expectations, not fatal.
+    fn timeline_command(&mut self, command: Command) -> Result<(), SessionError> {
+        let answer = self.request(command, "a scenario action")?;
+        if let DeviceMessage::Nack { reason, .. } = answer {
+            self.recording.refusals.push(Refusal {
+                t: self.transport.now_s(),
+                command,
+                reason,
+            });
+        }
+        Ok(())
+    }
+
+    /// Disarms and selects unassisted mode: every valve de-energised, pump off.
+    pub fn make_safe(&mut self) -> Result<(), SessionError> {
+        self.silent_until_s = f64::NEG_INFINITY;
+        let was = std::mem::take(&mut self.interrupt);
+        let r = self
+            .request(Command::Disarm, "disarm")
+            .and_then(|_| self.request(Command::SetMode(Mode::Unassisted), "unassisted mode"))
+            .map(|_| ());
+        self.interrupt = was;
+        r
+    }
+
+    /// Sends a request and waits for its answer, resending on timeout.
+    pub fn request(&mut self, command: Command, what: &str) -> Result<DeviceMessage, SessionError> {
+        for attempt in 0..REQUEST_ATTEMPTS {
+            if attempt > 0 {
+                self.recording.retries += 1;
+            }
+            let id = self.send(command)?;
+            let deadline = self.transport.now_s() + REPLY_TIMEOUT_S;
+            loop {
+                if let Some(pos) = self.answers.iter().position(|(rid, _)| *rid == id) {
+                    return Ok(self.answers.swap_remove(pos).1);
+                }
+                let now = self.transport.now_s();
+                if now >= deadline {
+                    break;
+                }
+                self.pump(deadline.min(now + 0.005))?;
+            }
+        }
+        Err(SessionError::NoAnswer {
+            what: what.to_string(),
+            attempts: REQUEST_ATTEMPTS,
+            timeout_s: REPLY_TIMEOUT_S,
+        })
+    }
+
+    /// Sends one command; returns its request id.
+    pub fn send(&mut self, command: Command) -> Result<u16, SessionError> {
+        let request_id = self.next_request_id;
+        self.next_request_id = self.next_request_id.wrapping_add(1).max(1);
+        if let Command::Configure(c) = command {
+            self.last_config = c;
+        }
+        let message = HostToDevice {
+            request_id,
+            command,
+        };
+        let mut wire = [0u8; frame::MAX_FRAME_LEN];
+        let n = frame::encode(&message, &mut wire).expect("host messages fit a frame");
+        let t = self.transport.now_s();
+        self.transport.send(&wire[..n])?;
+        self.last_sent_s = t;
+        self.trace.write(&Record::Frame {
+            t,
+            dir: Direction::Tx,
+            hex: trace::hex(&wire[..n]),
+        })?;
+        self.trace.write(&Record::Sent { t, message })?;
+        Ok(request_id)
+    }
+
+    /// Waits until `until_s` on the transport's clock, decoding and recording what arrives.
+    pub fn pump(&mut self, until_s: f64) -> Result<(), SessionError> {
+        if self.interrupt.raised() {
+            return Err(SessionError::Interrupted);
+        }
+        loop {
+            self.rx.clear();
+            let mut rx = std::mem::take(&mut self.rx);
+            self.transport.wait(until_s, &mut rx)?;
+            let t = self.transport.now_s();
+            for &byte in &rx {
+                self.raw.push(byte);
+                if byte == frame::DELIMITER {
+                    self.frame_ended(t)?;
+                }
+            }
+            self.rx = rx;
+            if t >= until_s || self.interrupt.raised() {
+                return Ok(());
+            }
+        }
+    }
+
+    fn frame_ended(&mut self, t: f64) -> Result<(), SessionError> {
+        let raw = std::mem::take(&mut self.raw);
+        if raw.len() > 1 {
+            self.trace.write(&Record::Frame {
+                t,
+                dir: Direction::Rx,
+                hex: trace::hex(&raw),
+            })?;
+        }
+        let mut input = raw.as_slice();
+        loop {
+            match self.decoder.feed(input) {
+                Feed::Consumed => break,
+                Feed::Error { error, rest } => {
+                    self.recording.rejected_frames += 1;
+                    self.trace.write(&Record::RxError {
+                        t,
+                        error: trace::decode_error_name(error).to_string(),
+                    })?;
+                    input = rest;
+                }
+                Feed::Message { message, rest } => {
+                    self.received(t, message)?;
+                    input = rest;
+                }
+            }
+        }
+        self.raw = raw;
+        self.raw.clear();
+        Ok(())
+    }
+
+    fn received(&mut self, t: f64, message: DeviceToHost) -> Result<(), SessionError> {
+        if let Some(last) = self.last_seq {
+            let gap = message.seq.wrapping_sub(last).wrapping_sub(1);
+            // A hello restarts the device's numbering; do not count that as loss.
+            if !matches!(message.message, DeviceMessage::HelloReply(_)) {
+                self.recording.lost_frames += gap as u64;
+            }
+        }
+        self.last_seq = Some(message.seq);
+        self.trace.write(&Record::Received { t, message })?;
+        match message.message {
+            DeviceMessage::Telemetry(value) => self.recording.telemetry.push(Timed { t, value }),
+            DeviceMessage::Event(value) => self.recording.events.push(Timed { t, value }),
+            DeviceMessage::HelloReply(h) => self.answers.push((h.request_id, message.message)),
+            DeviceMessage::Ack { request_id }
+            | DeviceMessage::Nack { request_id, .. }
+            | DeviceMessage::Pong { request_id, .. } => {
+                self.answers.push((request_id, message.message))
+            }
+        }
+        Ok(())
+    }
+}
+
+/// Scenario name of a movement.
+pub fn motion_name(m: Motion) -> &'static str {
+    match m {
+        Motion::Sit => "sit",
+        Motion::StandUp => "stand_up",
+        Motion::Stand => "stand",
+        Motion::SitDown => "sit_down",
+    }
+}

@@ -1,0 +1,162 @@
+//! `kneexo suite DIR`: every scenario of a folder in name order, a progress bar, a summary,
+//! and JUnit XML for CI (one test suite per scenario, one test case per expectation; a
+//! scenario that could not run is one errored case).
+
+use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant};
+
+use indicatif::{ProgressBar, ProgressStyle};
+use quick_junit::{NonSuccessKind, Report, TestCase, TestCaseStatus, TestSuite};
+
+use crate::runner::{RunError, RunOptions, RunResult, run_scenario};
+use crate::session::Interrupt;
+use crate::transport::TargetSpec;
+
+/// Errors of the suite itself (not of its scenarios).
+#[derive(Debug, thiserror::Error)]
+pub enum SuiteError {
+    /// The folder could not be listed.
+    #[error("{path}: cannot list scenarios: {source}")]
+    Dir {
+        /// The folder.
+        path: PathBuf,
+        /// Why.
+        source: std::io::Error,
+    },
+    /// The folder has no scenario.
+    #[error("{0}: no *.toml scenario in this folder")]
+    Empty(PathBuf),
+    /// The JUnit file could not be written.
+    #[error("{path}: cannot write JUnit XML: {message}")]
+    Junit {
+        /// The file.
+        path: PathBuf,
+        /// Why.
+        message: String,
+    },
+}
+
+/// One scenario's result in a suite.
+pub struct SuiteEntry {
+    /// The file.
+    pub path: PathBuf,
+    /// Its run, or why it could not run.
+    pub result: Result<RunResult, RunError>,
+    /// Wall time.
+    pub elapsed: Duration,
+}
+
+/// The scenario files of a folder, sorted.
+pub fn scenarios_in(dir: &Path) -> Result<Vec<PathBuf>, SuiteError> {
+    let read = std::fs::read_dir(dir).map_err(|source| SuiteError::Dir {
+        path: dir.to_path_buf(),
+        source,
+    })?;
+    let mut files: Vec<PathBuf> = read
+        .filter_map(Result::ok)
+        .map(|e| e.path())
+        .filter(|p| p.extension().is_some_and(|e| e == "toml"))
+        .collect();
+    files.sort();
+    if files.is_empty() {
+        return Err(SuiteError::Empty(dir.to_path_buf()));
+    }
+    Ok(files)
+}
+
+/// Runs every scenario of `dir`.
+pub fn run_suite(
+    dir: &Path,
+    target: &TargetSpec,
+    traces: &Path,
+    interrupt: &Interrupt,
+) -> Result<Vec<SuiteEntry>, SuiteError> {
+    let files = scenarios_in(dir)?;
+    let bar = ProgressBar::new(files.len() as u64);
+    bar.set_style(
+        ProgressStyle::with_template("{bar:30} {pos}/{len} {msg}")
+            .unwrap_or_else(|_| ProgressStyle::default_bar()),
+    );
+    let mut out = Vec::new();
+    for path in files {
+        if interrupt.raised() {
+            break;
+        }
+        let stem = path
+            .file_stem()
+            .map(|s| s.to_string_lossy().to_string())
+            .unwrap_or_default();
+        bar.set_message(stem.clone());
+        let started = Instant::now();
+        let trace = match target {
+            TargetSpec::Sim => traces.join(format!("{stem}.sim.jsonl")),
+            _ => traces.join(format!("{stem}.jsonl")),
+        };
+        let result = run_scenario(
+            &path,
+            &RunOptions {
+                target: target.clone(),
+                trace: Some(trace),
+                interrupt: interrupt.clone(),
+            },
+        );
+        out.push(SuiteEntry {
+            path,
+            result,
+            elapsed: started.elapsed(),
+        });
+        bar.inc(1);
+    }
+    bar.finish_and_clear();
+    Ok(out)
+}
+
+/// The JUnit XML of a suite run.
+pub fn junit(entries: &[SuiteEntry]) -> Report {
+    let mut report = Report::new("kneexo");
+    for e in entries {
+        let name = e.path.display().to_string();
+        let mut suite = TestSuite::new(name.clone());
+        match &e.result {
+            Ok(r) => {
+                let share = e.elapsed / r.outcomes.len().max(1) as u32;
+                for o in &r.outcomes {
+                    let status = if o.passed {
+                        TestCaseStatus::success()
+                    } else {
+                        let mut s = TestCaseStatus::non_success(NonSuccessKind::Failure);
+                        s.set_message(o.detail.clone());
+                        s.set_description(format!("{}: {}", o.location, o.detail));
+                        s
+                    };
+                    let mut case = TestCase::new(o.label.clone(), status);
+                    case.set_classname(r.scenario.name.clone());
+                    case.set_time(share);
+                    suite.add_test_case(case);
+                }
+            }
+            Err(err) => {
+                let mut s = TestCaseStatus::non_success(NonSuccessKind::Error);
+                s.set_message(err.to_string());
+                let mut case = TestCase::new("could not run", s);
+                case.set_classname(name);
+                case.set_time(e.elapsed);
+                suite.add_test_case(case);
+            }
+        }
+        report.add_test_suite(suite);
+    }
+    report
+}
+
+/// Writes the JUnit XML.
+pub fn write_junit(entries: &[SuiteEntry], path: &Path) -> Result<(), SuiteError> {
+    let xml = junit(entries).to_string().map_err(|e| SuiteError::Junit {
+        path: path.to_path_buf(),
+        message: e.to_string(),
+    })?;
+    std::fs::write(path, xml).map_err(|e| SuiteError::Junit {
+        path: path.to_path_buf(),
+        message: e.to_string(),
+    })
+}

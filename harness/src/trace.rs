@@ -1,0 +1,350 @@
+//! Session traces: every frame in both directions with host time, the decoded messages, the
+//! scenario, the identities of both ends, and the verdicts, as JSON Lines (format:
+//! `docs/TRACE.md`).
+//!
+//! Each line is one [`Record`] in a `{"type": …, "data": …}` envelope. The writer flushes to
+//! the operating system at least every [`FLUSH_INTERVAL`] of wall time and after the records
+//! that matter most (hello, events, verdict), so a crash or SIGKILL loses at most the last
+//! 100 ms; the reader accepts a trace whose last line was cut short and says so.
+
+use std::fs::File;
+use std::io::{BufRead, BufReader, BufWriter, Write};
+use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant};
+
+use kneexo_protocol::sim::{SimCommand, SimReply};
+use kneexo_protocol::{DecodeError, DeviceToHost, HostToDevice};
+use serde::{Deserialize, Serialize};
+
+/// Trace format name, in the header.
+pub const FORMAT: &str = "kneexo-trace";
+/// Trace format version, in the header.
+pub const FORMAT_VERSION: u32 = 1;
+/// Longest wall time between flushes.
+pub const FLUSH_INTERVAL: Duration = Duration::from_millis(100);
+
+/// Which way a frame went.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Direction {
+    /// Host to device.
+    Tx,
+    /// Device to host.
+    Rx,
+}
+
+/// The first record: what ran, where, with which software.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Header {
+    /// [`FORMAT`].
+    pub format: String,
+    /// [`FORMAT_VERSION`].
+    pub format_version: u32,
+    /// The scenario's name.
+    pub scenario: String,
+    /// The scenario file as given.
+    pub scenario_file: String,
+    /// The scenario file's full text.
+    pub scenario_source: String,
+    /// The target, as given on the command line (`sim`, `serial:/dev/ttyACM0@115200`, …).
+    pub target: String,
+    /// The simulator seed (ignored by hardware targets).
+    pub seed: u64,
+    /// kneexo-harness version.
+    pub harness_version: String,
+    /// The host's protocol version.
+    pub protocol_version: u16,
+    /// The host's schema id.
+    pub schema_id: u32,
+    /// Wall-clock start, Unix seconds; `None` on the simulator, whose traces are
+    /// bit-identical for the same scenario and seed.
+    pub started_unix_s: Option<u64>,
+}
+
+/// One line of a trace.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "type", content = "data", rename_all = "snake_case")]
+pub enum Record {
+    /// Always first.
+    Header(Header),
+    /// A frame on the device link, as bytes (hex), with host time.
+    Frame {
+        /// Host time since the session opened, s.
+        t: f64,
+        /// Direction.
+        dir: Direction,
+        /// The bytes, delimiter included, in hex.
+        hex: String,
+    },
+    /// Bytes from the device that did not form a frame.
+    RxError {
+        /// Host time, s.
+        t: f64,
+        /// What was wrong.
+        error: String,
+    },
+    /// A decoded host message.
+    Sent {
+        /// Host time, s.
+        t: f64,
+        /// The message.
+        message: HostToDevice,
+    },
+    /// A decoded device message.
+    Received {
+        /// Host time, s.
+        t: f64,
+        /// The message.
+        message: DeviceToHost,
+    },
+    /// A request on the simulator's control channel and its reply.
+    Sim {
+        /// Host time, s.
+        t: f64,
+        /// The request.
+        command: SimCommand,
+        /// The reply.
+        reply: SimReply,
+    },
+    /// A cue to the subject (the simulator or the operator).
+    Cue {
+        /// Host time, s.
+        t: f64,
+        /// Movement, as in the scenario.
+        motion: String,
+        /// Duration, s.
+        duration_s: f64,
+    },
+    /// A scenario action carried out.
+    Action {
+        /// Host time, s.
+        t: f64,
+        /// What, as debug text.
+        action: String,
+    },
+    /// One expectation's outcome.
+    Verdict {
+        /// The expectation's label.
+        label: String,
+        /// Where the scenario states it.
+        location: String,
+        /// Whether it held.
+        passed: bool,
+        /// What was measured against what was expected.
+        detail: String,
+    },
+    /// Always last in a trace that was closed.
+    End {
+        /// Host time, s.
+        t: f64,
+        /// `completed`, `interrupted`, `failed: …`.
+        reason: String,
+    },
+}
+
+impl Record {
+    /// Whether the writer flushes right after this record.
+    fn urgent(&self) -> bool {
+        match self {
+            Record::Header(_)
+            | Record::Verdict { .. }
+            | Record::End { .. }
+            | Record::Sim { .. } => true,
+            Record::Received { message, .. } => !matches!(
+                message.message,
+                kneexo_protocol::DeviceMessage::Telemetry(_)
+            ),
+            _ => false,
+        }
+    }
+}
+
+/// Errors of trace files.
+#[derive(Debug, thiserror::Error)]
+pub enum TraceError {
+    /// The file could not be created, written or read.
+    #[error("{path}: {source}")]
+    Io {
+        /// The path.
+        path: PathBuf,
+        /// Why.
+        source: std::io::Error,
+    },
+    /// A line is not a record.
+    #[error("{path}:{line}: not a trace record: {message}")]
+    Malformed {
+        /// The path.
+        path: PathBuf,
+        /// Line, from 1.
+        line: usize,
+        /// Why.
+        message: String,
+    },
+    /// The file does not start with a header of a known format.
+    #[error("{path}: not a kneexo trace (no `{FORMAT}` header of version {FORMAT_VERSION})")]
+    NotATrace {
+        /// The path.
+        path: PathBuf,
+    },
+}
+
+/// Appends records to a trace file as the session goes.
+pub struct TraceWriter {
+    out: BufWriter<File>,
+    path: PathBuf,
+    last_flush: Instant,
+}
+
+impl TraceWriter {
+    /// Creates (truncates) the trace file and writes the header.
+    pub fn create(path: &Path, header: Header) -> Result<TraceWriter, TraceError> {
+        let file = File::create(path).map_err(|source| TraceError::Io {
+            path: path.to_path_buf(),
+            source,
+        })?;
+        let mut w = TraceWriter {
+            out: BufWriter::with_capacity(64 * 1024, file),
+            path: path.to_path_buf(),
+            last_flush: Instant::now(),
+        };
+        w.write(&Record::Header(header))?;
+        Ok(w)
+    }
+
+    /// The file written.
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+
+    /// Appends one record.
+    pub fn write(&mut self, record: &Record) -> Result<(), TraceError> {
+        // Serializing these types cannot fail (no maps, no non-string keys); IO can.
+        serde_json::to_writer(&mut self.out, record).map_err(|e| self.io(e.into()))?;
+        self.out
+            .write_all(b"\n")
+            .map_err(|source| self.io(source))?;
+        if record.urgent() || self.last_flush.elapsed() >= FLUSH_INTERVAL {
+            self.flush()?;
+        }
+        Ok(())
+    }
+
+    /// Hands everything written so far to the operating system.
+    pub fn flush(&mut self) -> Result<(), TraceError> {
+        self.last_flush = Instant::now();
+        self.out.flush().map_err(|source| self.io(source))
+    }
+
+    fn io(&self, source: std::io::Error) -> TraceError {
+        TraceError::Io {
+            path: self.path.clone(),
+            source,
+        }
+    }
+}
+
+impl Drop for TraceWriter {
+    fn drop(&mut self) {
+        let _ = self.out.flush();
+    }
+}
+
+/// A trace read back.
+#[derive(Debug, Clone)]
+pub struct Trace {
+    /// The header.
+    pub header: Header,
+    /// Every record after the header.
+    pub records: Vec<Record>,
+    /// Whether the last line was cut short (the writer died mid-line) and was dropped.
+    pub truncated: bool,
+    /// Whether the trace has its `end` record.
+    pub closed: bool,
+}
+
+impl Trace {
+    /// Reads a trace; a last line cut short is dropped and reported in [`Trace::truncated`].
+    pub fn read(path: &Path) -> Result<Trace, TraceError> {
+        let file = File::open(path).map_err(|source| TraceError::Io {
+            path: path.to_path_buf(),
+            source,
+        })?;
+        let mut lines: Vec<String> = Vec::new();
+        let mut reader = BufReader::new(file);
+        let mut last_complete = true;
+        loop {
+            let mut line = String::new();
+            let n = reader
+                .read_line(&mut line)
+                .map_err(|source| TraceError::Io {
+                    path: path.to_path_buf(),
+                    source,
+                })?;
+            if n == 0 {
+                break;
+            }
+            last_complete = line.ends_with('\n');
+            lines.push(line);
+        }
+        let mut records = Vec::with_capacity(lines.len());
+        let mut truncated = false;
+        let count = lines.len();
+        for (i, line) in lines.iter().enumerate() {
+            match serde_json::from_str::<Record>(line) {
+                Ok(r) => records.push(r),
+                Err(e) if i + 1 == count && !last_complete => {
+                    let _ = e;
+                    truncated = true;
+                }
+                Err(e) => {
+                    return Err(TraceError::Malformed {
+                        path: path.to_path_buf(),
+                        line: i + 1,
+                        message: e.to_string(),
+                    });
+                }
+            }
+        }
+        let mut it = records.into_iter();
+        let header = match it.next() {
+            Some(Record::Header(h)) if h.format == FORMAT && h.format_version == FORMAT_VERSION => {
+                h
+            }
+            _ => {
+                return Err(TraceError::NotATrace {
+                    path: path.to_path_buf(),
+                });
+            }
+        };
+        let records: Vec<Record> = it.collect();
+        let closed = matches!(records.last(), Some(Record::End { .. }));
+        Ok(Trace {
+            header,
+            records,
+            truncated,
+            closed,
+        })
+    }
+}
+
+/// Hex of bytes, as frames are written.
+pub fn hex(bytes: &[u8]) -> String {
+    use std::fmt::Write as _;
+    let mut s = String::with_capacity(bytes.len() * 2);
+    for b in bytes {
+        let _ = write!(s, "{b:02x}");
+    }
+    s
+}
+
+/// The name of a decode error in traces.
+pub fn decode_error_name(e: DecodeError) -> &'static str {
+    match e {
+        DecodeError::Cobs => "cobs",
+        DecodeError::TooShort => "too_short",
+        DecodeError::Crc => "crc",
+        DecodeError::Payload => "payload",
+        DecodeError::FrameTooLong => "frame_too_long",
+        _ => "other",
+    }
+}

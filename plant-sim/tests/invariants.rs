@@ -1,0 +1,143 @@
+//! Property tests over random valve, pump, step and motion sequences: air mass is conserved
+//! when nothing vents and the pump is off; absolute pressures stay in (0, physical bound];
+//! nothing becomes NaN or infinite; `dt = 0` changes nothing.
+
+use kneexo_plant_sim::Plant;
+use kneexo_plant_sim::params::Params;
+use kneexo_plant_sim::pneumatics::ALL_CHAMBERS;
+use kneexo_protocol::sim::{Chamber, Cue, Legs, Motion};
+use kneexo_protocol::types::{Actuators, Valve, ValvePosition};
+use kneexo_protocol::units::{ATMOSPHERE_PA, pa_from_bar_gauge};
+use proptest::prelude::*;
+
+#[derive(Debug, Clone)]
+enum Op {
+    Step {
+        actuators: u8,
+        dt_us: u32,
+        times: u8,
+    },
+    Cue {
+        legs: u8,
+        motion: u8,
+        duration_ms: u32,
+    },
+}
+
+fn op() -> impl Strategy<Value = Op> {
+    prop_oneof![
+        4 => (0u8..64, prop_oneof![Just(0u32), 1u32..5_000, Just(1_000)], 1u8..60)
+            .prop_map(|(actuators, dt_us, times)| Op::Step { actuators, dt_us, times }),
+        1 => (0u8..3, 0u8..4, 200u32..3_000).prop_map(|(legs, motion, duration_ms)| Op::Cue { legs, motion, duration_ms }),
+    ]
+}
+
+fn cue(legs: u8, motion: u8, duration_ms: u32) -> Cue {
+    Cue {
+        legs: [Legs::Left, Legs::Right, Legs::Both][legs as usize],
+        motion: [Motion::Sit, Motion::StandUp, Motion::Stand, Motion::SitDown][motion as usize],
+        duration_ms,
+    }
+}
+
+/// The highest pressure the network can reach: the pump's maximum, compressed in a sealed
+/// cylinder from its largest to its smallest volume.
+fn pressure_bound_pa(p: &Params) -> f64 {
+    let pump_max = pa_from_bar_gauge(p.pump.max_pressure_bar_gauge);
+    let v_min = p.cylinder_min_volume_m3();
+    let v_max = v_min + p.piston_area_m2() * p.cylinder.stroke_m;
+    pump_max * (v_max / v_min).powf(p.gas.polytropic_exponent)
+}
+
+fn charged_plant() -> Plant {
+    let mut plant = Plant::new(Params::default(), 3).unwrap();
+    for c in [Chamber::PamLeft, Chamber::PamRight, Chamber::Manifold] {
+        plant.set_pressure_pa(c, pa_from_bar_gauge(3.2)).unwrap();
+    }
+    plant
+}
+
+fn sealed(bits: u8) -> Actuators {
+    Actuators::from_bits(bits & 0b1010)
+        .unwrap()
+        .with_valve(Valve::Left1, ValvePosition::Two)
+        .with_valve(Valve::Right1, ValvePosition::Two)
+        .with_valve(Valve::Pump, ValvePosition::Two)
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig { cases: 48, ..ProptestConfig::default() })]
+
+    #[test]
+    fn pressures_stay_positive_bounded_and_finite(ops in prop::collection::vec(op(), 1..25)) {
+        let mut plant = charged_plant();
+        let bound = pressure_bound_pa(plant.params());
+        for op in ops {
+            match op {
+                Op::Step { actuators, dt_us, times } => {
+                    for _ in 0..times {
+                        plant.step(f64::from(dt_us) * 1e-6, Actuators::from_bits(actuators).unwrap()).unwrap();
+                    }
+                }
+                Op::Cue { legs, motion, duration_ms } => plant.cue(cue(legs, motion, duration_ms)).unwrap(),
+            }
+            for c in ALL_CHAMBERS {
+                let p = plant.pressure_pa(c);
+                prop_assert!(p.is_finite() && p > 0.0 && p <= bound, "{c:?}: {p} Pa (bound {bound})");
+                prop_assert!(plant.mass_kg(c).is_finite() && plant.mass_kg(c) > 0.0);
+            }
+            for leg in kneexo_protocol::types::Leg::BOTH {
+                prop_assert!(plant.exo_torque_nm(leg).is_finite());
+                prop_assert!(plant.subject_moment_nm(leg).is_finite());
+            }
+        }
+    }
+
+    #[test]
+    fn air_mass_is_conserved_when_nothing_vents_and_the_pump_is_off(ops in prop::collection::vec(op(), 1..25)) {
+        let mut plant = charged_plant();
+        // Close the vents first (the spools need their 2 ms; nothing moves, nothing flows out).
+        plant.step(0.01, sealed(0)).unwrap();
+        let before = plant.total_mass_kg();
+        for op in ops {
+            match op {
+                Op::Step { actuators, dt_us, times } => {
+                    for _ in 0..times {
+                        plant.step(f64::from(dt_us) * 1e-6, sealed(actuators)).unwrap();
+                    }
+                }
+                Op::Cue { legs, motion, duration_ms } => plant.cue(cue(legs, motion, duration_ms)).unwrap(),
+            }
+        }
+        let after = plant.total_mass_kg();
+        prop_assert!((after / before - 1.0).abs() < 1e-12, "{before} -> {after}");
+        prop_assert!(plant.pressure_pa(Chamber::Manifold) > ATMOSPHERE_PA);
+    }
+
+    #[test]
+    fn zero_dt_changes_nothing(ops in prop::collection::vec(op(), 0..10), actuators in 0u8..64) {
+        let mut plant = charged_plant();
+        for op in ops {
+            match op {
+                Op::Step { actuators, dt_us, times } => {
+                    for _ in 0..times {
+                        plant.step(f64::from(dt_us) * 1e-6, Actuators::from_bits(actuators).unwrap()).unwrap();
+                    }
+                }
+                Op::Cue { legs, motion, duration_ms } => plant.cue(cue(legs, motion, duration_ms)).unwrap(),
+            }
+        }
+        let snapshot = plant.clone();
+        plant.step(0.0, Actuators::from_bits(actuators).unwrap()).unwrap();
+        prop_assert_eq!(plant, snapshot);
+    }
+}
+
+#[test]
+fn negative_or_non_finite_steps_are_refused() {
+    let mut plant = Plant::new(Params::default(), 0).unwrap();
+    for dt in [-1e-3, f64::NAN, f64::INFINITY] {
+        assert!(plant.step(dt, Actuators::SAFE).is_err());
+    }
+    assert_eq!(plant.time_s(), 0.0);
+}

@@ -1,0 +1,311 @@
+//! The device link's two message sets: host → device requests and device → host messages.
+//!
+//! Every host message is a [`HostToDevice`]: a request id and a [`Command`]. The device
+//! answers each one it reads (an [`DeviceMessage::Ack`], [`DeviceMessage::Nack`],
+//! [`DeviceMessage::HelloReply`] or [`DeviceMessage::Pong`] echoing the id) and on its own
+//! streams [`Telemetry`] and [`Event`]s. Every device message is a [`DeviceToHost`]: a
+//! sequence number that grows by one per frame sent, so the host counts lost frames, and the
+//! message.
+//!
+//! Wire units are integers with the unit in the name: `_pa` absolute pascals, `_mrad`
+//! milliradians, `_mrad_s` milliradians per second, `_dn` decinewtons, `_us`/`_ms` time.
+
+use postcard_schema::Schema;
+use serde::{Deserialize, Serialize};
+
+use crate::types::{Actuators, Board, Cause, Fault, FaultFlags, Leg, Mode, Phase};
+
+/// A host request: an id the device echoes in its answer, and the command.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Schema)]
+#[cfg_attr(feature = "proptest", derive(proptest_derive::Arbitrary))]
+pub struct HostToDevice {
+    /// Chosen by the host; echoed by the answer. Wraps.
+    pub request_id: u16,
+    /// What to do.
+    pub command: Command,
+}
+
+/// What the host asks of the device.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Schema)]
+#[cfg_attr(feature = "proptest", derive(proptest_derive::Arbitrary))]
+pub enum Command {
+    /// Opens a session: the host's protocol version and schema id. Answered by
+    /// [`DeviceMessage::HelloReply`]; every other command is refused until a hello matched.
+    Hello {
+        /// [`crate::PROTOCOL_VERSION`] of the host.
+        protocol_version: u16,
+        /// [`crate::SCHEMA_ID`] of the host.
+        schema_id: u32,
+    },
+    /// Keeps the device's watchdog fed. Any valid request feeds it too; this one has no
+    /// other effect and is not answered.
+    Heartbeat,
+    /// Selects the mode. Only while disarmed.
+    SetMode(Mode),
+    /// Sets the controller's parameters. Only while disarmed; checked against the hard
+    /// ceilings.
+    Configure(Config),
+    /// Enables actuation in the selected mode. Refused while a fault is latched.
+    Arm,
+    /// Back to the safe state, keeping the mode and configuration.
+    Disarm,
+    /// Immediate safe state and a latched [`Fault::EmergencyStop`].
+    EmergencyStop,
+    /// Clears latched faults whose condition is gone.
+    ClearFault,
+    /// Round-trip probe; answered by [`DeviceMessage::Pong`] with the same nonce.
+    Ping {
+        /// Echoed.
+        nonce: u32,
+    },
+    /// Direct valve and pump control. Honoured only in [`Mode::Bench`], armed, and still
+    /// under the safety supervisor.
+    Bench {
+        /// The actuator word to drive.
+        actuators: Actuators,
+    },
+}
+
+/// The controller's parameters.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Schema)]
+#[cfg_attr(feature = "proptest", derive(proptest_derive::Arbitrary))]
+pub struct Config {
+    /// PAM pressure setpoint, absolute Pa (paper: 3.2 bar gauge = 421 325 Pa).
+    pub pressure_setpoint_pa: u32,
+    /// The pump restarts below setpoint − hysteresis, Pa.
+    pub pressure_hysteresis_pa: u32,
+    /// Detection thresholds of the sit-stand state machine.
+    pub thresholds: Thresholds,
+    /// Heartbeat watchdog timeout, ms.
+    pub heartbeat_timeout_ms: u16,
+    /// Telemetry period, ms; 0 stops the stream.
+    pub telemetry_period_ms: u16,
+}
+
+/// Thresholds of the sit-stand state machine.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Schema)]
+#[cfg_attr(feature = "proptest", derive(proptest_derive::Arbitrary))]
+pub struct Thresholds {
+    /// Knee angle above which the leg counts as seated, mrad.
+    pub seated_angle_mrad: i16,
+    /// Knee angle below which the leg counts as standing, mrad.
+    pub standing_angle_mrad: i16,
+    /// Extension speed (−dθ/dt) above which a seated leg is rising, mrad/s.
+    pub rise_velocity_mrad_s: i16,
+    /// How long an angle condition must hold before it counts, ms.
+    pub dwell_ms: u16,
+    /// Time in air return before the leg holds the air, ms.
+    pub air_return_ms: u16,
+    /// Time constant of the velocity filter, ms.
+    pub velocity_filter_ms: u16,
+}
+
+/// A device message with its sequence number.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Schema)]
+#[cfg_attr(feature = "proptest", derive(proptest_derive::Arbitrary))]
+pub struct DeviceToHost {
+    /// +1 per frame the device sends, wrapping; a gap is a lost frame.
+    pub seq: u16,
+    /// The message.
+    pub message: DeviceMessage,
+}
+
+/// What the device sends.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Schema)]
+#[cfg_attr(feature = "proptest", derive(proptest_derive::Arbitrary))]
+pub enum DeviceMessage {
+    /// Answer to [`Command::Hello`].
+    HelloReply(HelloReply),
+    /// The request was carried out.
+    Ack {
+        /// The request answered.
+        request_id: u16,
+    },
+    /// The request was refused.
+    Nack {
+        /// The request answered.
+        request_id: u16,
+        /// Why.
+        reason: NackReason,
+    },
+    /// The periodic state report.
+    Telemetry(Telemetry),
+    /// Something happened.
+    Event(Event),
+    /// Answer to [`Command::Ping`].
+    Pong {
+        /// The request answered.
+        request_id: u16,
+        /// The ping's nonce.
+        nonce: u32,
+    },
+}
+
+/// A firmware's semantic version.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize, Schema)]
+#[cfg_attr(feature = "proptest", derive(proptest_derive::Arbitrary))]
+pub struct FirmwareVersion {
+    /// Major.
+    pub major: u8,
+    /// Minor.
+    pub minor: u8,
+    /// Patch.
+    pub patch: u8,
+}
+
+/// Who the device is.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Schema)]
+#[cfg_attr(feature = "proptest", derive(proptest_derive::Arbitrary))]
+pub struct HelloReply {
+    /// The hello answered.
+    pub request_id: u16,
+    /// The firmware's [`crate::PROTOCOL_VERSION`].
+    pub protocol_version: u16,
+    /// The firmware's [`crate::SCHEMA_ID`].
+    pub schema_id: u32,
+    /// Whether the device accepted the session (version and schema both match).
+    pub accepted: bool,
+    /// Firmware version.
+    pub firmware_version: FirmwareVersion,
+    /// Board.
+    pub board: Board,
+    /// Control loop rate, Hz.
+    pub control_rate_hz: u16,
+}
+
+/// Why the device refused a request.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize, Schema)]
+#[cfg_attr(feature = "proptest", derive(proptest_derive::Arbitrary))]
+pub enum NackReason {
+    /// No hello with a matching version and schema yet.
+    NotConnected,
+    /// The hello's protocol version or schema id differs from the firmware's.
+    VersionMismatch,
+    /// The command needs another mode (bench commands outside bench mode).
+    WrongMode,
+    /// The command needs the device disarmed (mode, configuration).
+    NotDisarmed,
+    /// The command needs the device armed (bench commands).
+    NotArmed,
+    /// A value is beyond a hard ceiling (component limit).
+    AboveCeiling,
+    /// A value is inconsistent or out of range.
+    InvalidValue,
+    /// A fault is latched; clear it first.
+    FaultLatched,
+    /// The condition behind a latched fault is still present.
+    FaultPersists,
+}
+
+/// One leg's share of the telemetry.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, Schema)]
+#[cfg_attr(feature = "proptest", derive(proptest_derive::Arbitrary))]
+pub struct LegTelemetry {
+    /// Knee angle, flexion positive, mrad.
+    pub knee_angle_mrad: i16,
+    /// Filtered knee angular velocity, mrad/s.
+    pub knee_velocity_mrad_s: i16,
+    /// Cylinder force from the load cell, pushing positive, dN (0.1 N).
+    pub cylinder_force_dn: i16,
+    /// The controller's phase.
+    pub phase: Phase,
+}
+
+/// Link statistics the device keeps.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, Schema)]
+#[cfg_attr(feature = "proptest", derive(proptest_derive::Arbitrary))]
+pub struct LinkCounters {
+    /// Frames received and decoded.
+    pub rx_frames: u32,
+    /// Frames rejected (CRC, COBS, payload, over-long).
+    pub rx_errors: u32,
+    /// Frames the device could not send (transmit buffer full).
+    pub tx_dropped: u32,
+}
+
+/// The periodic state report.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Schema)]
+#[cfg_attr(feature = "proptest", derive(proptest_derive::Arbitrary))]
+pub struct Telemetry {
+    /// Device time, µs since boot.
+    pub time_us: u64,
+    /// Per leg (left, right).
+    pub legs: [LegTelemetry; 2],
+    /// Manifold pressure, absolute Pa.
+    pub manifold_pressure_pa: u32,
+    /// Valves and pump as driven.
+    pub actuators: Actuators,
+    /// Mode.
+    pub mode: Mode,
+    /// Whether actuation is enabled.
+    pub armed: bool,
+    /// Latched faults.
+    pub faults: FaultFlags,
+    /// Worst execution time of the control step since boot, µs.
+    pub worst_step_us: u16,
+    /// Control steps that overran their period since boot.
+    pub overruns: u32,
+    /// Link statistics.
+    pub link: LinkCounters,
+}
+
+/// Something that happened on the device, with its time.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Schema)]
+#[cfg_attr(feature = "proptest", derive(proptest_derive::Arbitrary))]
+pub struct Event {
+    /// Device time, µs since boot.
+    pub time_us: u64,
+    /// What.
+    pub kind: EventKind,
+}
+
+/// The kinds of [`Event`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Schema)]
+#[cfg_attr(feature = "proptest", derive(proptest_derive::Arbitrary))]
+pub enum EventKind {
+    /// A leg's controller phase changed.
+    PhaseChanged {
+        /// Which leg.
+        leg: Leg,
+        /// Old phase.
+        from: Phase,
+        /// New phase.
+        to: Phase,
+        /// Why.
+        cause: Cause,
+    },
+    /// The mode changed.
+    ModeChanged {
+        /// Old mode.
+        from: Mode,
+        /// New mode.
+        to: Mode,
+    },
+    /// Armed or disarmed.
+    ArmChanged {
+        /// New state.
+        armed: bool,
+    },
+    /// The supervisor latched a fault.
+    FaultRaised {
+        /// Which.
+        fault: Fault,
+    },
+    /// A latched fault was cleared.
+    FaultCleared {
+        /// Which.
+        fault: Fault,
+    },
+    /// No valid host frame for longer than the heartbeat timeout.
+    WatchdogExpired {
+        /// How long the host had been silent, ms.
+        silent_ms: u32,
+    },
+    /// The pump started or stopped.
+    PumpChanged {
+        /// New state.
+        on: bool,
+        /// Total pump-on time since boot, ms (the paper's energy figure).
+        pump_on_total_ms: u32,
+    },
+}

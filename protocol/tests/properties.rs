@@ -1,0 +1,212 @@
+//! Property tests of the codec: every message round-trips, and a damaged byte stream never
+//! panics the decoder, never yields a message that was not sent, and yields every frame that
+//! the damage left intact.
+
+use kneexo_protocol::plant::{BoardToPlant, PlantToBoard};
+use kneexo_protocol::sim::{SimReply, SimRequest};
+use kneexo_protocol::{
+    Decoder, DeviceToHost, Feed, HostToDevice,
+    frame::{self, MAX_FRAME_LEN},
+};
+use proptest::prelude::*;
+use serde::{Serialize, de::DeserializeOwned};
+
+fn round_trip<T: Serialize + DeserializeOwned + PartialEq + core::fmt::Debug>(msg: &T) {
+    let mut wire = [0u8; MAX_FRAME_LEN];
+    let n = frame::encode(msg, &mut wire).expect("every message fits a frame");
+    assert!(n <= MAX_FRAME_LEN);
+    assert_eq!(wire[n - 1], 0, "a frame ends with its delimiter");
+    assert!(
+        !wire[..n - 1].contains(&0),
+        "COBS leaves no 0x00 inside a frame"
+    );
+    let mut decoder = Decoder::<T>::new();
+    match decoder.feed(&wire[..n]) {
+        Feed::Message { message, rest } => {
+            assert_eq!(&message, msg);
+            assert!(rest.is_empty());
+        }
+        other => panic!("expected the message back, got {other:?}"),
+    }
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(512))]
+
+    #[test]
+    fn host_messages_round_trip(msg: HostToDevice) { round_trip(&msg); }
+
+    #[test]
+    fn device_messages_round_trip(msg: DeviceToHost) { round_trip(&msg); }
+
+    #[test]
+    fn sim_channel_round_trips(req: SimRequest, reply: SimReply) {
+        round_trip(&req);
+        round_trip(&reply);
+    }
+
+    #[test]
+    fn plant_link_round_trips(down: PlantToBoard, up: BoardToPlant) {
+        round_trip(&down);
+        round_trip(&up);
+    }
+
+    #[test]
+    fn arbitrary_bytes_never_panic_and_the_decoder_stays_bounded(
+        chunks in proptest::collection::vec(proptest::collection::vec(any::<u8>(), 0..300), 0..8)
+    ) {
+        let mut decoder = Decoder::<DeviceToHost>::new();
+        for chunk in &chunks {
+            let mut input = chunk.as_slice();
+            loop {
+                match decoder.feed(input) {
+                    Feed::Consumed => break,
+                    Feed::Message { rest, .. } | Feed::Error { rest, .. } => input = rest,
+                }
+            }
+        }
+        let total: usize = chunks.iter().map(Vec::len).sum();
+        prop_assert_eq!(decoder.stats().bytes as usize, total);
+    }
+}
+
+/// One impairment of the byte stream.
+#[derive(Debug, Clone)]
+enum Damage {
+    /// Flip one bit of the byte at this position (modulo the stream length).
+    FlipBit { at: usize, bit: u8 },
+    /// Remove the byte.
+    Drop { at: usize },
+    /// Insert a byte before the position.
+    Insert { at: usize, byte: u8 },
+    /// Repeat `len` bytes starting at the position.
+    Duplicate { at: usize, len: usize },
+    /// Cut the stream short, keeping this share (per mille) of it.
+    Truncate { keep_per_mille: u16 },
+}
+
+fn damage() -> impl Strategy<Value = Damage> {
+    prop_oneof![
+        (any::<usize>(), 0u8..8).prop_map(|(at, bit)| Damage::FlipBit { at, bit }),
+        any::<usize>().prop_map(|at| Damage::Drop { at }),
+        (any::<usize>(), any::<u8>()).prop_map(|(at, byte)| Damage::Insert { at, byte }),
+        (any::<usize>(), 1usize..80).prop_map(|(at, len)| Damage::Duplicate { at, len }),
+        (0u16..1000).prop_map(|keep_per_mille| Damage::Truncate { keep_per_mille }),
+    ]
+}
+
+/// A byte of the damaged stream: its value and, if it is an untouched original, which frame
+/// it came from.
+#[derive(Clone, Copy)]
+struct Byte {
+    value: u8,
+    origin: Option<usize>,
+}
+
+fn apply(stream: &mut Vec<Byte>, d: &Damage) {
+    if stream.is_empty() {
+        return;
+    }
+    let len = stream.len();
+    match *d {
+        Damage::FlipBit { at, bit } => {
+            let b = &mut stream[at % len];
+            b.value ^= 1 << bit;
+            b.origin = None;
+        }
+        Damage::Drop { at } => {
+            stream.remove(at % len);
+        }
+        Damage::Insert { at, byte } => stream.insert(
+            at % (len + 1),
+            Byte {
+                value: byte,
+                origin: None,
+            },
+        ),
+        Damage::Duplicate { at, len: n } => {
+            let at = at % len;
+            let end = (at + n).min(len);
+            let copy: Vec<Byte> = stream[at..end]
+                .iter()
+                .map(|b| Byte {
+                    value: b.value,
+                    origin: None,
+                })
+                .collect();
+            stream.splice(end..end, copy);
+        }
+        Damage::Truncate { keep_per_mille } => {
+            stream.truncate(len * keep_per_mille as usize / 1000);
+        }
+    }
+}
+
+/// Frames that survive: all their original bytes present, unmodified, contiguous, ending in
+/// their delimiter, and preceded by an intact delimiter (or the start of the stream).
+fn intact_frames(stream: &[Byte], frame_lens: &[usize]) -> Vec<usize> {
+    let mut intact = Vec::new();
+    for (idx, &flen) in frame_lens.iter().enumerate() {
+        let Some(start) = stream.iter().position(|b| b.origin == Some(idx)) else {
+            continue;
+        };
+        let run = &stream[start..];
+        if run.len() < flen || !run[..flen].iter().all(|b| b.origin == Some(idx)) {
+            continue;
+        }
+        // No second copy of an original byte of this frame elsewhere (cannot happen: copies
+        // lose their origin), and the byte before is a delimiter.
+        let preceded_ok = start == 0 || stream[start - 1].value == 0;
+        if preceded_ok {
+            intact.push(idx);
+        }
+    }
+    intact
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(768))]
+
+    #[test]
+    fn damaged_streams_yield_only_sent_frames_and_all_intact_ones(
+        messages in proptest::collection::vec(any::<DeviceToHost>(), 1..12),
+        damages in proptest::collection::vec(damage(), 0..6),
+        chunk in 1usize..70,
+    ) {
+        let mut stream = Vec::new();
+        let mut frame_lens = Vec::new();
+        for (idx, msg) in messages.iter().enumerate() {
+            let mut wire = [0u8; MAX_FRAME_LEN];
+            let n = frame::encode(msg, &mut wire).unwrap();
+            frame_lens.push(n);
+            stream.extend(wire[..n].iter().map(|&value| Byte { value, origin: Some(idx) }));
+        }
+        for d in &damages {
+            apply(&mut stream, d);
+        }
+        let expected = intact_frames(&stream, &frame_lens);
+        let bytes: Vec<u8> = stream.iter().map(|b| b.value).collect();
+
+        let mut decoder = Decoder::<DeviceToHost>::new();
+        let mut got = Vec::new();
+        for piece in bytes.chunks(chunk) {
+            let mut input = piece;
+            loop {
+                match decoder.feed(input) {
+                    Feed::Consumed => break,
+                    Feed::Message { message, rest } => { got.push(message); input = rest; }
+                    Feed::Error { rest, .. } => input = rest,
+                }
+            }
+        }
+        for m in &got {
+            prop_assert!(messages.contains(m), "decoded a message that was never sent: {m:?}");
+        }
+        // Every intact frame comes out, in order (as a subsequence of what was decoded).
+        let mut it = got.iter();
+        for idx in expected {
+            prop_assert!(it.any(|m| *m == messages[idx]), "intact frame {idx} was lost");
+        }
+        prop_assert_eq!(decoder.stats().frames as usize, got.len());
+    }
+}

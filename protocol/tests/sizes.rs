@@ -1,0 +1,74 @@
+//! Frame-size budget of the telemetry stream (WIRE.md §8): the full two-leg telemetry frame
+//! fits 48 bytes on the wire over a long session, and every message's largest form fits the
+//! frame limit.
+
+use kneexo_protocol::*;
+
+fn frame_len<T: serde::Serialize>(msg: &T) -> usize {
+    let mut buf = [0u8; frame::MAX_FRAME_LEN];
+    frame::encode(msg, &mut buf).expect("fits")
+}
+
+fn leg(angle: i16, velocity: i16, force: i16) -> LegTelemetry {
+    LegTelemetry {
+        knee_angle_mrad: angle,
+        knee_velocity_mrad_s: velocity,
+        cylinder_force_dn: force,
+        phase: Phase::Damper,
+    }
+}
+
+/// The corner WIRE.md names: 9.5 h of device time, the sequence number past 16 384, two
+/// million frames received, error counters at 127, a flexed knee moving at 8.19 rad/s and
+/// the largest force the 8-bar cylinder can make, two faults latched.
+#[test]
+fn two_leg_telemetry_fits_48_bytes_over_a_long_session() {
+    let msg = DeviceToHost {
+        seq: u16::MAX,
+        message: DeviceMessage::Telemetry(Telemetry {
+            time_us: (1 << 35) - 1,
+            legs: [leg(2356, -8191, 3927), leg(-174, 8191, -3927)],
+            manifold_pressure_pa: 901_325,
+            actuators: Actuators::from_bits(Actuators::VALID_BITS).unwrap(),
+            mode: Mode::Bench,
+            armed: true,
+            faults: FaultFlags::NONE
+                .with(Fault::PumpTimeout)
+                .with(Fault::HeartbeatLost),
+            worst_step_us: 16_383,
+            overruns: 127,
+            link: LinkCounters {
+                rx_frames: 2_097_151,
+                rx_errors: 127,
+                tx_dropped: 127,
+            },
+        }),
+    };
+    let n = frame_len(&msg);
+    assert!(n <= 48, "long-session telemetry frame is {n} bytes");
+}
+
+#[test]
+fn largest_telemetry_fits_the_frame_limit() {
+    let big = leg(i16::MIN, i16::MIN, i16::MIN);
+    let msg = DeviceToHost {
+        seq: u16::MAX,
+        message: DeviceMessage::Telemetry(Telemetry {
+            time_us: u64::MAX,
+            legs: [big, big],
+            manifold_pressure_pa: u32::MAX,
+            actuators: Actuators::from_bits(Actuators::VALID_BITS).unwrap(),
+            mode: Mode::Bench,
+            armed: true,
+            faults: FaultFlags(u16::MAX),
+            worst_step_us: u16::MAX,
+            overruns: u32::MAX,
+            link: LinkCounters {
+                rx_frames: u32::MAX,
+                rx_errors: u32::MAX,
+                tx_dropped: u32::MAX,
+            },
+        }),
+    };
+    assert!(frame_len(&msg) <= frame::MAX_FRAME_LEN);
+}

@@ -1,0 +1,536 @@
+//! Exact-byte vectors: every message kind of every message set, as WIRE.md lists them.
+//!
+//! The hex in WIRE.md comes from `tools/wire_vectors.py`, an independent reference encoder
+//! written from the specification (its own varint, zigzag, CRC-32C and COBS). This test
+//! holds the Rust encoder and decoder to those bytes, in both directions, and requires the
+//! table here and the vectors in WIRE.md to name the same set.
+
+use std::collections::BTreeMap;
+
+use kneexo_protocol::plant::{BoardToPlant, PlantToBoard, SensorSample};
+use kneexo_protocol::sim::{
+    Chamber, Cue, Legs, Motion, PlantFault, SimCommand, SimRefusal, SimReply, SimRequest,
+};
+use kneexo_protocol::*;
+use serde::{Serialize, de::DeserializeOwned};
+
+/// A message of any set, so one table holds them all.
+#[derive(Debug)]
+enum Any {
+    Host(HostToDevice),
+    Device(DeviceToHost),
+    SimReq(SimRequest),
+    SimRep(SimReply),
+    Plant(PlantToBoard),
+    Board(BoardToPlant),
+}
+
+fn host(request_id: u16, command: Command) -> Any {
+    Any::Host(HostToDevice {
+        request_id,
+        command,
+    })
+}
+
+fn device(seq: u16, message: DeviceMessage) -> Any {
+    Any::Device(DeviceToHost { seq, message })
+}
+
+fn event(seq: u16, time_us: u64, kind: EventKind) -> Any {
+    device(seq, DeviceMessage::Event(Event { time_us, kind }))
+}
+
+fn sim(request_id: u16, command: SimCommand) -> Any {
+    Any::SimReq(SimRequest {
+        request_id,
+        command,
+    })
+}
+
+fn inject(request_id: u16, fault: PlantFault) -> Any {
+    sim(request_id, SimCommand::InjectFault(fault))
+}
+
+fn leg(knee_angle_mrad: i16, knee_velocity_mrad_s: i16, cylinder_force_dn: i16) -> LegTelemetry {
+    LegTelemetry {
+        knee_angle_mrad,
+        knee_velocity_mrad_s,
+        cylinder_force_dn,
+        phase: Phase::Torque,
+    }
+}
+
+fn actuators(bits: u8) -> Actuators {
+    Actuators::from_bits(bits).unwrap()
+}
+
+fn table() -> Vec<(&'static str, Any)> {
+    let config = Config {
+        pressure_setpoint_pa: 421_325,
+        pressure_hysteresis_pa: 10_000,
+        thresholds: Thresholds {
+            seated_angle_mrad: 1_500,
+            standing_angle_mrad: 300,
+            rise_velocity_mrad_s: 400,
+            dwell_ms: 100,
+            air_return_ms: 800,
+            velocity_filter_ms: 20,
+        },
+        heartbeat_timeout_ms: 250,
+        telemetry_period_ms: 10,
+    };
+    let telemetry = Telemetry {
+        time_us: 152_345_000,
+        legs: [leg(1867, -1520, 1890), leg(1859, -1498, 1874)],
+        manifold_pressure_pa: 286_325,
+        actuators: Actuators::SAFE
+            .with_leg(Leg::Left, LegValves::TORQUE)
+            .with_leg(Leg::Right, LegValves::TORQUE),
+        mode: Mode::Assisted,
+        armed: true,
+        faults: FaultFlags::NONE,
+        worst_step_us: 212,
+        overruns: 0,
+        link: LinkCounters {
+            rx_frames: 1523,
+            rx_errors: 0,
+            tx_dropped: 0,
+        },
+    };
+    vec![
+        (
+            "host.hello",
+            host(
+                1,
+                Command::Hello {
+                    protocol_version: PROTOCOL_VERSION,
+                    schema_id: SCHEMA_ID,
+                },
+            ),
+        ),
+        ("host.heartbeat", host(2, Command::Heartbeat)),
+        ("host.set_mode", host(3, Command::SetMode(Mode::Assisted))),
+        ("host.configure", host(4, Command::Configure(config))),
+        ("host.arm", host(5, Command::Arm)),
+        ("host.disarm", host(6, Command::Disarm)),
+        ("host.emergency_stop", host(7, Command::EmergencyStop)),
+        ("host.clear_fault", host(8, Command::ClearFault)),
+        ("host.ping", host(9, Command::Ping { nonce: 0xDEAD_BEEF })),
+        (
+            "host.bench",
+            host(
+                10,
+                Command::Bench {
+                    actuators: actuators(0b10_0011),
+                },
+            ),
+        ),
+        (
+            "device.hello_reply",
+            device(
+                0,
+                DeviceMessage::HelloReply(HelloReply {
+                    request_id: 1,
+                    protocol_version: PROTOCOL_VERSION,
+                    schema_id: SCHEMA_ID,
+                    accepted: true,
+                    firmware_version: FirmwareVersion {
+                        major: 0,
+                        minor: 1,
+                        patch: 0,
+                    },
+                    board: Board::HostSimulator,
+                    control_rate_hz: 1000,
+                }),
+            ),
+        ),
+        (
+            "device.ack",
+            device(1, DeviceMessage::Ack { request_id: 3 }),
+        ),
+        (
+            "device.nack",
+            device(
+                2,
+                DeviceMessage::Nack {
+                    request_id: 4,
+                    reason: NackReason::AboveCeiling,
+                },
+            ),
+        ),
+        (
+            "device.telemetry",
+            device(1234, DeviceMessage::Telemetry(telemetry)),
+        ),
+        (
+            "device.event.phase_changed",
+            event(
+                40,
+                150_001_000,
+                EventKind::PhaseChanged {
+                    leg: Leg::Left,
+                    from: Phase::Charged,
+                    to: Phase::Torque,
+                    cause: Cause::RiseDetected,
+                },
+            ),
+        ),
+        (
+            "device.event.mode_changed",
+            event(
+                41,
+                1_000,
+                EventKind::ModeChanged {
+                    from: Mode::Unassisted,
+                    to: Mode::Assisted,
+                },
+            ),
+        ),
+        (
+            "device.event.arm_changed",
+            event(42, 2_000, EventKind::ArmChanged { armed: true }),
+        ),
+        (
+            "device.event.fault_raised",
+            event(
+                43,
+                3_000,
+                EventKind::FaultRaised {
+                    fault: Fault::HeartbeatLost,
+                },
+            ),
+        ),
+        (
+            "device.event.fault_cleared",
+            event(
+                44,
+                4_000,
+                EventKind::FaultCleared {
+                    fault: Fault::HeartbeatLost,
+                },
+            ),
+        ),
+        (
+            "device.event.watchdog_expired",
+            event(45, 5_000, EventKind::WatchdogExpired { silent_ms: 251 }),
+        ),
+        (
+            "device.event.pump_changed",
+            event(
+                46,
+                6_000,
+                EventKind::PumpChanged {
+                    on: false,
+                    pump_on_total_ms: 7_212,
+                },
+            ),
+        ),
+        (
+            "device.pong",
+            device(
+                47,
+                DeviceMessage::Pong {
+                    request_id: 9,
+                    nonce: 0xDEAD_BEEF,
+                },
+            ),
+        ),
+        (
+            "sim.cue",
+            sim(
+                1,
+                SimCommand::Cue(Cue {
+                    legs: Legs::Both,
+                    motion: Motion::StandUp,
+                    duration_ms: 1_800,
+                }),
+            ),
+        ),
+        (
+            "sim.inject.leak",
+            inject(
+                2,
+                PlantFault::Leak {
+                    chamber: Chamber::PamLeft,
+                    diameter_um: 300,
+                },
+            ),
+        ),
+        (
+            "sim.inject.valve_stuck",
+            inject(
+                3,
+                PlantFault::ValveStuck {
+                    valve: Valve::Right2,
+                    position: ValvePosition::Two,
+                },
+            ),
+        ),
+        (
+            "sim.inject.pump_weak",
+            inject(4, PlantFault::PumpWeak { flow_percent: 40 }),
+        ),
+        (
+            "sim.inject.sensor_stuck",
+            inject(
+                5,
+                PlantFault::SensorStuck {
+                    sensor: Sensor::Pressure,
+                },
+            ),
+        ),
+        (
+            "sim.inject.sensor_offset",
+            inject(
+                6,
+                PlantFault::SensorOffset {
+                    sensor: Sensor::AngleLeft,
+                    offset_counts: -25,
+                },
+            ),
+        ),
+        (
+            "sim.inject.sensor_noisy",
+            inject(
+                7,
+                PlantFault::SensorNoisy {
+                    sensor: Sensor::ForceRight,
+                    sigma_counts: 12,
+                },
+            ),
+        ),
+        (
+            "sim.inject.sensor_disconnected",
+            inject(
+                8,
+                PlantFault::SensorDisconnected {
+                    sensor: Sensor::AngleRight,
+                },
+            ),
+        ),
+        ("sim.clear_faults", sim(9, SimCommand::ClearFaults)),
+        ("sim.status", sim(10, SimCommand::Status)),
+        (
+            "sim.reply.ack",
+            Any::SimRep(SimReply::Ack { request_id: 1 }),
+        ),
+        (
+            "sim.reply.nack",
+            Any::SimRep(SimReply::Nack {
+                request_id: 2,
+                reason: SimRefusal::InvalidValue,
+            }),
+        ),
+        (
+            "sim.reply.status",
+            Any::SimRep(SimReply::Status {
+                request_id: 10,
+                sim_time_us: 12_500_000,
+                knee_angle_mrad: [1867, 0],
+                injected_faults: 1,
+            }),
+        ),
+        (
+            "plant.sample",
+            Any::Plant(PlantToBoard::Sample {
+                tick: 4242,
+                sample: SensorSample {
+                    angle_counts: [2889, 2889],
+                    pressure_adc: 392,
+                    force_adc: [526, 526],
+                },
+            }),
+        ),
+        (
+            "plant.outputs",
+            Any::Board(BoardToPlant::Outputs {
+                tick: 4242,
+                actuators: actuators(0b10_1010),
+            }),
+        ),
+    ]
+}
+
+struct Vector {
+    payload: Vec<u8>,
+    frame: Vec<u8>,
+}
+
+fn parse_hex(line: &str) -> Vec<u8> {
+    line.split_whitespace()
+        .map(|h| u8::from_str_radix(h, 16).unwrap_or_else(|_| panic!("bad hex {h:?}")))
+        .collect()
+}
+
+fn wire_md_vectors() -> BTreeMap<String, Vector> {
+    let text = include_str!("../WIRE.md");
+    let mut out = BTreeMap::new();
+    let mut lines = text.lines();
+    while let Some(line) = lines.next() {
+        let Some(name) = line.strip_prefix("vector:") else {
+            continue;
+        };
+        let payload = lines
+            .next()
+            .and_then(|l| l.strip_prefix("payload:"))
+            .expect("payload line");
+        let frame = lines
+            .next()
+            .and_then(|l| l.strip_prefix("frame:"))
+            .expect("frame line");
+        let prev = out.insert(
+            name.trim().to_string(),
+            Vector {
+                payload: parse_hex(payload),
+                frame: parse_hex(frame),
+            },
+        );
+        assert!(prev.is_none(), "vector {name} twice in WIRE.md");
+    }
+    out
+}
+
+fn check<T>(name: &str, msg: &T, v: &Vector)
+where
+    T: Serialize + DeserializeOwned + PartialEq + core::fmt::Debug,
+{
+    let payload = postcard::to_allocvec(msg).unwrap();
+    assert_eq!(
+        hex(&payload),
+        hex(&v.payload),
+        "{name}: payload differs from WIRE.md\n  message: {msg:?}"
+    );
+    let mut wire = [0u8; frame::MAX_FRAME_LEN];
+    let n = frame::encode(msg, &mut wire).unwrap();
+    assert_eq!(
+        hex(&wire[..n]),
+        hex(&v.frame),
+        "{name}: frame differs from WIRE.md"
+    );
+    let mut decoder = Decoder::<T>::new();
+    match decoder.feed(&v.frame) {
+        Feed::Message { message, rest } => {
+            assert_eq!(
+                &message, msg,
+                "{name}: WIRE.md frame decodes to another message"
+            );
+            assert!(rest.is_empty());
+        }
+        other => panic!("{name}: WIRE.md frame does not decode: {other:?}"),
+    }
+}
+
+fn hex(b: &[u8]) -> String {
+    b.iter()
+        .map(|x| format!("{x:02x}"))
+        .collect::<Vec<_>>()
+        .join(" ")
+}
+
+#[test]
+fn every_message_matches_its_wire_md_vector() {
+    let vectors = wire_md_vectors();
+    let table = table();
+    let names: Vec<&str> = table.iter().map(|(n, _)| *n).collect();
+    let documented: Vec<&str> = vectors.keys().map(String::as_str).collect();
+    let mut sorted = names.clone();
+    sorted.sort_unstable();
+    assert_eq!(
+        sorted, documented,
+        "the vectors in WIRE.md and in this test differ"
+    );
+    for (name, msg) in &table {
+        let v = &vectors[*name];
+        match msg {
+            Any::Host(m) => check(name, m, v),
+            Any::Device(m) => check(name, m, v),
+            Any::SimReq(m) => check(name, m, v),
+            Any::SimRep(m) => check(name, m, v),
+            Any::Plant(m) => check(name, m, v),
+            Any::Board(m) => check(name, m, v),
+        }
+    }
+}
+
+#[test]
+fn every_command_device_message_and_event_kind_has_a_vector() {
+    // Variant counts, kept honest by exhaustive matches: adding a variant breaks the build
+    // here until a vector is added.
+    let table = table();
+    let mut commands = [false; 10];
+    let mut device_msgs = [false; 6];
+    let mut events = [false; 7];
+    for (_, m) in &table {
+        match m {
+            Any::Host(h) => {
+                commands[match h.command {
+                    Command::Hello { .. } => 0,
+                    Command::Heartbeat => 1,
+                    Command::SetMode(_) => 2,
+                    Command::Configure(_) => 3,
+                    Command::Arm => 4,
+                    Command::Disarm => 5,
+                    Command::EmergencyStop => 6,
+                    Command::ClearFault => 7,
+                    Command::Ping { .. } => 8,
+                    Command::Bench { .. } => 9,
+                }] = true
+            }
+            Any::Device(d) => {
+                device_msgs[match d.message {
+                    DeviceMessage::HelloReply(_) => 0,
+                    DeviceMessage::Ack { .. } => 1,
+                    DeviceMessage::Nack { .. } => 2,
+                    DeviceMessage::Telemetry(_) => 3,
+                    DeviceMessage::Event(e) => {
+                        events[match e.kind {
+                            EventKind::PhaseChanged { .. } => 0,
+                            EventKind::ModeChanged { .. } => 1,
+                            EventKind::ArmChanged { .. } => 2,
+                            EventKind::FaultRaised { .. } => 3,
+                            EventKind::FaultCleared { .. } => 4,
+                            EventKind::WatchdogExpired { .. } => 5,
+                            EventKind::PumpChanged { .. } => 6,
+                        }] = true;
+                        4
+                    }
+                    DeviceMessage::Pong { .. } => 5,
+                }] = true
+            }
+            _ => {}
+        }
+    }
+    assert!(
+        commands.iter().all(|&x| x),
+        "a command kind lacks a vector: {commands:?}"
+    );
+    assert!(
+        device_msgs.iter().all(|&x| x),
+        "a device message lacks a vector"
+    );
+    assert!(events.iter().all(|&x| x), "an event kind lacks a vector");
+}
+
+#[test]
+fn crc32c_is_the_castagnoli_check_value() {
+    // The CRC catalogue's check value of CRC-32/ISCSI over "123456789".
+    assert_eq!(frame::checksum(b"123456789"), 0xE306_9283);
+}
+
+#[test]
+fn a_frame_with_a_corrupted_crc_is_rejected_and_the_next_one_still_decodes() {
+    let vectors = wire_md_vectors();
+    let good = &vectors["host.heartbeat"].frame;
+    let mut bad = good.clone();
+    bad[4] ^= 0x01; // inside the CRC trailer
+    let mut stream = bad.clone();
+    stream.extend_from_slice(good);
+    let mut decoder = Decoder::<HostToDevice>::new();
+    let Feed::Error { error, rest } = decoder.feed(&stream) else {
+        panic!("the corrupted frame was accepted")
+    };
+    assert_eq!(error, DecodeError::Crc);
+    assert!(matches!(decoder.feed(rest), Feed::Message { .. }));
+    assert_eq!(decoder.stats().crc_errors, 1);
+    assert_eq!(decoder.stats().frames, 1);
+}

@@ -1,0 +1,189 @@
+#!/usr/bin/env python3
+"""Independent reference encoder for the kneexo wire format (WIRE.md, "Test vectors").
+
+It knows nothing of the Rust code: each vector is written here field by field with the
+postcard primitives below, then framed with a from-scratch CRC-32C and COBS. Its output is
+the vector section of WIRE.md, which `protocol/tests/vectors.rs` checks against the Rust
+encoder and decoder. Run: python3 protocol/tools/wire_vectors.py > /tmp/vectors.md
+"""
+import sys
+
+SCHEMA_ID = int(sys.argv[1], 16) if len(sys.argv) > 1 else 0x263D65EC
+
+
+def varint(n):
+    """Unsigned LEB128, as postcard encodes u16/u32/u64."""
+    out = bytearray()
+    while True:
+        b = n & 0x7F
+        n >>= 7
+        if n:
+            out.append(b | 0x80)
+        else:
+            out.append(b)
+            return bytes(out)
+
+
+def zigzag(n):
+    """Signed integers: zigzag, then varint."""
+    return varint((n << 1) ^ (n >> 63) if n < 0 else n << 1)
+
+
+def u8(n):
+    return bytes([n])
+
+
+def boolean(b):
+    return b"\x01" if b else b"\x00"
+
+
+def crc32c(data):
+    crc = 0xFFFFFFFF
+    for byte in data:
+        crc ^= byte
+        for _ in range(8):
+            crc = (crc >> 1) ^ 0x82F63B78 if crc & 1 else crc >> 1
+    return crc ^ 0xFFFFFFFF
+
+
+def cobs(data):
+    out = bytearray([0])
+    code_at, code = 0, 1
+    for byte in data:
+        if byte == 0:
+            out[code_at] = code
+            code_at, code = len(out), 1
+            out.append(0)
+        else:
+            out.append(byte)
+            code += 1
+            if code == 0xFF:
+                out[code_at] = code
+                code_at, code = len(out), 1
+                out.append(0)
+    out[code_at] = code
+    return bytes(out)
+
+
+def frame(payload):
+    return cobs(payload + crc32c(payload).to_bytes(4, "little")) + b"\x00"
+
+
+def cat(*parts):
+    return b"".join(parts)
+
+
+def host(request_id, variant, *body):
+    return cat(varint(request_id), varint(variant), *body)
+
+
+def device(seq, variant, *body):
+    return cat(varint(seq), varint(variant), *body)
+
+
+def event(seq, time_us, kind, *body):
+    return device(seq, 4, varint(time_us), varint(kind), *body)
+
+
+def leg(angle_mrad, vel_mrad_s, force_dn, phase):
+    return cat(zigzag(angle_mrad), zigzag(vel_mrad_s), zigzag(force_dn), varint(phase))
+
+
+# Enum indices, in declaration order (WIRE.md lists them).
+MODE = {"Unassisted": 0, "Assisted": 1, "Bench": 2}
+PHASE = {p: i for i, p in enumerate(
+    ["Safe", "ReleaseAll", "Charging", "Charged", "Torque", "Damper", "AirReturn", "Holding", "Bench"])}
+CAUSE = {c: i for i, c in enumerate(
+    ["Command", "Vented", "SetpointReached", "RiseDetected", "StandingDetected", "SeatedDetected",
+     "AirReturned", "TopUp", "Fault", "Watchdog", "EmergencyStop"])}
+FAULT = {f: i for i, f in enumerate(
+    ["ManifoldOverPressure", "CylinderOverPressure", "PressureSensor", "AngleSensorLeft",
+     "AngleSensorRight", "ForceSensorLeft", "ForceSensorRight", "HeartbeatLost", "EmergencyStop",
+     "PumpTimeout"])}
+NACK = {n: i for i, n in enumerate(
+    ["NotConnected", "VersionMismatch", "WrongMode", "NotDisarmed", "NotArmed", "AboveCeiling",
+     "InvalidValue", "FaultLatched", "FaultPersists"])}
+BOARD = {"Mega2560": 0, "Mega2560Emulated": 1, "CortexM": 2, "HostSimulator": 3}
+SENSOR = {"AngleLeft": 0, "AngleRight": 1, "Pressure": 2, "ForceLeft": 3, "ForceRight": 4}
+VALVE = {"Left1": 0, "Left2": 1, "Right1": 2, "Right2": 3, "Pump": 4}
+CHAMBER = {"PamLeft": 0, "PamRight": 1, "CylinderLeft": 2, "CylinderRight": 3, "Manifold": 4,
+           "PumpLine": 5}
+LEGS = {"Left": 0, "Right": 1, "Both": 2}
+MOTION = {"Sit": 0, "StandUp": 1, "Stand": 2, "SitDown": 3}
+
+CONFIG = cat(varint(421_325), varint(10_000),
+             zigzag(1_500), zigzag(300), zigzag(400), varint(100), varint(800), varint(20),
+             varint(250), varint(10))
+
+VECTORS = [
+    ("host.hello", host(1, 0, varint(1), varint(SCHEMA_ID))),
+    ("host.heartbeat", host(2, 1)),
+    ("host.set_mode", host(3, 2, varint(MODE["Assisted"]))),
+    ("host.configure", host(4, 3, CONFIG)),
+    ("host.arm", host(5, 4)),
+    ("host.disarm", host(6, 5)),
+    ("host.emergency_stop", host(7, 6)),
+    ("host.clear_fault", host(8, 7)),
+    ("host.ping", host(9, 8, varint(0xDEADBEEF))),
+    ("host.bench", host(10, 9, u8(0b10_0011))),
+    ("device.hello_reply", device(0, 0, varint(1), varint(1), varint(SCHEMA_ID), boolean(True),
+                                  u8(0), u8(1), u8(0), varint(BOARD["HostSimulator"]),
+                                  varint(1000))),
+    ("device.ack", device(1, 1, varint(3))),
+    ("device.nack", device(2, 2, varint(4), varint(NACK["AboveCeiling"]))),
+    ("device.telemetry", device(1234, 3, varint(152_345_000),
+                                leg(1867, -1520, 1890, PHASE["Torque"]),
+                                leg(1859, -1498, 1874, PHASE["Torque"]),
+                                varint(286_325), u8(0b00_0101), varint(MODE["Assisted"]),
+                                boolean(True), varint(0), varint(212), varint(0),
+                                varint(1523), varint(0), varint(0))),
+    ("device.event.phase_changed", event(40, 150_001_000, 0, varint(0), varint(PHASE["Charged"]),
+                                         varint(PHASE["Torque"]), varint(CAUSE["RiseDetected"]))),
+    ("device.event.mode_changed", event(41, 1_000, 1, varint(MODE["Unassisted"]),
+                                        varint(MODE["Assisted"]))),
+    ("device.event.arm_changed", event(42, 2_000, 2, boolean(True))),
+    ("device.event.fault_raised", event(43, 3_000, 3, varint(FAULT["HeartbeatLost"]))),
+    ("device.event.fault_cleared", event(44, 4_000, 4, varint(FAULT["HeartbeatLost"]))),
+    ("device.event.watchdog_expired", event(45, 5_000, 5, varint(251))),
+    ("device.event.pump_changed", event(46, 6_000, 6, boolean(False), varint(7_212))),
+    ("device.pong", device(47, 5, varint(9), varint(0xDEADBEEF))),
+    ("sim.cue", cat(varint(1), varint(0), varint(LEGS["Both"]), varint(MOTION["StandUp"]),
+                    varint(1_800))),
+    ("sim.inject.leak", cat(varint(2), varint(1), varint(0), varint(CHAMBER["PamLeft"]),
+                            varint(300))),
+    ("sim.inject.valve_stuck", cat(varint(3), varint(1), varint(1), varint(VALVE["Right2"]),
+                                   varint(1))),
+    ("sim.inject.pump_weak", cat(varint(4), varint(1), varint(2), u8(40))),
+    ("sim.inject.sensor_stuck", cat(varint(5), varint(1), varint(3), varint(SENSOR["Pressure"]))),
+    ("sim.inject.sensor_offset", cat(varint(6), varint(1), varint(4), varint(SENSOR["AngleLeft"]),
+                                     zigzag(-25))),
+    ("sim.inject.sensor_noisy", cat(varint(7), varint(1), varint(5), varint(SENSOR["ForceRight"]),
+                                    varint(12))),
+    ("sim.inject.sensor_disconnected", cat(varint(8), varint(1), varint(6),
+                                           varint(SENSOR["AngleRight"]))),
+    ("sim.clear_faults", cat(varint(9), varint(2))),
+    ("sim.status", cat(varint(10), varint(3))),
+    ("sim.reply.ack", cat(varint(0), varint(1))),
+    ("sim.reply.nack", cat(varint(1), varint(2), varint(0))),
+    ("sim.reply.status", cat(varint(2), varint(10), varint(12_500_000), zigzag(1867), zigzag(0),
+                             u8(1))),
+    ("plant.sample", cat(varint(0), varint(4242), varint(2889), varint(2889), varint(392),
+                         varint(526), varint(526))),
+    ("plant.outputs", cat(varint(0), varint(4242), u8(0b10_1010))),
+]
+
+
+def hexs(b):
+    return " ".join(f"{x:02x}" for x in b)
+
+
+def main():
+    for name, payload in VECTORS:
+        print(f"vector:  {name}")
+        print(f"payload: {hexs(payload)}")
+        print(f"frame:   {hexs(frame(payload))}")
+        print()
+
+
+if __name__ == "__main__":
+    main()
