@@ -113,7 +113,8 @@ impl Controller {
     /// Derives the count thresholds from the calibration now instead of in the first step
     /// (≈ 2 ms of soft-float on the ATmega2560). [`crate::run`] calls it before its loop.
     pub fn prepare(&mut self) {
-        self.derived();
+        let derived = self.derived();
+        self.supervisor.prepare(&derived.scaling);
     }
 
     /// Feeds bytes received from the host at `now_us`; every complete request is carried

@@ -18,7 +18,9 @@
 //! pressure band ([`PressureBand`]); *RiseDetected* when the knee is seated (debounced) and
 //! extends faster than the rise threshold; *StandingDetected* / *SeatedDetected* when the
 //! debounced posture becomes standing / seated ([`crate::detect`]); *AirReturned* after the
-//! configured air-return time. A rise during ② gets no torque: the leg stays transparent
+//! configured air-return time. The two PAMs share the manifold, so *TopUp* waits while
+//! either leg is in ④ or ⑥ (its PAM is exchanging air with its cylinder, and the pressure
+//! drop is that exchange, not a loss), and a rise takes precedence over a top-up. A rise during ② gets no torque: the leg stays transparent
 //! until charged. The paper's cycle has no ④→⑥ edge; it is the way back when a user sits
 //! down again without standing up, so the leg does not stay in torque while seated.
 
@@ -29,6 +31,15 @@ use crate::limits::RELEASE_ALL_US;
 use crate::outbox::Outbox;
 use crate::pump::PressureBand;
 use crate::settings::Settings;
+
+/// What both legs' transitions see of the shared pneumatics in one step.
+#[derive(Clone, Copy)]
+struct Shared {
+    /// Manifold pressure, ADC counts.
+    pressure_adc: u16,
+    /// Whether a leg's PAM is joined to its cylinder (torque or air return).
+    exchanging: bool,
+}
 
 /// The valves of a leg in a phase, as (valve 1, valve 2) in the paper's numbering.
 pub const fn leg_valves(phase: Phase) -> LegValves {
@@ -140,9 +151,18 @@ impl Cycle {
     ) -> CycleOutput {
         let mut valves = Actuators::SAFE;
         let mut charging = false;
+        // The PAMs share the manifold: while a leg's PAM feeds its cylinder (torque) or takes
+        // air back (air return), the manifold pressure is that exchange, not a loss to top up.
+        let exchanging = Leg::BOTH
+            .iter()
+            .any(|l| matches!(self.phase(*l), Phase::Torque | Phase::AirReturn));
         for leg in Leg::BOTH {
             let knee = &knees[leg.index()];
-            if let Some((to, cause)) = self.next(leg, now_us, knee, pressure_adc, band, settings) {
+            let shared = Shared {
+                pressure_adc,
+                exchanging,
+            };
+            if let Some((to, cause)) = self.next(leg, now_us, knee, shared, band, settings) {
                 self.set_phase(leg, to, cause, now_us, outbox);
             }
             let phase = self.phase(leg);
@@ -158,10 +178,11 @@ impl Cycle {
         leg: Leg,
         now_us: u64,
         knee: &KneeState,
-        pressure_adc: u16,
+        shared: Shared,
         band: &PressureBand,
         settings: &Settings,
     ) -> Option<(Phase, Cause)> {
+        let pressure_adc = shared.pressure_adc;
         let state = &self.legs[leg.index()];
         let elapsed = now_us.saturating_sub(state.since_us);
         match state.phase {
@@ -171,11 +192,14 @@ impl Cycle {
             Phase::Charging if band.setpoint_reached(pressure_adc) => {
                 Some((Phase::Charged, Cause::SetpointReached))
             }
-            Phase::Charged | Phase::Holding if band.needs_top_up(pressure_adc) => {
-                Some((Phase::Charging, Cause::TopUp))
-            }
+            // A rise takes precedence over a top-up: the user is standing up now.
             Phase::Charged | Phase::Holding if knee.rising(settings) => {
                 Some((Phase::Torque, Cause::RiseDetected))
+            }
+            Phase::Charged | Phase::Holding
+                if !shared.exchanging && band.needs_top_up(pressure_adc) =>
+            {
+                Some((Phase::Charging, Cause::TopUp))
             }
             Phase::Torque if knee.became == Some(Posture::Standing) => {
                 Some((Phase::Damper, Cause::StandingDetected))

@@ -6,7 +6,7 @@
 //! soft-float on the AVR. The velocity is the per-period difference of the angle through a
 //! first-order low-pass with the configured time constant τ, `v += α · (Δθ − v)`,
 //! `α = dt/(τ+dt)`; `v` is in counts per control period with
-//! [`VELOCITY_FRAC_BITS`](crate::settings::VELOCITY_FRAC_BITS) fractional bits. The posture
+//! [`crate::settings::VELOCITY_FRAC_BITS`] fractional bits. The posture
 //! is the zone the angle is in (seated above the seated threshold, standing below the
 //! standing threshold, between otherwise), taken over only after the angle stayed in that
 //! zone for the dwell time; [`KneeState::became`] marks the step it changes.

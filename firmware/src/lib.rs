@@ -12,8 +12,8 @@
 //! - [`cycle`]: the paper's per-leg sit-stand state machine and its single `set_phase`.
 //! - [`pump`]: pump regulation with hysteresis, the valve-P vent, pump-on accounting.
 //! - [`supervisor`]: the safety rules, checked every step, independent of the cycle.
-//! - [`detect`]: knee velocity filter and debounced posture (seated / standing).
-//! - [`measure`]: raw counts to SI; [`settings`]: the validated configuration;
+//! - [`detect`]: fixed-point knee velocity filter and debounced posture.
+//! - [`measure`]: raw counts to SI and back; [`settings`]: the validated configuration;
 //!   [`limits`]: hard ceilings (component limits) and fixed constants, with sources.
 //! - [`endpoint`]: framing, handshake gate; [`outbox`]: the transmit ring and `seq`.
 //! - [`timing`]: worst step time and overruns; [`board`]: the board trait and the driver

@@ -14,8 +14,7 @@
 use kneexo_protocol::plant::SensorSample;
 use kneexo_protocol::sensor::{ADC_MAX, AS5600_COUNTS_PER_REV, SensorCalibration};
 
-/// The value a board reports for a sensor it could not read.
-pub const READ_FAILED: u16 = u16::MAX;
+pub use kneexo_protocol::plant::READ_FAILED;
 
 /// One encoder count, rad.
 pub const ANGLE_LSB_RAD: f32 = core::f32::consts::TAU / AS5600_COUNTS_PER_REV as f32;

@@ -1,7 +1,7 @@
 //! The safety supervisor: rules checked on every control step, independent of the state
-//! machine. It looks only at the raw sample, its SI conversion, the actuator word that was
-//! driven during the period the sample covers, and the host link's silence; it knows no
-//! phase. What it finds the controller latches, which forces the safe state
+//! machine. It looks only at the raw sample (in counts, against thresholds converted once
+//! from the calibration: [`CountLimits`]), the actuator word that was driven during the
+//! period the sample covers, and the host link's silence; it knows no phase. What it finds the controller latches, which forces the safe state
 //! (`Actuators::SAFE`: every valve de-energised, so PAMs and cylinders vent and the joint is
 //! transparent; pump off).
 //!
@@ -145,6 +145,11 @@ impl Supervisor {
             },
             present: FaultFlags::NONE,
         }
+    }
+
+    /// Converts the thresholds to counts now rather than in the first check.
+    pub fn prepare(&mut self, scaling: &Scaling) {
+        self.limits = Some(CountLimits::new(scaling));
     }
 
     /// The faults whose condition held at the last check: these cannot be cleared.

@@ -226,7 +226,7 @@ fn a_rise_given_up_returns_the_air_when_seated_again() {
 }
 
 #[test]
-fn the_pump_waits_while_a_leg_is_in_torque() {
+fn a_charged_leg_does_not_top_up_while_the_other_leg_exchanges_air() {
     let mut rig = charged();
     // Right leg rises alone; the shared manifold then drops below the band.
     let mut si = rig.si;
@@ -237,9 +237,38 @@ fn the_pump_waits_while_a_leg_is_in_torque() {
     }
     assert_eq!(rig.phases(), [Phase::Charged, Phase::Torque]);
     ramp_pressure(&mut rig, 2.8, 300);
-    assert_eq!(rig.phases(), [Phase::Charging, Phase::Torque]);
+    assert_eq!(
+        rig.phases(),
+        [Phase::Charged, Phase::Torque],
+        "the drop is the right PAM feeding its cylinder, not a loss to top up"
+    );
     let out = hold(&mut rig, 500);
     assert!(!out.pump(), "no pumping into a loaded cylinder");
+}
+
+/// Regression: in the closed loop, the right leg's rise a few ms before the left's drained
+/// the shared manifold below the band, the left leg went Charged → Charging (TopUp) and lost
+/// its torque phase and that repetition.
+#[test]
+fn regression_second_leg_keeps_its_rise_when_the_first_drains_the_manifold() {
+    let mut rig = charged();
+    let mut si = rig.si;
+    for i in 1..=250 {
+        // The left leg starts 20 ms after the right; from the right's valve opening on, the
+        // manifold pressure falls below the band and stays there.
+        let l = (i as f32 - 20.0).max(0.0);
+        si.angle_deg = [100.0 - 15.0 * l / 250.0, 100.0 - 15.0 * i as f32 / 250.0];
+        if rig.phases()[1] == Phase::Torque {
+            si.pressure_bar_gauge = 2.8;
+        }
+        rig.set(si);
+        rig.tick();
+    }
+    assert_eq!(rig.phases(), [Phase::Torque, Phase::Torque]);
+    assert_eq!(
+        rig.phase_changes(Leg::Left).last(),
+        Some(&(Phase::Charged, Phase::Torque, Cause::RiseDetected))
+    );
 }
 
 #[test]

@@ -18,13 +18,16 @@ use crate::session::Recording;
 /// the cylinder fills through valve 2 within a few tens of ms.
 pub const RISE_TORQUE_WINDOW_S: f64 = 0.25;
 
+/// Model conformance skips this long after every change of the actuator word, s.
+pub const CONFORMANCE_SETTLE_S: f64 = 0.1;
+
 /// The model quantities the analysis needs from the plant model.
 pub trait Model {
     /// Joint torque, N·m, of a cylinder force (N) at a knee angle (rad).
     fn torque_nm(&self, knee_rad: f64, force_n: f64) -> f64;
     /// Predicted manifold pressure (Pa) and cylinder forces (N, per leg) for the recorded
     /// knee angles and actuator states, one prediction per telemetry sample.
-    fn replay(&self, telemetry: &[Telemetry]) -> Vec<(f64, [f64; 2])>;
+    fn replay(&self, telemetry: &[Telemetry]) -> Result<Vec<(f64, [f64; 2])>, String>;
 }
 
 /// One leg's repetition.
@@ -630,10 +633,31 @@ fn conformance(
     if samples.is_empty() {
         return (false, "no telemetry".into());
     }
-    let predicted = model.replay(&samples);
+    let predicted = match model.replay(&samples) {
+        Ok(p) => p,
+        Err(e) => {
+            return (
+                false,
+                format!("the model could not replay the session: {e}"),
+            );
+        }
+    };
     let mut worst_p: (f64, f64) = (0.0, 0.0);
     let mut worst_t: (f64, f64) = (0.0, 0.0);
-    for (s, (p, forces)) in samples.iter().zip(&predicted) {
+    let mut last_change_us = 0u64;
+    let mut compared = 0usize;
+    for (i, (s, (p, forces))) in samples.iter().zip(&predicted).enumerate() {
+        if i > 0 && samples[i - 1].actuators != s.actuators {
+            last_change_us = s.time_us;
+        }
+        // Telemetry holds the actuator word only at its own rate, so the replay switches the
+        // valves up to one period late; right after a switch the flows are fast and the
+        // comparison would measure the sampling, not the device.
+        if i == 0 || s.time_us.saturating_sub(last_change_us) < (CONFORMANCE_SETTLE_S * 1e6) as u64
+        {
+            continue;
+        }
+        compared += 1;
         let dp = (s.manifold_pressure_pa as f64 - p).abs();
         if dp > worst_p.0 {
             worst_p = (dp, s.time_us as f64 * 1e-6);
@@ -653,14 +677,14 @@ fn conformance(
     (
         ok,
         format!(
-            "largest deviation from the model: pressure {:.3} bar at device time {:.2} s (band {:.3}), torque {:.2} N·m at {:.2} s (band {:.2}) over {} samples",
+            "largest deviation from the model: pressure {:.3} bar at device time {:.2} s (band {:.3}), torque {:.2} N·m at {:.2} s (band {:.2}) over {} settled samples",
             worst_p.0 / units::PA_PER_BAR,
             worst_p.1,
             pressure_band_pa / units::PA_PER_BAR,
             worst_t.0,
             worst_t.1,
             torque_band_nm,
-            samples.len()
+            compared
         ),
     )
 }

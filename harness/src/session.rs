@@ -23,6 +23,8 @@ use crate::transport::{Transport, TransportError};
 pub const REPLY_TIMEOUT_S: f64 = 0.2;
 /// How often a request is sent before the harness gives up.
 pub const REQUEST_ATTEMPTS: u32 = 5;
+/// Seconds of countdown the operator gets before each movement on a real device.
+pub const COUNTDOWN_S: u32 = 3;
 /// How long the session runs on after the motion script ends, s.
 pub const SETTLE_S: f64 = 1.0;
 
@@ -276,8 +278,19 @@ impl<'a> Session<'a> {
         let end = t0 + scenario.motion_end_s() + SETTLE_S;
         let mut cues = scenario.motion.iter().peekable();
         let mut actions = scenario.actions.iter().peekable();
+        let operator = self.transport.simulator().is_none();
+        let mut countdown: Option<(f64, u32)> = None;
         loop {
             let now = self.transport.now_s();
+            if operator && let Some(m) = cues.peek() {
+                // A person needs warning: announce each movement 3, 2 and 1 s ahead.
+                let left = t0 + m.start_s - now;
+                let whole = left.ceil() as u32;
+                if (1..=COUNTDOWN_S).contains(&whole) && countdown != Some((m.start_s, whole)) {
+                    countdown = Some((m.start_s, whole));
+                    eprintln!("    {} in {whole} s", motion_name(m.motion));
+                }
+            }
             while let Some(m) = cues.next_if(|m| t0 + m.start_s <= now) {
                 self.cue(m.motion, m.duration_s)?;
             }
@@ -297,6 +310,12 @@ impl<'a> Session<'a> {
             .into_iter()
             .flatten()
             .fold(f64::INFINITY, f64::min);
+            // On a real link wake at least every 0.25 s for the operator's countdown.
+            let next_event = if operator {
+                next_event.min(now + 0.25)
+            } else {
+                next_event
+            };
             self.pump(next_event.max(now))?;
             self.heartbeat_if_due()?;
         }
@@ -547,5 +566,100 @@ pub fn motion_name(m: Motion) -> &'static str {
         Motion::StandUp => "stand_up",
         Motion::Stand => "stand",
         Motion::SitDown => "sit_down",
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::scenario::Scenario;
+    use crate::sim::SimTarget;
+    use crate::trace::{Header, Trace};
+    use crate::transport::SimulatorChannel;
+
+    /// The simulator, with Ctrl-C pressed once its clock passes `at_s`.
+    struct InterruptAt {
+        inner: SimTarget,
+        at_s: f64,
+        flag: Interrupt,
+    }
+
+    impl Transport for InterruptAt {
+        fn describe(&self) -> String {
+            self.inner.describe()
+        }
+        fn now_s(&self) -> f64 {
+            self.inner.now_s()
+        }
+        fn send(&mut self, bytes: &[u8]) -> Result<(), TransportError> {
+            self.inner.send(bytes)
+        }
+        fn wait(&mut self, until_s: f64, rx: &mut Vec<u8>) -> Result<(), TransportError> {
+            self.inner.wait(until_s, rx)?;
+            if self.inner.now_s() >= self.at_s {
+                self.flag.raise();
+            }
+            Ok(())
+        }
+        fn simulator(&mut self) -> Option<&mut dyn SimulatorChannel> {
+            self.inner.simulator()
+        }
+    }
+
+    const SCENARIO: &str = r#"
+[scenario]
+name = "interrupted"
+[[motion]]
+sit_s = 30.0
+[[motion]]
+stand_up_s = 2.0
+"#;
+
+    #[test]
+    fn ctrl_c_mid_session_leaves_the_device_disarmed_unassisted_and_safe() {
+        let scenario =
+            Scenario::parse(SCENARIO, "i.toml", kneexo_firmware::DEFAULT_CONFIG).unwrap();
+        let flag = Interrupt::new();
+        let mut transport = InterruptAt {
+            inner: SimTarget::new(&scenario.sim, 1).unwrap(),
+            at_s: 5.0,
+            flag: flag.clone(),
+        };
+        let path =
+            std::env::temp_dir().join(format!("kneexo-interrupt-{}.jsonl", std::process::id()));
+        let header = Header {
+            format: crate::trace::FORMAT.into(),
+            format_version: crate::trace::FORMAT_VERSION,
+            scenario: scenario.name.clone(),
+            scenario_file: "i.toml".into(),
+            scenario_source: SCENARIO.into(),
+            target: "sim".into(),
+            seed: 1,
+            harness_version: "test".into(),
+            protocol_version: kneexo_protocol::PROTOCOL_VERSION,
+            schema_id: kneexo_protocol::SCHEMA_ID,
+            started_unix_s: None,
+        };
+        let mut trace = TraceWriter::create(&path, header).unwrap();
+        let result = Session::new(&mut transport, &mut trace, flag).run(&scenario);
+        assert!(
+            matches!(result, Err(SessionError::Interrupted)),
+            "{result:?}"
+        );
+        drop(trace);
+        let exo = transport.inner.exo();
+        // The pump was running at 5 s (first charge); now everything is off and vented.
+        assert!(!exo.controller().armed());
+        assert_eq!(exo.controller().mode(), Mode::Unassisted);
+        assert!(exo.controller().actuators().is_safe());
+        let t = Trace::read(&path).unwrap();
+        let disarm_sent = t.records.iter().any(|r| {
+            matches!(r, Record::Sent { t, message } if *t >= 5.0 && message.command == Command::Disarm)
+        });
+        assert!(
+            disarm_sent,
+            "the harness disarmed after Ctrl-C, and the trace shows it"
+        );
+        let _ = std::fs::remove_file(path);
     }
 }

@@ -24,7 +24,7 @@ pub enum SuiteError {
         source: std::io::Error,
     },
     /// The folder has no scenario.
-    #[error("{0}: no *.toml scenario in this folder")]
+    #[error("{0}: no *.toml scenario in this folder or below")]
     Empty(PathBuf),
     /// The JUnit file could not be written.
     #[error("{path}: cannot write JUnit XML: {message}")]
@@ -46,17 +46,24 @@ pub struct SuiteEntry {
     pub elapsed: Duration,
 }
 
-/// The scenario files of a folder, sorted.
+/// The scenario files (`*.toml`) of a folder and its subfolders, sorted by path.
 pub fn scenarios_in(dir: &Path) -> Result<Vec<PathBuf>, SuiteError> {
-    let read = std::fs::read_dir(dir).map_err(|source| SuiteError::Dir {
-        path: dir.to_path_buf(),
-        source,
-    })?;
-    let mut files: Vec<PathBuf> = read
-        .filter_map(Result::ok)
-        .map(|e| e.path())
-        .filter(|p| p.extension().is_some_and(|e| e == "toml"))
-        .collect();
+    let mut files = Vec::new();
+    let mut pending = vec![dir.to_path_buf()];
+    while let Some(d) = pending.pop() {
+        let read = std::fs::read_dir(&d).map_err(|source| SuiteError::Dir {
+            path: d.clone(),
+            source,
+        })?;
+        for entry in read.filter_map(Result::ok) {
+            let p = entry.path();
+            if p.is_dir() {
+                pending.push(p);
+            } else if p.extension().is_some_and(|e| e == "toml") {
+                files.push(p);
+            }
+        }
+    }
     files.sort();
     if files.is_empty() {
         return Err(SuiteError::Empty(dir.to_path_buf()));

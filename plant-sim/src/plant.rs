@@ -92,12 +92,55 @@ impl Plant {
         let n = (dt_s / self.params.integration.max_step_s).ceil().max(1.0);
         let h = dt_s / n;
         for _ in 0..n as u64 {
-            self.substep(h, actuators);
+            self.substep(h, actuators, None);
         }
         Ok(())
     }
 
-    fn substep(&mut self, h: f64, actuators: Actuators) {
+    /// Like [`Plant::step`], but the knees follow a prescribed path instead of the subject:
+    /// from their present angles linearly to `knee_end_rad` (per leg, clamped to the
+    /// modelled range) at the step's end. This replays a recorded session through the model:
+    /// the harness's model-conformance check feeds it measured knee angles and valve states
+    /// and compares the predicted pressures and forces with the measured ones.
+    pub fn step_following(
+        &mut self,
+        dt_s: f64,
+        actuators: Actuators,
+        knee_end_rad: [f64; 2],
+    ) -> Result<(), PlantError> {
+        if !(dt_s.is_finite() && dt_s >= 0.0) {
+            return Err(PlantError::InvalidStep(dt_s));
+        }
+        if !knee_end_rad.iter().all(|a| a.is_finite()) {
+            return Err(PlantError::InvalidParameter {
+                name: "knee_end_rad",
+                reason: "must be finite",
+            });
+        }
+        if dt_s == 0.0 {
+            return Ok(());
+        }
+        self.actuators = actuators;
+        let max = self.params.joint.max_angle_rad;
+        let start = [self.knee[0].0, self.knee[1].0];
+        let end = knee_end_rad.map(|a| a.clamp(0.0, max));
+        let velocity = [(end[0] - start[0]) / dt_s, (end[1] - start[1]) / dt_s];
+        let n = (dt_s / self.params.integration.max_step_s).ceil().max(1.0);
+        let h = dt_s / n;
+        for i in 1..=n as u64 {
+            let f = i as f64 / n;
+            let knee = [
+                (start[0] + f * (end[0] - start[0]), velocity[0]),
+                (start[1] + f * (end[1] - start[1]), velocity[1]),
+            ];
+            self.substep(h, actuators, Some(knee));
+        }
+        Ok(())
+    }
+
+    /// One internal step; `prescribed` gives the knees' (angle, velocity) at its end instead
+    /// of the subject's.
+    fn substep(&mut self, h: f64, actuators: Actuators, prescribed: Option<[(f64, f64); 2]>) {
         self.faults.activate_due(self.time_s);
         let switch = self.params.valves.switch_time_s;
         let mut openings = [0.0; 5];
@@ -111,15 +154,19 @@ impl Plant {
             spool.advance(commanded, h, switch);
             openings[valve_slot(valve)] = 0.5 * (start + spool.opening_in_one());
         }
-        self.subject.advance(h, &self.params.human, &mut self.rng);
+        if prescribed.is_none() {
+            self.subject.advance(h, &self.params.human, &mut self.rng);
+        }
         let before = [self.knee[0].0, self.knee[1].0];
         self.advance_masses(h, before, &openings, actuators.pump(), 0);
         let t = self.time_s + h;
         let max = self.params.joint.max_angle_rad;
-        self.knee = [
-            self.subject.angle(Leg::Left, t, max),
-            self.subject.angle(Leg::Right, t, max),
-        ];
+        self.knee = prescribed.unwrap_or_else(|| {
+            [
+                self.subject.angle(Leg::Left, t, max),
+                self.subject.angle(Leg::Right, t, max),
+            ]
+        });
         self.time_s = t;
         self.eval = self.net.evaluate(
             &self.mass_kg,
@@ -235,6 +282,22 @@ impl Plant {
         let i = pneumatics::index(chamber);
         self.mass_kg[i] = target[i];
         self.eval = self.net.evaluate(&self.mass_kg, Some(&self.eval), angles);
+        Ok(())
+    }
+
+    /// Puts the knees at these angles (clamped to the modelled range), at rest, keeping every
+    /// chamber's air mass; for initial conditions, before [`Plant::set_pressure_pa`].
+    pub fn set_knee_rad(&mut self, knee_rad: [f64; 2]) -> Result<(), PlantError> {
+        if !knee_rad.iter().all(|a| a.is_finite()) {
+            return Err(PlantError::InvalidParameter {
+                name: "knee_rad",
+                reason: "must be finite",
+            });
+        }
+        let max = self.params.joint.max_angle_rad;
+        let k = knee_rad.map(|a| a.clamp(0.0, max));
+        self.knee = [(k[0], 0.0), (k[1], 0.0)];
+        self.eval = self.net.evaluate(&self.mass_kg, Some(&self.eval), k);
         Ok(())
     }
 

@@ -18,9 +18,8 @@ use crate::faults::Faults;
 use crate::params::SensorParams;
 use crate::rng::Rng;
 
-/// What a disconnected AS5600 "reads": a value outside its 12-bit range, since the encoder
-/// does not answer on the bus and `SensorSample` has no field for a failed read.
-pub const ANGLE_NO_ANSWER: u16 = u16::MAX;
+/// What an encoder that does not answer reads: the protocol's read-failure value.
+pub use kneexo_protocol::plant::READ_FAILED as ANGLE_NO_ANSWER;
 
 /// The true values the sensors measure.
 #[derive(Debug, Clone, Copy, PartialEq)]

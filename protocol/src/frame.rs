@@ -27,15 +27,19 @@ pub const MAX_FRAME_LEN: usize = MAX_ENCODED_BODY_LEN + 1;
 /// The frame delimiter.
 pub const DELIMITER: u8 = 0x00;
 
-/// Lookup strategy of the CRC. On AVR a table would be copied into the 8 KB of SRAM, so the
-/// bitwise variant is used there; elsewhere a 16-entry-per-byte slice table.
+/// Lookup strategy of the CRC. On AVR a table would live in SRAM (no program-memory reads),
+/// so the bitwise variant is used there: 0.69 ms per 41-byte telemetry frame at 16 MHz,
+/// which makes a 1 kHz control step that also frames telemetry overrun (firmware README).
+/// The 256-entry table (1 KB of SRAM, 0.08 ms) does not link in the current AVR probe
+/// (`R_AVR_13_PCREL` relocation truncated); the board crate is where framing moves out of
+/// the control step. Elsewhere the sliced 16-table variant.
 #[cfg(target_arch = "avr")]
 type CrcTable = crc::NoTable;
 #[cfg(not(target_arch = "avr"))]
 type CrcTable = crc::Table<16>;
 
-/// The frame check: CRC-32C.
-pub const CRC32C: crc::Crc<u32, CrcTable> = crc::Crc::<u32, CrcTable>::new(&crc::CRC_32_ISCSI);
+/// The frame check: CRC-32C. A `static`, so its table exists once.
+pub static CRC32C: crc::Crc<u32, CrcTable> = crc::Crc::<u32, CrcTable>::new(&crc::CRC_32_ISCSI);
 
 /// The CRC-32C of a payload.
 #[inline]

@@ -5,7 +5,8 @@
 //! 2. The device always answers with a [`crate::HelloReply`] carrying its own pair and
 //!    `accepted`; it accepts only when both match. Until a hello was accepted it refuses
 //!    every other command with [`crate::NackReason::NotConnected`] (or `VersionMismatch`
-//!    after a mismatched hello), streams no telemetry and keeps the safe state.
+//!    after a mismatched hello) — except `Heartbeat`, which is never answered — streams no
+//!    telemetry and keeps the safe state.
 //! 3. The host checks the reply with [`check`] and refuses a mismatched device the same way,
 //!    with a message naming both sides.
 //!

@@ -10,11 +10,16 @@ use serde::{Deserialize, Serialize};
 
 use crate::types::Actuators;
 
+/// The value a [`SensorSample`] field holds when the board could not read that sensor (an
+/// AS5600 that did not answer on I²C). No real reading has it: encoder counts stop at 4095,
+/// ADC counts at 1023.
+pub const READ_FAILED: u16 = u16::MAX;
+
 /// The board's five raw sensor readings at one instant.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, Schema)]
 #[cfg_attr(feature = "proptest", derive(proptest_derive::Arbitrary))]
 pub struct SensorSample {
-    /// AS5600 readings, counts (0..4095), per leg (left, right).
+    /// AS5600 readings, counts (0..4095, or [`READ_FAILED`]), per leg (left, right).
     pub angle_counts: [u16; 2],
     /// Manifold pressure transducer, 10-bit ADC counts.
     pub pressure_adc: u16,

@@ -46,10 +46,13 @@ pub struct VirtualExo {
 impl VirtualExo {
     /// A virtual exo at time 0: the subject seated, the firmware just booted.
     pub fn new(params: Params, seed: u64) -> Result<VirtualExo, PlantError> {
+        let mut controller = Controller::new(Board::HostSimulator, SensorCalibration::DEFAULT);
+        // As the firmware's own main loop does before its first tick.
+        controller.prepare();
         Ok(VirtualExo {
             plant: Plant::new(params, seed)?,
             board: HostBoard::new(),
-            controller: Controller::new(Board::HostSimulator, SensorCalibration::DEFAULT),
+            controller,
             pending_rx: VecDeque::new(),
             tx: Vec::with_capacity(4096),
         })
@@ -173,12 +176,15 @@ impl Transport for SimTarget {
     }
 
     fn wait(&mut self, until_s: f64, rx: &mut Vec<u8>) -> Result<(), TransportError> {
-        // Compare on the same conversion `now_s` uses, so that waiting until a time read from
-        // `now_s` always ends.
-        while self.now_s() < until_s {
+        // Like a real link, return as soon as the device has sent something, so that every
+        // message is stamped with the host time of the tick that sent it. Compare on the same
+        // conversion `now_s` uses, so that waiting until a time read from `now_s` ends.
+        let before = rx.len();
+        while self.now_s() < until_s && rx.len() == before {
             self.exo
                 .tick()
                 .map_err(|e| TransportError::Simulator(e.to_string()))?;
+            self.exo.transmit(rx);
         }
         self.exo.transmit(rx);
         Ok(())

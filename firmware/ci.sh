@@ -1,0 +1,54 @@
+#!/usr/bin/env bash
+# CI of kneexo-firmware: host lints and tests, the Cortex-M build, the ATmega2560 build with
+# its RAM and flash budgets, and (when simavr is installed) the step time on the ATmega2560.
+#
+# Needs: rustup toolchains stable (with rustfmt, clippy) and nightly (with rust-src), target
+# thumbv7em-none-eabihf on stable; apt packages gcc-avr avr-libc binutils-avr; optional
+# simavr for the timing run. Run from anywhere.
+set -euo pipefail
+
+here="$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)"
+cd "$here/.."
+
+# fmt, clippy and the host tests run with the whole workspace in .ci/run.
+echo "== host: rustdoc"
+RUSTDOCFLAGS="-D warnings" cargo doc -p kneexo-firmware --no-deps
+
+echo "== thumbv7em-none-eabihf (stable)"
+cargo build -p kneexo-firmware --target thumbv7em-none-eabihf --release
+
+echo "== avr-none, target-cpu=atmega2560 (nightly, -Zbuild-std=core)"
+probe="$here/avr-probe"
+rustfmt +stable --edition 2024 --check "$probe"/src/lib.rs "$probe"/src/bin/*.rs
+(cd "$probe" && CARGO_TARGET_DIR="$probe/target" cargo build --release)
+elf="$probe/target/avr-none/release"
+
+# Size of one section of an ELF, bytes (0 when absent).
+section() {
+    avr-size -A "$1" | awk -v s="$2" '$1 == s { n = $2 } END { print n + 0 }'
+}
+# The core's share: probe minus the same board without the core (baseline).
+ram=$(($(section "$elf/probe.elf" .data) + $(section "$elf/probe.elf" .bss) \
+    - $(section "$elf/baseline.elf" .data) - $(section "$elf/baseline.elf" .bss)))
+flash=$(($(section "$elf/probe.elf" .text) + $(section "$elf/probe.elf" .data) \
+    - $(section "$elf/baseline.elf" .text) - $(section "$elf/baseline.elf" .data)))
+echo "core static RAM (.data + .bss): $ram B of 2048 B; core flash (.text + .data image): $flash B of 49152 B"
+if [ "$ram" -gt 2048 ] || [ "$flash" -gt 49152 ]; then
+    echo "kneexo-firmware is over its ATmega2560 budget" >&2
+    exit 1
+fi
+
+if command -v simavr >/dev/null; then
+    echo "== step time on the ATmega2560 at 16 MHz (simavr, cycle-accurate)"
+    line="$(timeout 300 simavr -m atmega2560 -f 16000000 "$elf/steptime.elf" 2>&1 | tr -d '\033' | grep -a -o 'steps=.*faults=[0-9]*')"
+    echo "$line"
+    quiet_worst="$(sed -n 's/.*quiet_worst_us=\([0-9]*\).*/\1/p' <<<"$line")"
+    faults="$(sed -n 's/.*faults=\([0-9]*\).*/\1/p' <<<"$line")"
+    # A step that frames nothing must stay well inside the 1 ms period.
+    if [ -z "$quiet_worst" ] || [ "$quiet_worst" -gt 600 ] || [ "$faults" != 0 ]; then
+        echo "the control step on the ATmega2560 regressed: $line" >&2
+        exit 1
+    fi
+else
+    echo "== simavr not installed: step-time check skipped"
+fi
