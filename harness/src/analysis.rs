@@ -137,10 +137,11 @@ impl Analysis {
                         let d = (t.time_us - since) as f64 * 1e-6;
                         match reps.last_mut() {
                             Some(r) if r.refill_s.is_none() => r.refill_s = Some(d),
-                            None if leg == Leg::Left || out.initial_charge_s.is_none() => {
+                            Some(_) => {}
+                            // Both legs charge together; the first to report it counts.
+                            None => {
                                 out.initial_charge_s.get_or_insert(d);
                             }
-                            _ => {}
                         }
                     }
                 }
@@ -321,7 +322,8 @@ impl Analysis {
                     Point::RiseStart => r.rise_torque_nm,
                     Point::Standing => r.standing_torque_nm,
                     Point::SitPeak => r.sit_peak_torque_nm,
-                    Point::Charged | Point::AfterReturn => Some(0.0),
+                    // The resolver offers no torque at these points.
+                    Point::Charged | Point::AfterReturn => None,
                 });
                 band(
                     values,
@@ -415,8 +417,15 @@ impl Analysis {
                     format!("{} raised at {:.3} s", fault_name(*f), t - rec.start_s),
                 ),
             },
-            Check::FaultRaised { fault, within_s } => {
-                let from = rec.action_times.first().copied().unwrap_or(rec.start_s);
+            Check::FaultRaised {
+                fault,
+                within_s,
+                after_s,
+            } => {
+                let from = match after_s {
+                    Some(a) => rec.start_s + a,
+                    None => rec.action_times.first().copied().unwrap_or(rec.start_s),
+                };
                 let raised = self.faults.iter().find(|(t, f)| f == fault && *t >= from);
                 let safe = rec.telemetry.iter().find(|s| {
                     s.t >= from
@@ -450,7 +459,11 @@ impl Analysis {
             Check::Nack { reason } => match rec.refusals.iter().find(|r| r.reason == *reason) {
                 Some(r) => (
                     true,
-                    format!("{:?} refused: {}", r.command, nack_name(r.reason)),
+                    format!(
+                        "{} refused: {}",
+                        command_name(&r.command),
+                        nack_name(r.reason)
+                    ),
                 ),
                 None => (
                     false,
@@ -494,11 +507,14 @@ impl Analysis {
     }
 }
 
-impl Recording {
-    /// The telemetry values, without their host times.
-    pub fn telemetry_values(&self) -> Vec<Telemetry> {
-        self.telemetry.iter().map(|s| s.value).collect()
-    }
+/// A command's name, without its parameters.
+fn command_name(c: &kneexo_protocol::Command) -> String {
+    let debug = format!("{c:?}");
+    debug
+        .split(|ch: char| !ch.is_alphanumeric())
+        .next()
+        .unwrap_or("")
+        .to_string()
 }
 
 fn selected(legs: LegSelection) -> Vec<Leg> {

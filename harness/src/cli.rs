@@ -1,6 +1,7 @@
 //! The `kneexo` command line, parsed by clap. The binary resolves each subcommand through the
 //! library; this module only describes the arguments.
 
+use std::net::SocketAddr;
 use std::path::PathBuf;
 
 use clap::{Args, Parser, Subcommand};
@@ -28,6 +29,74 @@ pub enum Command {
     Trace(TraceCommand),
     /// List serial ports, with USB vendor and product ids.
     Ports,
+    /// The virtual exo outside the harness.
+    #[command(subcommand)]
+    Sim(SimSubcommand),
+}
+
+/// `kneexo sim …`.
+#[derive(Debug, Subcommand)]
+pub enum SimSubcommand {
+    /// Serve the virtual exo in real time on a pseudo-terminal (default) or a TCP port, with
+    /// the simulator's control channel on a second one; runs until Ctrl-C.
+    Serve(ServeArgs),
+}
+
+/// Arguments of `kneexo sim serve`.
+#[derive(Debug, Args)]
+pub struct ServeArgs {
+    /// Serve the device link on a new pseudo-terminal (the default).
+    #[arg(long, conflicts_with = "tcp")]
+    pub pty: bool,
+    /// Serve the device link on TCP instead: `ADDR:PORT`, or `PORT` for 127.0.0.1.
+    #[arg(long, value_parser = parse_listen_addr)]
+    pub tcp: Option<SocketAddr>,
+    /// The control channel on TCP (default: a second pty, or the next port after `--tcp`).
+    #[arg(long, value_parser = parse_listen_addr)]
+    pub control_tcp: Option<SocketAddr>,
+    /// Take the plant settings (`[sim]`) and seed from this scenario.
+    #[arg(long)]
+    pub scenario: Option<PathBuf>,
+    /// The plant's seed (default: the scenario's, or 1).
+    #[arg(long)]
+    pub seed: Option<u64>,
+    /// Line rate of the device link, baud 8N1; 0: unlimited.
+    #[arg(long, default_value_t = 115_200)]
+    pub baud: u32,
+    /// Probability that a bit on the device link flips.
+    #[arg(long, default_value_t = 0.0)]
+    pub flip_rate: f64,
+    /// Probability that a byte on the device link is lost.
+    #[arg(long, default_value_t = 0.0)]
+    pub drop_rate: f64,
+    /// Probability that a byte on the device link arrives twice.
+    #[arg(long, default_value_t = 0.0)]
+    pub dup_rate: f64,
+    /// Extra delay of every byte on the device link, ms.
+    #[arg(long, default_value_t = 0.0)]
+    pub delay_ms: f64,
+    /// Seed of the link's damage.
+    #[arg(long, default_value_t = 1)]
+    pub link_seed: u64,
+    /// The last part of each control period spun instead of slept, µs (0: sleep only).
+    #[arg(long, default_value_t = 200)]
+    pub spin_us: u64,
+    /// Run the control loop under the real-time FIFO scheduler (needs root or
+    /// CAP_SYS_NICE; without it the loop runs on and says so).
+    #[arg(long)]
+    pub realtime: bool,
+    /// Log the loop statistics this often, s (0: only at the end).
+    #[arg(long, default_value_t = 10.0)]
+    pub report_s: f64,
+}
+
+/// `ADDR:PORT`, or a bare `PORT` on the loopback address.
+pub fn parse_listen_addr(s: &str) -> Result<SocketAddr, String> {
+    if let Ok(port) = s.parse::<u16>() {
+        return Ok(SocketAddr::from(([127, 0, 0, 1], port)));
+    }
+    s.parse::<SocketAddr>()
+        .map_err(|e| format!("`{s}`: expected ADDR:PORT or PORT ({e})"))
 }
 
 /// Arguments of `kneexo run`.
@@ -35,9 +104,14 @@ pub enum Command {
 pub struct RunArgs {
     /// The scenario file.
     pub scenario: PathBuf,
-    /// Where: `sim` (built-in simulator), `serial:PATH[@BAUD]` (the exo; 115200 baud by default).
+    /// Where: `sim` (built-in simulator), `serial:PATH[@BAUD]` (the exo; 115200 baud by
+    /// default), `tcp:HOST:PORT` (a served virtual exo).
     #[arg(long, default_value = "sim")]
     pub target: String,
+    /// The simulator's control channel of a served virtual exo (`kneexo sim serve` prints
+    /// it): `serial:PATH` or `tcp:HOST:PORT`. Scenario cues and fault injections go there.
+    #[arg(long)]
+    pub sim_control: Option<String>,
     /// The trace file (default: kneexo-traces/NAME.sim.jsonl, or NAME.UNIXTIME.jsonl on hardware).
     #[arg(long)]
     pub trace: Option<PathBuf>,

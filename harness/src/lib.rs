@@ -16,16 +16,23 @@
 //!   verdict a run prints. [`suite`]: a folder of scenarios, JUnit XML.
 //! - [`trace`]: the JSON Lines trace (written as the session goes); [`trace_tools`]: summary
 //!   and diff; [`snapshot`]: the discrete outcome the snapshot tests hold.
+//! - [`serve`]: `kneexo sim serve`, the virtual exo on wall-clock time behind a pty or TCP
+//!   port, paced by [`pace`], its link impaired by [`link`]; [`remote`]: the TCP target and
+//!   the served simulator's control channel.
 //! - [`cli`]: the `kneexo` command line; [`ports`]: serial port listing.
 #![deny(unsafe_code)]
 #![warn(missing_docs)]
 
 pub mod analysis;
 pub mod cli;
+pub mod link;
+pub mod pace;
 pub mod ports;
+pub mod remote;
 pub mod report;
 pub mod runner;
 pub mod scenario;
+pub mod serve;
 pub mod session;
 pub mod sim;
 pub mod snapshot;

@@ -7,14 +7,39 @@ use std::process::ExitCode;
 
 use anyhow::Context;
 use clap::Parser;
-use kneexo_harness::cli::{Cli, Command, ModelArgs, RunArgs, SuiteArgs, TraceCommand};
-use kneexo_harness::runner::{RunOptions, run_scenario};
+use kneexo_harness::cli::{
+    Cli, Command, ModelArgs, RunArgs, ServeArgs, SimSubcommand, SuiteArgs, TraceCommand,
+};
+use kneexo_harness::link::Impairments;
+use kneexo_harness::runner::{RunOptions, run_scenario_with};
+use kneexo_harness::scenario::Scenario;
+use kneexo_harness::serve::{Listen, ServeOptions, Server};
 use kneexo_harness::session::Interrupt;
+use kneexo_harness::sim::plant_params;
 use kneexo_harness::trace::Trace;
 use kneexo_harness::trace_tools::{self, Tolerances};
 use kneexo_harness::transport::TargetSpec;
 use kneexo_harness::{EXIT_COULD_NOT_RUN, EXIT_FAILED, EXIT_PASSED, ports, report, suite};
 use kneexo_plant_sim::{ModelReport, Params};
+
+/// Writes to stdout; a closed pipe (`kneexo … | head`) ends the output quietly instead of
+/// panicking as `println!` would.
+fn emit(text: std::fmt::Arguments<'_>) -> anyhow::Result<()> {
+    use std::io::Write as _;
+    let mut out = std::io::stdout().lock();
+    match out.write_fmt(text).and_then(|()| out.flush()) {
+        Err(e) if e.kind() != std::io::ErrorKind::BrokenPipe => Err(e.into()),
+        _ => Ok(()),
+    }
+}
+
+macro_rules! out {
+    ($($arg:tt)*) => { emit(format_args!($($arg)*))? };
+}
+
+macro_rules! outln {
+    ($($arg:tt)*) => { emit(format_args!("{}\n", format_args!($($arg)*)))? };
+}
 
 fn main() -> ExitCode {
     tracing_subscriber::fmt()
@@ -46,7 +71,7 @@ fn run(cli: Cli, interrupt: &Interrupt) -> anyhow::Result<u8> {
         Command::Model(args) => model(&args),
         Command::Trace(TraceCommand::Summary { trace }) => {
             let t = Trace::read(&trace)?;
-            print!("{}", trace_tools::summary(&t));
+            out!("{}", trace_tools::summary(&t));
             Ok(EXIT_PASSED)
         }
         Command::Trace(TraceCommand::Diff {
@@ -69,10 +94,10 @@ fn run(cli: Cli, interrupt: &Interrupt) -> anyhow::Result<u8> {
                 },
             );
             for line in &d.differences {
-                println!("{line}");
+                outln!("{line}");
             }
             let worst: Vec<String> = d.worst.iter().map(|(k, v)| format!("{k} {v:.4}")).collect();
-            println!(
+            outln!(
                 "{}: largest deviations {}",
                 if d.same() {
                     "same within tolerances"
@@ -83,13 +108,14 @@ fn run(cli: Cli, interrupt: &Interrupt) -> anyhow::Result<u8> {
             );
             Ok(if d.same() { EXIT_PASSED } else { EXIT_FAILED })
         }
+        Command::Sim(SimSubcommand::Serve(args)) => serve(&args, interrupt),
         Command::Ports => {
             let list = ports::list().context("cannot list serial ports")?;
             if list.is_empty() {
-                println!("no serial ports");
+                outln!("no serial ports");
             }
             for line in list {
-                println!("{line}");
+                outln!("{line}");
             }
             Ok(EXIT_PASSED)
         }
@@ -98,16 +124,22 @@ fn run(cli: Cli, interrupt: &Interrupt) -> anyhow::Result<u8> {
 
 fn run_one(args: &RunArgs, interrupt: &Interrupt) -> anyhow::Result<u8> {
     let target = TargetSpec::parse(&args.target)?;
-    let result = run_scenario(
+    let sim_control = args
+        .sim_control
+        .as_deref()
+        .map(TargetSpec::parse)
+        .transpose()?;
+    let result = run_scenario_with(
         &args.scenario,
         &RunOptions {
             target,
             trace: args.trace.clone(),
             interrupt: interrupt.clone(),
         },
+        sim_control.as_ref(),
     )?;
     if args.json {
-        println!(
+        outln!(
             "{}",
             serde_json::to_string_pretty(&serde_json::json!({
                 "scenario": result.scenario.name,
@@ -119,7 +151,7 @@ fn run_one(args: &RunArgs, interrupt: &Interrupt) -> anyhow::Result<u8> {
             }))?
         );
     } else {
-        print!(
+        out!(
             "{}",
             report::run_report(
                 &result.scenario,
@@ -128,7 +160,7 @@ fn run_one(args: &RunArgs, interrupt: &Interrupt) -> anyhow::Result<u8> {
                 &result.outcomes
             )
         );
-        println!("trace: {}", result.trace.display());
+        outln!("trace: {}", result.trace.display());
     }
     Ok(if result.passed() {
         EXIT_PASSED
@@ -148,7 +180,7 @@ fn run_suite(args: &SuiteArgs, interrupt: &Interrupt) -> anyhow::Result<u8> {
         match &e.result {
             Ok(r) if r.passed() => {
                 passed += 1;
-                println!(
+                outln!(
                     "PASS  {}  ({:.2} s)",
                     e.path.display(),
                     e.elapsed.as_secs_f64()
@@ -156,18 +188,18 @@ fn run_suite(args: &SuiteArgs, interrupt: &Interrupt) -> anyhow::Result<u8> {
             }
             Ok(r) => {
                 failed += 1;
-                println!("FAIL  {}", e.path.display());
+                outln!("FAIL  {}", e.path.display());
                 for o in r.outcomes.iter().filter(|o| !o.passed) {
-                    println!("      {} ({}): {}", o.label, o.location, o.detail);
+                    outln!("      {} ({}): {}", o.label, o.location, o.detail);
                 }
             }
             Err(err) => {
                 broken += 1;
-                println!("ERROR {}: {err}", e.path.display());
+                outln!("ERROR {}: {err}", e.path.display());
             }
         }
     }
-    println!("{passed} passed, {failed} failed, {broken} could not run");
+    outln!("{passed} passed, {failed} failed, {broken} could not run");
     if interrupt.raised() {
         anyhow::bail!("interrupted");
     }
@@ -180,13 +212,75 @@ fn run_suite(args: &SuiteArgs, interrupt: &Interrupt) -> anyhow::Result<u8> {
     })
 }
 
+fn serve(args: &ServeArgs, interrupt: &Interrupt) -> anyhow::Result<u8> {
+    let (params, scenario_seed) = match &args.scenario {
+        Some(path) => {
+            let s = Scenario::load(path, kneexo_firmware::DEFAULT_CONFIG)?;
+            (plant_params(&s.sim), Some(s.seed))
+        }
+        None => (Params::default(), None),
+    };
+    let device = match args.tcp {
+        Some(addr) => Listen::Tcp(addr),
+        None => Listen::Pty,
+    };
+    let control = match (args.control_tcp, args.tcp) {
+        (Some(addr), _) => Listen::Tcp(addr),
+        (None, Some(addr)) if addr.port() != 0 => {
+            let mut next = addr;
+            next.set_port(addr.port().checked_add(1).context("no port after --tcp")?);
+            Listen::Tcp(next)
+        }
+        (None, Some(addr)) => Listen::Tcp(addr),
+        (None, None) => Listen::Pty,
+    };
+    let options = ServeOptions {
+        params,
+        seed: args.seed.or(scenario_seed).unwrap_or(1),
+        device,
+        control,
+        impairments: Impairments {
+            baud: (args.baud > 0).then_some(args.baud),
+            flip_rate: args.flip_rate,
+            drop_rate: args.drop_rate,
+            dup_rate: args.dup_rate,
+            delay_s: args.delay_ms / 1e3,
+        },
+        link_seed: args.link_seed,
+        spin: std::time::Duration::from_micros(args.spin_us),
+        report_every: (args.report_s > 0.0)
+            .then(|| std::time::Duration::from_secs_f64(args.report_s)),
+        realtime: args.realtime,
+    };
+    let server = Server::bind(&options)?;
+    outln!("device link:     {}", server.device_target());
+    outln!("control channel: {}", server.control_target());
+    outln!(
+        "run a scenario:  kneexo run SCENARIO --target {} --sim-control {}",
+        server.device_target(),
+        server.control_target()
+    );
+    outln!("Ctrl-C stops.");
+    let handle = server.handle();
+    let watch = interrupt.clone();
+    std::thread::spawn(move || {
+        while !watch.raised() {
+            std::thread::sleep(std::time::Duration::from_millis(50));
+        }
+        handle.stop();
+    });
+    let report = server.run()?;
+    outln!("{report}");
+    Ok(EXIT_PASSED)
+}
+
 fn model(args: &ModelArgs) -> anyhow::Result<u8> {
     let report =
         ModelReport::compute(&Params::default()).context("could not compute the model report")?;
     if args.json {
-        println!("{}", serde_json::to_string_pretty(&report)?);
+        outln!("{}", serde_json::to_string_pretty(&report)?);
     } else {
-        println!("{report}");
+        outln!("{report}");
     }
     Ok(EXIT_PASSED)
 }

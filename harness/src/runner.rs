@@ -7,6 +7,7 @@ use std::path::{Path, PathBuf};
 use kneexo_protocol::{PROTOCOL_VERSION, SCHEMA_ID};
 
 use crate::analysis::{Analysis, Outcome};
+use crate::remote::{RemoteSimulator, TcpTransport, WithSimulator};
 use crate::scenario::{LoadError, Scenario};
 use crate::session::{Interrupt, Recording, Session, SessionError};
 use crate::sim::{PlantModel, SimTarget, plant_params};
@@ -103,12 +104,27 @@ fn unix_now() -> u64 {
 
 /// Runs one scenario file.
 pub fn run_scenario(path: &Path, options: &RunOptions) -> Result<RunResult, RunError> {
+    run_scenario_with(path, options, None)
+}
+
+/// Runs one scenario file against a served virtual exo: the target's device link, and the
+/// simulator's control channel at `sim_control` (`serial:PATH` or `tcp:ADDR:PORT`) for the
+/// scenario's cues and fault injections. `None`: as [`run_scenario`].
+pub fn run_scenario_with(
+    path: &Path,
+    options: &RunOptions,
+    sim_control: Option<&TargetSpec>,
+) -> Result<RunResult, RunError> {
     let scenario = Scenario::load(path, kneexo_firmware::DEFAULT_CONFIG)?;
     let source = std::fs::read_to_string(path).unwrap_or_default();
     let mut transport: Box<dyn Transport> = match &options.target {
         TargetSpec::Sim => Box::new(SimTarget::new(&scenario.sim, scenario.seed)?),
         TargetSpec::Serial { path, baud } => Box::new(SerialTransport::open(path, *baud)?),
+        TargetSpec::Tcp { addr } => Box::new(TcpTransport::connect(addr)?),
     };
+    if let Some(spec) = sim_control {
+        transport = Box::new(WithSimulator::new(transport, RemoteSimulator::open(spec)?));
+    }
     let trace_path = options
         .trace
         .clone()

@@ -23,6 +23,9 @@ use crate::transport::{Transport, TransportError};
 pub const REPLY_TIMEOUT_S: f64 = 0.2;
 /// How often a request is sent before the harness gives up.
 pub const REQUEST_ATTEMPTS: u32 = 5;
+/// Longest the session sleeps between looks at its clock, s: with the trace's flush interval
+/// this bounds what a crash loses to 100 ms.
+pub const WAKE_S: f64 = 0.05;
 /// Seconds of countdown the operator gets before each movement on a real device.
 pub const COUNTDOWN_S: u32 = 3;
 /// How long the session runs on after the motion script ends, s.
@@ -119,13 +122,9 @@ pub struct Recording {
 }
 
 impl Recording {
-    /// Host time of a device time in µs, by the telemetry's clock relation (the first
-    /// telemetry after the hello anchors it).
-    pub fn host_time_of(&self, device_time_us: u64) -> f64 {
-        match self.telemetry.first() {
-            Some(first) => first.t + (device_time_us as f64 - first.value.time_us as f64) * 1e-6,
-            None => device_time_us as f64 * 1e-6,
-        }
+    /// The telemetry values, without their host times.
+    pub fn telemetry_values(&self) -> Vec<Telemetry> {
+        self.telemetry.iter().map(|s| s.value).collect()
     }
 }
 
@@ -497,6 +496,7 @@ impl<'a> Session<'a> {
                 }
             }
             self.rx = rx;
+            self.trace.flush_due()?;
             if t >= until_s || self.interrupt.raised() {
                 return Ok(());
             }

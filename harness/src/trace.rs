@@ -2,10 +2,12 @@
 //! scenario, the identities of both ends, and the verdicts, as JSON Lines (format:
 //! `docs/TRACE.md`).
 //!
-//! Each line is one [`Record`] in a `{"type": …, "data": …}` envelope. The writer flushes to
-//! the operating system at least every [`FLUSH_INTERVAL`] of wall time and after the records
-//! that matter most (hello, events, verdict), so a crash or SIGKILL loses at most the last
-//! 100 ms; the reader accepts a trace whose last line was cut short and says so.
+//! Each line is one [`Record`] in a `{"type": …, "data": …}` envelope. The writer hands
+//! records to the operating system after the ones that matter most (device answers and
+//! events, simulator requests, verdicts) and otherwise once they are [`FLUSH_INTERVAL`] old,
+//! checked on every write and every time the session wakes (at least every 50 ms), so a crash
+//! or SIGKILL loses at most the last 100 ms; the reader accepts a trace whose last line was
+//! cut short and says so.
 
 use std::fs::File;
 use std::io::{BufRead, BufReader, BufWriter, Write};
@@ -20,8 +22,9 @@ use serde::{Deserialize, Serialize};
 pub const FORMAT: &str = "kneexo-trace";
 /// Trace format version, in the header.
 pub const FORMAT_VERSION: u32 = 1;
-/// Longest wall time between flushes.
-pub const FLUSH_INTERVAL: Duration = Duration::from_millis(100);
+/// Longest wall time a written record waits for its flush while the session is awake; the
+/// session wakes at least every 50 ms, so a crash loses at most the last 100 ms.
+pub const FLUSH_INTERVAL: Duration = Duration::from_millis(50);
 
 /// Which way a frame went.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -193,6 +196,7 @@ pub struct TraceWriter {
     out: BufWriter<File>,
     path: PathBuf,
     last_flush: Instant,
+    dirty: bool,
 }
 
 impl TraceWriter {
@@ -206,6 +210,7 @@ impl TraceWriter {
             out: BufWriter::with_capacity(64 * 1024, file),
             path: path.to_path_buf(),
             last_flush: Instant::now(),
+            dirty: false,
         };
         w.write(&Record::Header(header))?;
         Ok(w)
@@ -223,7 +228,17 @@ impl TraceWriter {
         self.out
             .write_all(b"\n")
             .map_err(|source| self.io(source))?;
-        if record.urgent() || self.last_flush.elapsed() >= FLUSH_INTERVAL {
+        self.dirty = true;
+        if record.urgent() {
+            self.flush()?;
+        }
+        self.flush_due()
+    }
+
+    /// Flushes when something written is older than [`FLUSH_INTERVAL`]; the session calls it
+    /// whenever it wakes, so records also reach the file while nothing new is written.
+    pub fn flush_due(&mut self) -> Result<(), TraceError> {
+        if self.dirty && self.last_flush.elapsed() >= FLUSH_INTERVAL {
             self.flush()?;
         }
         Ok(())
@@ -232,6 +247,7 @@ impl TraceWriter {
     /// Hands everything written so far to the operating system.
     pub fn flush(&mut self) -> Result<(), TraceError> {
         self.last_flush = Instant::now();
+        self.dirty = false;
         self.out.flush().map_err(|source| self.io(source))
     }
 

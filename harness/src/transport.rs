@@ -15,7 +15,7 @@ use kneexo_protocol::sim::{SimCommand, SimReply};
 #[derive(Debug, thiserror::Error)]
 pub enum TransportError {
     /// The target string is not one the harness knows.
-    #[error("unknown target `{0}`: expected `sim`, `serial:PATH[@BAUD]`")]
+    #[error("unknown target `{0}`: expected `sim`, `serial:PATH[@BAUD]`, `tcp:HOST:PORT`")]
     UnknownTarget(String),
     /// The serial port could not be opened.
     #[error("cannot open serial port {path}: {source}")]
@@ -149,10 +149,15 @@ pub enum TargetSpec {
         /// Baud rate.
         baud: u32,
     },
+    /// A TCP connection (a served virtual exo).
+    Tcp {
+        /// `HOST:PORT`.
+        addr: String,
+    },
 }
 
 impl TargetSpec {
-    /// Parses `sim` or `serial:PATH[@BAUD]`.
+    /// Parses `sim`, `serial:PATH[@BAUD]` or `tcp:HOST:PORT`.
     pub fn parse(s: &str) -> Result<TargetSpec, TransportError> {
         if s == "sim" {
             return Ok(TargetSpec::Sim);
@@ -174,6 +179,17 @@ impl TargetSpec {
             return Ok(TargetSpec::Serial {
                 path: path.to_string(),
                 baud,
+            });
+        }
+        if let Some(addr) = s.strip_prefix("tcp:") {
+            let valid = addr
+                .rsplit_once(':')
+                .is_some_and(|(host, port)| !host.is_empty() && port.parse::<u16>().is_ok());
+            if !valid {
+                return Err(TransportError::UnknownTarget(s.to_string()));
+            }
+            return Ok(TargetSpec::Tcp {
+                addr: addr.to_string(),
             });
         }
         Err(TransportError::UnknownTarget(s.to_string()))
@@ -201,7 +217,21 @@ mod tests {
                 baud: 1_000_000
             }
         );
-        for bad in ["serial:", "serial:/dev/x@fast", "tcp", "serial:/dev/x@0"] {
+        assert_eq!(
+            TargetSpec::parse("tcp:127.0.0.1:7070").unwrap(),
+            TargetSpec::Tcp {
+                addr: "127.0.0.1:7070".into()
+            }
+        );
+        for bad in [
+            "serial:",
+            "serial:/dev/x@fast",
+            "tcp",
+            "serial:/dev/x@0",
+            "tcp:7070",
+            "tcp::7070",
+            "tcp:localhost:port",
+        ] {
             assert!(TargetSpec::parse(bad).is_err(), "{bad}");
         }
     }

@@ -41,8 +41,7 @@ fn a_value_out_of_range_points_at_the_value() {
     );
     let trace = common::TempFile::new("range.jsonl");
     let message = common::run(&file.0, &trace.0)
-        .err()
-        .expect("refused")
+        .expect_err("refused")
         .to_string();
     let expected = format!("{}:11:17: tolerance_bar must be 0", file.0.display());
     assert!(message.starts_with(&expected), "{message}");

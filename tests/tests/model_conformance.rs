@@ -1,6 +1,8 @@
-//! Model conformance catches a leak: the same two-repetition paper session, clean and with
-//! a 200 µm leak on the left PAM from 20 s on, checked against the replayed plant model with
-//! MODEL.md's bands (±0.05 bar, ±0.7 N·m).
+//! Model conformance catches a leak that nothing else notices: the same two-repetition paper
+//! session, clean and with a 70 µm leak on the left PAM from 30 s on (seated, charged,
+//! between the repetitions), checked against the replayed plant model with MODEL.md's bands
+//! (±0.05 bar, ±0.7 N·m). The leak is small enough for the pump to keep up: the cycle and
+//! every safety rule carry on as in the clean session.
 
 mod common;
 
@@ -23,6 +25,15 @@ repeat = 2
 steps = [{ stand_up_s = 2.0 }, { stand_s = 3.0 }, { sit_down_s = 2.5 }, { sit_s = 10.0 }]
 
 [[expect]]
+kind = "phase_sequence"
+label = "cycle"
+sequence = ["torque", "damper", "air_return", "holding", "charging", "charged"]
+
+[[expect]]
+kind = "no_fault"
+label = "no fault"
+
+[[expect]]
 kind = "model_conformance"
 label = "conformance"
 pressure_band_bar = 0.05
@@ -31,16 +42,24 @@ torque_band_nm = 0.7
 
 const LEAK: &str = r#"
 [[action]]
-at_s = 20.0
+at_s = 30.0
 do = "leak"
 chamber = "pam_left"
-diameter_um = 200
+diameter_um = 70
 "#;
 
 #[test]
-fn a_leak_in_the_paper_session_breaks_model_conformance_and_the_clean_session_holds_it() {
+fn a_small_leak_breaks_model_conformance_while_the_cycle_and_the_safety_rules_carry_on() {
     let clean = common::run_text("clean", CLEAN);
     let leaky = common::run_text("leaky", &format!("{CLEAN}{LEAK}"));
+    for label in ["cycle", "no fault"] {
+        let (c, l) = (
+            common::outcome(&clean, label),
+            common::outcome(&leaky, label),
+        );
+        assert!(c.passed, "clean, {label}: {}", c.detail);
+        assert!(l.passed, "with the leak, {label}: {}", l.detail);
+    }
     let c = common::outcome(&clean, "conformance");
     let l = common::outcome(&leaky, "conformance");
     assert!(c.passed, "the clean session conforms: {}", c.detail);

@@ -47,7 +47,7 @@ fn every_shipped_scenario_matches_its_snapshot() {
         let name = common::snapshot_name(path);
         let held = catch_unwind(AssertUnwindSafe(|| {
             insta::with_settings!({
-                info => &format!("{}", path.display()),
+                info => &format!("scenarios/{}", common::relative(path)),
                 omit_expression => true,
             }, {
                 insta::assert_json_snapshot!(name.as_str(), snap);

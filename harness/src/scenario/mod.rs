@@ -239,13 +239,15 @@ pub enum Check {
     },
     /// No frame lost or rejected in either direction.
     NoLinkErrors,
-    /// The fault is raised, and the device in its safe state, within a time after the
-    /// session's first action.
+    /// The fault is raised, and the device in its safe state, within a time of a moment of
+    /// the timeline (by default the session's first action).
     FaultRaised {
         /// Which fault.
         fault: Fault,
-        /// Deadline after the action, s.
+        /// Deadline after that moment, s.
         within_s: f64,
+        /// The moment, s from the timeline's start; `None`: the first action.
+        after_s: Option<f64>,
     },
     /// No fault is raised at all.
     NoFault,
@@ -588,14 +590,14 @@ impl Resolver<'_> {
                 let diameter_um = self.u16_of(d, "diameter_um")?;
                 (
                     Action::InjectFault(PlantFault::Leak {
-                        chamber: self.chamber(chamber)?,
+                        chamber: self.named(chamber, CHAMBERS, "chamber")?,
                         diameter_um,
                     }),
                     &["chamber", "diameter_um"],
                 )
             }
             "valve_stuck" => {
-                let valve = self.valve(self.required(&r.valve, a, "valve")?)?;
+                let valve = self.named(self.required(&r.valve, a, "valve")?, VALVES, "valve")?;
                 let p = self.required(&r.position, a, "position")?;
                 let position = match p.get_ref() {
                     1 => ValvePosition::One,
@@ -624,7 +626,8 @@ impl Resolver<'_> {
                 )
             }
             "sensor_stuck" | "sensor_disconnected" => {
-                let sensor = self.sensor(self.required(&r.sensor, a, "sensor")?)?;
+                let sensor =
+                    self.named(self.required(&r.sensor, a, "sensor")?, SENSORS, "sensor")?;
                 let fault = if what == "sensor_stuck" {
                     PlantFault::SensorStuck { sensor }
                 } else {
@@ -633,7 +636,8 @@ impl Resolver<'_> {
                 (Action::InjectFault(fault), &["sensor"])
             }
             "sensor_offset" => {
-                let sensor = self.sensor(self.required(&r.sensor, a, "sensor")?)?;
+                let sensor =
+                    self.named(self.required(&r.sensor, a, "sensor")?, SENSORS, "sensor")?;
                 let o = self.required(&r.offset_counts, a, "offset_counts")?;
                 let offset_counts = i16::try_from(*o.get_ref())
                     .map_err(|_| self.error(o.span(), "offset_counts must fit −32768 … 32767"))?;
@@ -646,7 +650,8 @@ impl Resolver<'_> {
                 )
             }
             "sensor_noisy" => {
-                let sensor = self.sensor(self.required(&r.sensor, a, "sensor")?)?;
+                let sensor =
+                    self.named(self.required(&r.sensor, a, "sensor")?, SENSORS, "sensor")?;
                 let s = self.required(&r.sigma_counts, a, "sigma_counts")?;
                 let sigma_counts = self.u16_of(s, "sigma_counts")?;
                 (
@@ -714,16 +719,12 @@ impl Resolver<'_> {
                     .get_ref()
                     .iter()
                     .map(|p| {
-                        phase_named(p).ok_or_else(|| {
+                        named(PHASES, p).ok_or_else(|| {
                             self.error(
                                 seq.span(),
                                 format!(
-                                    "unknown phase `{p}` in sequence, expected one of {}",
-                                    PHASES
-                                        .iter()
-                                        .map(|(n, _)| format!("`{n}`"))
-                                        .collect::<Vec<_>>()
-                                        .join(", ")
+                                    "unknown phase `{p}` in sequence, expected {}",
+                                    choices(PHASES)
                                 ),
                             )
                         })
@@ -828,46 +829,25 @@ impl Resolver<'_> {
             "no_fault" => (Check::NoFault, &[]),
             "fault" => {
                 let f = self.required(&r.fault, e, "fault")?;
-                let fault = fault_named(f.get_ref()).ok_or_else(|| {
-                    self.error(
-                        f.span(),
-                        format!(
-                            "unknown fault `{}`, expected one of {}",
-                            f.get_ref(),
-                            FAULTS
-                                .iter()
-                                .map(|(n, _)| format!("`{n}`"))
-                                .collect::<Vec<_>>()
-                                .join(", ")
-                        ),
-                    )
-                })?;
+                let fault = self.named(f, FAULTS, "fault")?;
                 let w = self.required(&r.within_ms, e, "within_ms")?;
+                let after_s = match &r.after_s {
+                    Some(a) => Some(self.finite_in(a, 0.0, MAX_SESSION_S, "after_s", "seconds")?),
+                    None => None,
+                };
                 (
                     Check::FaultRaised {
                         fault,
                         within_s: self.finite_in(w, 0.0, 600_000.0, "within_ms", "milliseconds")?
                             / 1e3,
+                        after_s,
                     },
-                    &["fault", "within_ms"],
+                    &["fault", "within_ms", "after_s"],
                 )
             }
             "nack" => {
                 let n = self.required(&r.reason, e, "reason")?;
-                let reason = nack_named(n.get_ref()).ok_or_else(|| {
-                    self.error(
-                        n.span(),
-                        format!(
-                            "unknown nack reason `{}`, expected one of {}",
-                            n.get_ref(),
-                            NACKS
-                                .iter()
-                                .map(|(n, _)| format!("`{n}`"))
-                                .collect::<Vec<_>>()
-                                .join(", ")
-                        ),
-                    )
-                })?;
+                let reason = self.named(n, NACKS, "nack reason")?;
                 (Check::Nack { reason }, &["reason"])
             }
             "model_conformance" => (
@@ -967,67 +947,29 @@ impl Resolver<'_> {
     }
 
     fn point(&self, v: &Spanned<String>, torque: bool) -> Result<Point, ScenarioError> {
-        let p = match v.get_ref().as_str() {
-            "charged" => Point::Charged,
-            "rise_start" => Point::RiseStart,
-            "standing" => Point::Standing,
-            "sit_peak" => Point::SitPeak,
-            "after_return" => Point::AfterReturn,
-            other => {
-                return Err(self.error(v.span(), format!(
-                    "unknown point `{other}`, expected `charged`, `rise_start`, `standing`, `sit_peak` or `after_return`"
-                )));
-            }
-        };
-        if !torque && p == Point::SitPeak {
-            return Err(self.error(v.span(), "`sit_peak` is a torque point; pressure takes `charged`, `rise_start`, `standing` or `after_return`"));
+        if torque {
+            self.named(v, TORQUE_POINTS, "torque point")
+        } else {
+            self.named(v, PRESSURE_POINTS, "pressure point")
         }
-        Ok(p)
     }
 
-    fn chamber(&self, v: &Spanned<String>) -> Result<Chamber, ScenarioError> {
-        Ok(match v.get_ref().as_str() {
-            "pam_left" => Chamber::PamLeft,
-            "pam_right" => Chamber::PamRight,
-            "cylinder_left" => Chamber::CylinderLeft,
-            "cylinder_right" => Chamber::CylinderRight,
-            "manifold" => Chamber::Manifold,
-            "pump_line" => Chamber::PumpLine,
-            other => {
-                return Err(self.error(v.span(), format!(
-                    "unknown chamber `{other}`, expected `pam_left`, `pam_right`, `cylinder_left`, `cylinder_right`, `manifold` or `pump_line`"
-                )));
-            }
-        })
-    }
-
-    fn valve(&self, v: &Spanned<String>) -> Result<Valve, ScenarioError> {
-        Ok(match v.get_ref().as_str() {
-            "left1" => Valve::Left1,
-            "left2" => Valve::Left2,
-            "right1" => Valve::Right1,
-            "right2" => Valve::Right2,
-            "pump" => Valve::Pump,
-            other => {
-                return Err(self.error(v.span(), format!(
-                    "unknown valve `{other}`, expected `left1`, `left2`, `right1`, `right2` or `pump`"
-                )));
-            }
-        })
-    }
-
-    fn sensor(&self, v: &Spanned<String>) -> Result<Sensor, ScenarioError> {
-        Ok(match v.get_ref().as_str() {
-            "angle_left" => Sensor::AngleLeft,
-            "angle_right" => Sensor::AngleRight,
-            "pressure" => Sensor::Pressure,
-            "force_left" => Sensor::ForceLeft,
-            "force_right" => Sensor::ForceRight,
-            other => {
-                return Err(self.error(v.span(), format!(
-                    "unknown sensor `{other}`, expected `angle_left`, `angle_right`, `pressure`, `force_left` or `force_right`"
-                )));
-            }
+    /// The value `v` names in `table`, or an error listing the choices.
+    fn named<T: Copy>(
+        &self,
+        v: &Spanned<String>,
+        table: &[(&str, T)],
+        what: &str,
+    ) -> Result<T, ScenarioError> {
+        named(table, v.get_ref()).ok_or_else(|| {
+            self.error(
+                v.span(),
+                format!(
+                    "unknown {what} `{}`, expected {}",
+                    v.get_ref(),
+                    choices(table)
+                ),
+            )
         })
     }
 }
@@ -1053,7 +995,8 @@ impl ParamSet {
     fn expect(r: &raw::Expect) -> ParamSet {
         present!(r; leg, sequence, repetitions, at, repetition, bar_gauge, tolerance_bar,
                  min_bar_gauge, max_bar_gauge, from_s, to_s, nm, tolerance_nm, s, tolerance_s,
-                 max_s, min_bar, fault, within_ms, reason, pressure_band_bar, torque_band_nm)
+                 max_s, min_bar, fault, within_ms, after_s, reason, pressure_band_bar,
+                 torque_band_nm)
     }
 
     fn only(&self, r: &Resolver<'_>, allowed: &[&str], what: &str) -> Result<(), ScenarioError> {
@@ -1149,46 +1092,86 @@ pub const NACKS: &[(&str, NackReason)] = &[
     ("fault_persists", NackReason::FaultPersists),
 ];
 
-/// The phase of a scenario name.
-pub fn phase_named(name: &str) -> Option<Phase> {
-    PHASES.iter().find(|(n, _)| *n == name).map(|(_, p)| *p)
+/// The named points a pressure expectation takes.
+pub const PRESSURE_POINTS: &[(&str, Point)] = &[
+    ("charged", Point::Charged),
+    ("rise_start", Point::RiseStart),
+    ("standing", Point::Standing),
+    ("after_return", Point::AfterReturn),
+];
+
+/// The named points a torque expectation takes (the cylinder is vented at the others).
+pub const TORQUE_POINTS: &[(&str, Point)] = &[
+    ("rise_start", Point::RiseStart),
+    ("standing", Point::Standing),
+    ("sit_peak", Point::SitPeak),
+];
+
+/// Chamber names in scenario files.
+pub const CHAMBERS: &[(&str, Chamber)] = &[
+    ("pam_left", Chamber::PamLeft),
+    ("pam_right", Chamber::PamRight),
+    ("cylinder_left", Chamber::CylinderLeft),
+    ("cylinder_right", Chamber::CylinderRight),
+    ("manifold", Chamber::Manifold),
+    ("pump_line", Chamber::PumpLine),
+];
+
+/// Valve names in scenario files.
+pub const VALVES: &[(&str, Valve)] = &[
+    ("left1", Valve::Left1),
+    ("left2", Valve::Left2),
+    ("right1", Valve::Right1),
+    ("right2", Valve::Right2),
+    ("pump", Valve::Pump),
+];
+
+/// Sensor names in scenario files.
+pub const SENSORS: &[(&str, Sensor)] = &[
+    ("angle_left", Sensor::AngleLeft),
+    ("angle_right", Sensor::AngleRight),
+    ("pressure", Sensor::Pressure),
+    ("force_left", Sensor::ForceLeft),
+    ("force_right", Sensor::ForceRight),
+];
+
+/// The value a name stands for in one of the name tables.
+pub fn named<T: Copy>(table: &[(&str, T)], name: &str) -> Option<T> {
+    table.iter().find(|(n, _)| *n == name).map(|(_, v)| *v)
+}
+
+/// The name of a value in one of the name tables (`?` for a value the table lacks).
+pub fn name_of<T: PartialEq>(table: &[(&'static str, T)], value: T) -> &'static str {
+    table
+        .iter()
+        .find(|(_, v)| *v == value)
+        .map(|(n, _)| *n)
+        .unwrap_or("?")
+}
+
+/// The names of a table as `` `a`, `b` or `c` ``.
+pub fn choices<T>(table: &[(&str, T)]) -> String {
+    let names: Vec<String> = table.iter().map(|(n, _)| format!("`{n}`")).collect();
+    match names.split_last() {
+        Some((last, [])) => last.clone(),
+        Some((last, rest)) => format!("{} or {last}", rest.join(", ")),
+        None => String::new(),
+    }
 }
 
 /// The scenario name of a phase.
 pub fn phase_name(phase: Phase) -> &'static str {
-    PHASES
-        .iter()
-        .find(|(_, p)| *p == phase)
-        .map(|(n, _)| *n)
-        .unwrap_or("?")
-}
-
-/// The fault of a scenario name.
-pub fn fault_named(name: &str) -> Option<Fault> {
-    FAULTS.iter().find(|(n, _)| *n == name).map(|(_, f)| *f)
+    name_of(PHASES, phase)
 }
 
 /// The scenario name of a fault.
 pub fn fault_name(fault: Fault) -> &'static str {
-    FAULTS
-        .iter()
-        .find(|(_, f)| *f == fault)
-        .map(|(n, _)| *n)
-        .unwrap_or("?")
-}
-
-/// The nack reason of a scenario name.
-pub fn nack_named(name: &str) -> Option<NackReason> {
-    NACKS.iter().find(|(n, _)| *n == name).map(|(_, r)| *r)
+    name_of(FAULTS, fault)
 }
 
 /// The scenario name of a nack reason.
 pub fn nack_name(reason: NackReason) -> &'static str {
-    NACKS
-        .iter()
-        .find(|(_, r)| *r == reason)
-        .map(|(n, _)| *n)
-        .unwrap_or("?")
+    name_of(NACKS, reason)
 }
 
 #[cfg(test)]

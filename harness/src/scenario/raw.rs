@@ -127,6 +127,7 @@ pub struct Expect {
     pub min_bar: Option<Spanned<f64>>,
     pub fault: Option<Spanned<String>>,
     pub within_ms: Option<Spanned<f64>>,
+    pub after_s: Option<Spanned<f64>>,
     pub reason: Option<Spanned<String>>,
     pub pressure_band_bar: Option<Spanned<f64>>,
     pub torque_band_nm: Option<Spanned<f64>>,

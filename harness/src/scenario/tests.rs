@@ -1,22 +1,10 @@
 //! Scenario files: what resolves, and how each kind of mistake is reported.
 
 use super::*;
-use kneexo_protocol::{Config, Thresholds};
+use kneexo_protocol::Config;
 
-const DEFAULTS: Config = Config {
-    pressure_setpoint_pa: 421_325,
-    pressure_hysteresis_pa: 10_000,
-    thresholds: Thresholds {
-        seated_angle_mrad: 1_222,
-        standing_angle_mrad: 262,
-        rise_velocity_mrad_s: 524,
-        dwell_ms: 200,
-        air_return_ms: 500,
-        velocity_filter_ms: 30,
-    },
-    heartbeat_timeout_ms: 250,
-    telemetry_period_ms: 10,
-};
+/// The firmware's boot configuration, which scenario files override key by key.
+const DEFAULTS: Config = kneexo_firmware::DEFAULT_CONFIG;
 
 fn parse(text: &str) -> Result<Scenario, ScenarioError> {
     Scenario::parse(text, "s.toml", DEFAULTS)

@@ -41,6 +41,7 @@ pub struct VirtualExo {
     controller: Controller,
     pending_rx: VecDeque<u8>,
     tx: Vec<u8>,
+    tx_limit: usize,
 }
 
 impl VirtualExo {
@@ -55,7 +56,21 @@ impl VirtualExo {
             controller,
             pending_rx: VecDeque::new(),
             tx: Vec::with_capacity(4096),
+            tx_limit: usize::MAX,
         })
+    }
+
+    /// Holds at most `bytes` of device output outside the board, like a UART's FIFO: the
+    /// rest waits in the board's queue and the firmware's transmit ring, which drop and count
+    /// what does not fit, as on the board. Unlimited by default.
+    pub fn limit_tx(&mut self, bytes: usize) {
+        self.tx_limit = bytes;
+    }
+
+    /// Moves at most `max` bytes of what the device sent into `out`.
+    pub fn transmit_up_to(&mut self, out: &mut Vec<u8>, max: usize) {
+        let n = max.min(self.tx.len());
+        out.extend(self.tx.drain(..n));
     }
 
     /// Time since boot, µs.
@@ -91,7 +106,8 @@ impl VirtualExo {
             .step(CONTROL_PERIOD_US as f64 * 1e-6, self.board.driven())?;
         let mut buf = [0u8; 256];
         loop {
-            let n = self.board.take_tx(&mut buf);
+            let room = self.tx_limit.saturating_sub(self.tx.len()).min(buf.len());
+            let n = self.board.take_tx(&mut buf[..room]);
             if n == 0 {
                 break;
             }

@@ -34,17 +34,20 @@ pub fn shipped_scenarios() -> Vec<PathBuf> {
     out
 }
 
-/// A scenario's name for its snapshot: its path under `scenarios/` without `.toml`, with
-/// `/` as `__` (`faults/heartbeat-lost.toml` → `faults__heartbeat-lost`).
-pub fn snapshot_name(path: &Path) -> String {
-    let rel = path
-        .strip_prefix(scenarios_dir())
-        .expect("a shipped scenario is under scenarios/");
-    rel.with_extension("")
+/// A shipped scenario's path under `scenarios/`, with `/` separators.
+pub fn relative(path: &Path) -> String {
+    path.strip_prefix(scenarios_dir())
+        .expect("a shipped scenario is under scenarios/")
         .components()
         .map(|c| c.as_os_str().to_string_lossy().into_owned())
         .collect::<Vec<_>>()
-        .join("__")
+        .join("/")
+}
+
+/// A scenario's name for its snapshot: its path under `scenarios/` without `.toml`, with
+/// `/` as `__` (`faults/heartbeat-lost.toml` → `faults__heartbeat-lost`).
+pub fn snapshot_name(path: &Path) -> String {
+    relative(path).trim_end_matches(".toml").replace('/', "__")
 }
 
 /// A fresh path in the system's temporary folder; nothing is created.

@@ -1,0 +1,252 @@
+//! The virtual serial link's impairments: one [`Pipe`] per direction between the served
+//! virtual exo and its client. A pipe carries bytes at a baud rate (8N1: ten bit times a
+//! byte), and, from a seeded generator so that a seed replays the same damage, flips bits,
+//! drops, duplicates and delays bytes, or carries nothing at all while the link is cut. It
+//! owns no IO and reads no clock: the caller passes the time.
+
+use std::collections::VecDeque;
+
+use kneexo_plant_sim::rng::Rng;
+
+/// Bit times per byte on an 8N1 line: start bit, eight data bits, stop bit.
+pub const BITS_PER_BYTE: u32 = 10;
+/// Bytes the sender may queue ahead of the line, like a UART's transmit FIFO.
+pub const FIFO_BYTES: usize = 16;
+
+/// What the link does to the bytes it carries.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Impairments {
+    /// Line rate, baud (8N1); `None`: as fast as the bytes come.
+    pub baud: Option<u32>,
+    /// Probability that a bit is flipped.
+    pub flip_rate: f64,
+    /// Probability that a byte is lost.
+    pub drop_rate: f64,
+    /// Probability that a byte arrives twice.
+    pub dup_rate: f64,
+    /// Extra delay of every byte after its time on the wire, s.
+    pub delay_s: f64,
+}
+
+impl Default for Impairments {
+    /// The real USB serial: 115 200 baud, nothing else.
+    fn default() -> Self {
+        Impairments {
+            baud: Some(crate::transport::DEFAULT_BAUD),
+            flip_rate: 0.0,
+            drop_rate: 0.0,
+            dup_rate: 0.0,
+            delay_s: 0.0,
+        }
+    }
+}
+
+/// What a pipe did, counted from its start.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize)]
+pub struct LinkStats {
+    /// Bytes handed to the pipe.
+    pub bytes_in: u64,
+    /// Bytes delivered (duplicates included).
+    pub bytes_out: u64,
+    /// Bits flipped.
+    pub flipped_bits: u64,
+    /// Bytes dropped at random.
+    pub dropped: u64,
+    /// Bytes sent twice.
+    pub duplicated: u64,
+    /// Bytes lost while the link was cut.
+    pub cut: u64,
+}
+
+/// One direction of the link.
+pub struct Pipe {
+    impairments: Impairments,
+    rng: Rng,
+    in_flight: VecDeque<(f64, u8)>,
+    line_free_s: f64,
+    up: bool,
+    stats: LinkStats,
+}
+
+impl Pipe {
+    /// A pipe with `impairments`, its damage drawn from `seed`.
+    pub fn new(impairments: Impairments, seed: u64) -> Pipe {
+        Pipe {
+            impairments,
+            rng: Rng::new(seed),
+            in_flight: VecDeque::new(),
+            line_free_s: 0.0,
+            up: true,
+            stats: LinkStats::default(),
+        }
+    }
+
+    /// One byte's time on the wire, s (0 without a baud rate).
+    pub fn byte_time_s(&self) -> f64 {
+        self.impairments
+            .baud
+            .map_or(0.0, |b| f64::from(BITS_PER_BYTE) / f64::from(b))
+    }
+
+    /// How many bytes the sender may hand over at `now_s` without queueing more than
+    /// [`FIFO_BYTES`] ahead of the line.
+    pub fn room(&self, now_s: f64) -> usize {
+        let byte_s = self.byte_time_s();
+        if byte_s == 0.0 {
+            return usize::MAX;
+        }
+        let ahead_s = (self.line_free_s - now_s).max(0.0);
+        let free_s = FIFO_BYTES as f64 * byte_s - ahead_s;
+        (free_s / byte_s).floor().max(0.0) as usize
+    }
+
+    /// Cuts the link (`false`: everything sent is lost) or restores it.
+    pub fn set_up(&mut self, up: bool) {
+        self.up = up;
+    }
+
+    /// Hands bytes to the line at `now_s`.
+    pub fn push(&mut self, now_s: f64, bytes: &[u8]) {
+        let byte_s = self.byte_time_s();
+        for &byte in bytes {
+            self.stats.bytes_in += 1;
+            let start = self.line_free_s.max(now_s);
+            self.line_free_s = start + byte_s;
+            if !self.up {
+                self.stats.cut += 1;
+                continue;
+            }
+            if self.chance(self.impairments.drop_rate) {
+                self.stats.dropped += 1;
+                continue;
+            }
+            let mut b = byte;
+            for bit in 0..8 {
+                if self.chance(self.impairments.flip_rate) {
+                    b ^= 1 << bit;
+                    self.stats.flipped_bits += 1;
+                }
+            }
+            let ready = self.line_free_s + self.impairments.delay_s;
+            self.in_flight.push_back((ready, b));
+            if self.chance(self.impairments.dup_rate) {
+                self.stats.duplicated += 1;
+                self.line_free_s += byte_s;
+                self.in_flight.push_back((ready + byte_s, b));
+            }
+        }
+    }
+
+    /// Appends to `out` the bytes that have arrived by `now_s`.
+    pub fn pop(&mut self, now_s: f64, out: &mut Vec<u8>) {
+        while let Some(&(ready, b)) = self.in_flight.front() {
+            if ready > now_s {
+                break;
+            }
+            self.in_flight.pop_front();
+            self.stats.bytes_out += 1;
+            out.push(b);
+        }
+    }
+
+    /// What the pipe did so far.
+    pub fn stats(&self) -> LinkStats {
+        self.stats
+    }
+
+    fn chance(&mut self, p: f64) -> bool {
+        p > 0.0 && self.rng.uniform() < p
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn clean(baud: Option<u32>) -> Impairments {
+        Impairments {
+            baud,
+            ..Impairments::default()
+        }
+    }
+
+    #[test]
+    fn bytes_leave_at_the_baud_rate() {
+        let mut p = Pipe::new(clean(Some(115_200)), 1);
+        let bytes = [0x55u8; 1152];
+        p.push(0.0, &bytes);
+        let mut out = Vec::new();
+        p.pop(0.05, &mut out);
+        assert_eq!(
+            out.len(),
+            576,
+            "half of 1152 bytes in 50 ms at 11 520 bytes/s"
+        );
+        p.pop(0.1, &mut out);
+        assert_eq!(out, bytes);
+        assert_eq!(p.room(0.0), 0);
+        assert_eq!(p.room(1.0), FIFO_BYTES);
+    }
+
+    #[test]
+    fn without_a_baud_rate_and_damage_the_pipe_is_transparent() {
+        let mut p = Pipe::new(clean(None), 1);
+        p.push(0.0, b"kneexo");
+        let mut out = Vec::new();
+        p.pop(0.0, &mut out);
+        assert_eq!(out, b"kneexo");
+        assert_eq!(p.room(0.0), usize::MAX);
+    }
+
+    #[test]
+    fn damage_is_counted_and_replays_from_the_seed() {
+        let imp = Impairments {
+            baud: None,
+            flip_rate: 0.01,
+            drop_rate: 0.05,
+            dup_rate: 0.05,
+            delay_s: 0.0,
+        };
+        let run = |seed| {
+            let mut p = Pipe::new(imp, seed);
+            p.push(0.0, &[0u8; 10_000]);
+            let mut out = Vec::new();
+            p.pop(1.0, &mut out);
+            (out, p.stats())
+        };
+        let (out, stats) = run(7);
+        assert_eq!(run(7).0, out);
+        assert_ne!(run(8).0, out);
+        assert!(stats.dropped > 300 && stats.duplicated > 300 && stats.flipped_bits > 500);
+        assert_eq!(
+            stats.bytes_out,
+            stats.bytes_in - stats.dropped + stats.duplicated
+        );
+        assert_eq!(out.len() as u64, stats.bytes_out);
+        let ones: u64 = out.iter().map(|b| u64::from(b.count_ones())).sum();
+        assert!(ones <= stats.flipped_bits + stats.duplicated * 8);
+    }
+
+    #[test]
+    fn delayed_bytes_wait_and_a_cut_link_carries_nothing() {
+        let mut p = Pipe::new(
+            Impairments {
+                baud: None,
+                delay_s: 0.02,
+                ..Impairments::default()
+            },
+            1,
+        );
+        p.push(0.0, b"ab");
+        let mut out = Vec::new();
+        p.pop(0.019, &mut out);
+        assert!(out.is_empty());
+        p.pop(0.02, &mut out);
+        assert_eq!(out, b"ab");
+        p.set_up(false);
+        p.push(0.03, b"cd");
+        p.pop(1.0, &mut out);
+        assert_eq!(out, b"ab");
+        assert_eq!(p.stats().cut, 2);
+    }
+}

@@ -1,0 +1,192 @@
+//! The wall-clock driver of the served virtual exo: a [`Pacer`] wakes at absolute deadlines
+//! one control period apart (sleeping most of the way, spinning the last stretch, since a
+//! sleep overshoots by the kernel's timer slack) and measures how late each wake-up was. A
+//! late period is not skipped: the next deadlines are already past, so the loop catches up
+//! and virtual time stays on wall time. A period that starts a whole period or more late is
+//! counted as missed.
+
+use std::time::{Duration, Instant};
+
+/// Lateness histogram resolution: one bucket per µs up to this, one overflow bucket above.
+const HISTOGRAM_US: usize = 10_000;
+
+/// Counts of wake-up lateness, µs.
+#[derive(Debug, Clone)]
+pub struct Lateness {
+    buckets: Vec<u64>,
+    count: u64,
+    max_us: u64,
+    missed: u64,
+}
+
+impl Default for Lateness {
+    fn default() -> Self {
+        Lateness {
+            buckets: vec![0; HISTOGRAM_US + 1],
+            count: 0,
+            max_us: 0,
+            missed: 0,
+        }
+    }
+}
+
+impl Lateness {
+    fn record(&mut self, late_us: u64, missed: bool) {
+        self.buckets[(late_us as usize).min(HISTOGRAM_US)] += 1;
+        self.count += 1;
+        self.max_us = self.max_us.max(late_us);
+        self.missed += u64::from(missed);
+    }
+
+    fn percentile_us(&self, q: f64) -> u64 {
+        if self.count == 0 {
+            return 0;
+        }
+        let rank = ((q * self.count as f64).ceil() as u64).clamp(1, self.count);
+        let mut seen = 0;
+        for (us, n) in self.buckets.iter().enumerate() {
+            seen += n;
+            if seen >= rank {
+                return if us == HISTOGRAM_US {
+                    self.max_us
+                } else {
+                    us as u64
+                };
+            }
+        }
+        self.max_us
+    }
+
+    /// The figures.
+    pub fn stats(&self) -> LoopStats {
+        LoopStats {
+            periods: self.count,
+            p50_us: self.percentile_us(0.50),
+            p99_us: self.percentile_us(0.99),
+            max_us: self.max_us,
+            missed: self.missed,
+        }
+    }
+}
+
+/// Period jitter of a paced loop: how late each period started, µs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize)]
+pub struct LoopStats {
+    /// Periods run.
+    pub periods: u64,
+    /// Median lateness, µs.
+    pub p50_us: u64,
+    /// 99th percentile of lateness, µs.
+    pub p99_us: u64,
+    /// Worst lateness, µs.
+    pub max_us: u64,
+    /// Periods that started a whole period or more late.
+    pub missed: u64,
+}
+
+impl std::fmt::Display for LoopStats {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "{} periods, lateness p50 {} µs, p99 {} µs, max {} µs, {} missed",
+            self.periods, self.p50_us, self.p99_us, self.max_us, self.missed
+        )
+    }
+}
+
+/// Absolute deadlines one period apart, and how late each wake-up was.
+pub struct Pacer {
+    period: Duration,
+    spin: Duration,
+    start: Instant,
+    next: Instant,
+    total: Lateness,
+    window: Lateness,
+}
+
+impl Pacer {
+    /// Deadlines every `period` from now; the last `spin` before each is spun, not slept.
+    pub fn new(period: Duration, spin: Duration) -> Pacer {
+        let start = Instant::now();
+        Pacer {
+            period,
+            spin,
+            start,
+            next: start,
+            total: Lateness::default(),
+            window: Lateness::default(),
+        }
+    }
+
+    /// Waits for the next deadline; returns the time of the period that begins, s since
+    /// the pacer started (the deadline's time, not the wake-up's).
+    pub fn wait(&mut self) -> f64 {
+        let deadline = self.next;
+        let now = Instant::now();
+        if deadline > now + self.spin {
+            std::thread::sleep(deadline - now - self.spin);
+        }
+        while Instant::now() < deadline {
+            std::hint::spin_loop();
+        }
+        let late = Instant::now().saturating_duration_since(deadline);
+        let late_us = late.as_micros().min(u128::from(u64::MAX)) as u64;
+        let missed = late >= self.period;
+        self.total.record(late_us, missed);
+        self.window.record(late_us, missed);
+        self.next = deadline + self.period;
+        (deadline - self.start).as_secs_f64()
+    }
+
+    /// Seconds since the pacer started, on the wall clock.
+    pub fn elapsed_s(&self) -> f64 {
+        self.start.elapsed().as_secs_f64()
+    }
+
+    /// Figures since the pacer started.
+    pub fn stats(&self) -> LoopStats {
+        self.total.stats()
+    }
+
+    /// Figures since the last call, for periodic reports.
+    pub fn take_window(&mut self) -> LoopStats {
+        std::mem::take(&mut self.window).stats()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn percentiles_come_from_the_histogram_and_late_periods_count_as_missed() {
+        let mut l = Lateness::default();
+        for us in 0..100 {
+            l.record(us, false);
+        }
+        l.record(50_000, true);
+        let s = l.stats();
+        assert_eq!(s.periods, 101);
+        assert_eq!(s.p50_us, 50);
+        assert_eq!(s.p99_us, 99);
+        assert_eq!(s.max_us, 50_000);
+        assert_eq!(s.missed, 1);
+        assert_eq!(Lateness::default().stats(), LoopStats::default());
+    }
+
+    #[test]
+    fn the_pacer_keeps_to_absolute_deadlines() {
+        let mut p = Pacer::new(Duration::from_millis(1), Duration::from_micros(200));
+        let mut last = -1.0;
+        for _ in 0..20 {
+            let t = p.wait();
+            assert!(t > last);
+            last = t;
+        }
+        assert!((last - 0.019).abs() < 1e-9, "{last}");
+        assert!(p.elapsed_s() >= 0.019);
+        assert_eq!(p.stats().periods, 20);
+        assert_eq!(p.take_window().periods, 20);
+        assert_eq!(p.take_window().periods, 0);
+    }
+}

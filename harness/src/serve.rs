@@ -1,0 +1,547 @@
+//! `kneexo sim serve`: the virtual exo on wall-clock time behind a pseudo-terminal or a TCP
+//! port, byte for byte the device the board is over USB serial, and a second endpoint for the
+//! simulator's control channel ([`SimRequest`] in, [`SimReply`] out, framed as on the device
+//! link).
+//!
+//! The same virtual-time core as `--target sim` ([`VirtualExo::tick`], one control period),
+//! driven by a [`Pacer`]: per period the server takes what the client sent, carries it through
+//! the impaired [`Pipe`] towards the device, answers control requests, ticks the exo and sends
+//! its output through the other pipe, at the line's rate. A client may come and go: while none
+//! is connected the device's output is discarded (as a USB serial port that nobody opened
+//! does), the heartbeat watchdog makes the device safe, and the next hello opens a new
+//! session. Without a controller on the control channel the subject sits still.
+
+use std::fs::File;
+use std::io::{ErrorKind, Read, Write};
+use std::net::{SocketAddr, TcpListener, TcpStream};
+use std::os::fd::AsFd;
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::Duration;
+
+use kneexo_firmware::CONTROL_PERIOD_US;
+use kneexo_plant_sim::{Params, PlantError};
+use kneexo_protocol::sim::{SimReply, SimRequest};
+use kneexo_protocol::{Decoder, Feed, frame};
+
+use crate::link::{FIFO_BYTES, Impairments, LinkStats, Pipe};
+use crate::pace::{LoopStats, Pacer};
+use crate::sim::VirtualExo;
+
+/// Output for a client that does not read is kept up to this many bytes, then discarded.
+const MAX_PENDING_OUT: usize = 64 * 1024;
+
+/// Errors of the server.
+#[derive(Debug, thiserror::Error)]
+pub enum ServeError {
+    /// The pseudo-terminal could not be created or polled.
+    #[error("pseudo-terminal: {0}")]
+    Pty(#[from] nix::Error),
+    /// The TCP port could not be opened.
+    #[error("cannot listen on {addr}: {source}")]
+    Listen {
+        /// The address.
+        addr: SocketAddr,
+        /// Why.
+        source: std::io::Error,
+    },
+    /// An endpoint failed.
+    #[error("{endpoint}: {source}")]
+    Io {
+        /// The endpoint.
+        endpoint: String,
+        /// Why.
+        source: std::io::Error,
+    },
+    /// The plant could not be built or stepped.
+    #[error("simulator: {0}")]
+    Plant(#[from] PlantError),
+}
+
+/// Where an endpoint listens.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Listen {
+    /// A new pseudo-terminal pair; clients open its slave side.
+    Pty,
+    /// A TCP port; one client at a time, a new one replaces the old.
+    Tcp(SocketAddr),
+}
+
+/// How to serve.
+#[derive(Debug, Clone)]
+pub struct ServeOptions {
+    /// The plant.
+    pub params: Params,
+    /// The plant's seed.
+    pub seed: u64,
+    /// The device link.
+    pub device: Listen,
+    /// The simulator's control channel.
+    pub control: Listen,
+    /// What the device link does to the bytes, both ways.
+    pub impairments: Impairments,
+    /// Seed of the link's damage.
+    pub link_seed: u64,
+    /// The last part of each period the pacer spins instead of sleeping.
+    pub spin: Duration,
+    /// Loop statistics are logged this often (`None`: only at the end).
+    pub report_every: Option<Duration>,
+    /// Run the loop's thread under the real-time FIFO scheduler (needs the privilege; the
+    /// loop runs on with a warning without it).
+    pub realtime: bool,
+}
+
+/// One endpoint: a pseudo-terminal's master side or a TCP listener with its client.
+struct Endpoint {
+    kind: Port,
+    out: Vec<u8>,
+    connected: bool,
+    discarded: u64,
+}
+
+enum Port {
+    Pty {
+        master: File,
+        path: PathBuf,
+    },
+    Tcp {
+        listener: TcpListener,
+        addr: SocketAddr,
+        client: Option<TcpStream>,
+    },
+}
+
+impl Endpoint {
+    fn open(listen: Listen) -> Result<Endpoint, ServeError> {
+        let kind = match listen {
+            Listen::Pty => {
+                let pair = nix::pty::openpty(None, None)?;
+                let mut termios = nix::sys::termios::tcgetattr(pair.slave.as_fd())?;
+                nix::sys::termios::cfmakeraw(&mut termios);
+                nix::sys::termios::tcsetattr(
+                    pair.slave.as_fd(),
+                    nix::sys::termios::SetArg::TCSANOW,
+                    &termios,
+                )?;
+                let path = nix::unistd::ttyname(pair.slave.as_fd())?;
+                nix::fcntl::fcntl(
+                    pair.master.as_fd(),
+                    nix::fcntl::FcntlArg::F_SETFL(nix::fcntl::OFlag::O_NONBLOCK),
+                )?;
+                // The slave closes here: a client opens it by path, and the master sees a
+                // hang-up while none has it open.
+                Port::Pty {
+                    master: File::from(pair.master),
+                    path,
+                }
+            }
+            Listen::Tcp(addr) => {
+                let listener = TcpListener::bind(addr)
+                    .map_err(|source| ServeError::Listen { addr, source })?;
+                let addr = listener
+                    .local_addr()
+                    .map_err(|source| ServeError::Listen { addr, source })?;
+                listener
+                    .set_nonblocking(true)
+                    .map_err(|source| ServeError::Listen { addr, source })?;
+                Port::Tcp {
+                    listener,
+                    addr,
+                    client: None,
+                }
+            }
+        };
+        Ok(Endpoint {
+            kind,
+            out: Vec::new(),
+            connected: false,
+            discarded: 0,
+        })
+    }
+
+    /// The `--target` / `--sim-control` string a harness uses to reach this endpoint.
+    fn target(&self) -> String {
+        match &self.kind {
+            Port::Pty { path, .. } => format!("serial:{}", path.display()),
+            Port::Tcp { addr, .. } => format!("tcp:{addr}"),
+        }
+    }
+
+    fn io(&self, source: std::io::Error) -> ServeError {
+        ServeError::Io {
+            endpoint: self.target(),
+            source,
+        }
+    }
+
+    /// Looks for a client arriving or leaving; returns `Some(connected)` on a change.
+    fn poll_client(&mut self) -> Result<Option<bool>, ServeError> {
+        let now = match &mut self.kind {
+            Port::Pty { master, .. } => {
+                let mut fds = [nix::poll::PollFd::new(
+                    master.as_fd(),
+                    nix::poll::PollFlags::empty(),
+                )];
+                nix::poll::poll(&mut fds, nix::poll::PollTimeout::ZERO)?;
+                let hup = fds[0]
+                    .revents()
+                    .is_some_and(|r| r.contains(nix::poll::PollFlags::POLLHUP));
+                !hup
+            }
+            Port::Tcp {
+                listener, client, ..
+            } => {
+                match listener.accept() {
+                    Ok((stream, peer)) => {
+                        let configured = stream
+                            .set_nonblocking(true)
+                            .and_then(|()| stream.set_nodelay(true));
+                        match configured {
+                            Ok(()) => {
+                                if client.replace(stream).is_some() {
+                                    tracing::info!(%peer, "a new client replaces the old one");
+                                    self.out.clear();
+                                    self.connected = false;
+                                }
+                            }
+                            Err(e) => tracing::warn!(%peer, "client refused: {e}"),
+                        }
+                    }
+                    Err(e) if e.kind() == ErrorKind::WouldBlock => {}
+                    Err(e) => return Err(self.io(e)),
+                }
+                client.is_some()
+            }
+        };
+        if now == self.connected {
+            return Ok(None);
+        }
+        self.connected = now;
+        if !now {
+            self.out.clear();
+        }
+        Ok(Some(now))
+    }
+
+    /// Appends what the client sent to `into`.
+    fn read(&mut self, into: &mut Vec<u8>) -> Result<(), ServeError> {
+        if !self.connected {
+            return Ok(());
+        }
+        let mut buf = [0u8; 1024];
+        loop {
+            let got = match &mut self.kind {
+                Port::Pty { master, .. } => master.read(&mut buf),
+                Port::Tcp { client, .. } => match client {
+                    Some(c) => c.read(&mut buf),
+                    None => return Ok(()),
+                },
+            };
+            match got {
+                Ok(0) => {
+                    self.hang_up();
+                    return Ok(());
+                }
+                Ok(n) => into.extend_from_slice(&buf[..n]),
+                Err(e) if e.kind() == ErrorKind::WouldBlock => return Ok(()),
+                Err(e) if e.kind() == ErrorKind::Interrupted => {}
+                Err(e) if is_hang_up(&e) => {
+                    self.hang_up();
+                    return Ok(());
+                }
+                Err(e) => return Err(self.io(e)),
+            }
+        }
+    }
+
+    /// Sends bytes to the client; without one they are discarded.
+    fn write(&mut self, bytes: &[u8]) -> Result<(), ServeError> {
+        if !self.connected {
+            self.discarded += bytes.len() as u64;
+            return Ok(());
+        }
+        let room = MAX_PENDING_OUT.saturating_sub(self.out.len());
+        let keep = bytes.len().min(room);
+        self.out.extend_from_slice(&bytes[..keep]);
+        self.discarded += (bytes.len() - keep) as u64;
+        while !self.out.is_empty() {
+            let sent = match &mut self.kind {
+                Port::Pty { master, .. } => master.write(&self.out),
+                Port::Tcp { client, .. } => match client {
+                    Some(c) => c.write(&self.out),
+                    None => return Ok(()),
+                },
+            };
+            match sent {
+                Ok(0) => break,
+                Ok(n) => {
+                    self.out.drain(..n);
+                }
+                Err(e) if e.kind() == ErrorKind::WouldBlock => break,
+                Err(e) if e.kind() == ErrorKind::Interrupted => {}
+                Err(e) if is_hang_up(&e) => {
+                    self.hang_up();
+                    break;
+                }
+                Err(e) => return Err(self.io(e)),
+            }
+        }
+        Ok(())
+    }
+
+    fn hang_up(&mut self) {
+        if let Port::Tcp { client, .. } = &mut self.kind {
+            *client = None;
+        }
+    }
+}
+
+/// Puts the calling thread under `SCHED_FIFO` at the middle of its priority range.
+fn make_realtime() -> Result<(), thread_priority::Error> {
+    use thread_priority::{
+        RealtimeThreadSchedulePolicy, ThreadPriority, ThreadPriorityValue, ThreadSchedulePolicy,
+    };
+    let priority = ThreadPriorityValue::try_from(50u8)
+        .map_err(|_| thread_priority::Error::Priority("50 is out of range"))?;
+    thread_priority::set_thread_priority_and_policy(
+        thread_priority::thread_native_id(),
+        ThreadPriority::Crossplatform(priority),
+        ThreadSchedulePolicy::Realtime(RealtimeThreadSchedulePolicy::Fifo),
+    )
+}
+
+/// EIO on a pty master whose slave closed; a reset or broken TCP connection.
+fn is_hang_up(e: &std::io::Error) -> bool {
+    e.raw_os_error() == Some(nix::libc::EIO)
+        || matches!(
+            e.kind(),
+            ErrorKind::ConnectionReset | ErrorKind::ConnectionAborted | ErrorKind::BrokenPipe
+        )
+}
+
+/// Stops a running server, or cuts its device link, from another thread.
+#[derive(Debug, Clone, Default)]
+pub struct ServeHandle {
+    stop: Arc<AtomicBool>,
+    link_cut: Arc<AtomicBool>,
+}
+
+impl ServeHandle {
+    /// Asks the server to stop after the current period.
+    pub fn stop(&self) {
+        self.stop.store(true, Ordering::SeqCst);
+    }
+
+    /// Cuts the device link both ways (`true`) or restores it (`false`).
+    pub fn cut_link(&self, cut: bool) {
+        self.link_cut.store(cut, Ordering::SeqCst);
+    }
+}
+
+/// What a server did, reported when it stops.
+#[derive(Debug, Clone, Copy, Default, serde::Serialize)]
+pub struct ServeReport {
+    /// The real-time loop.
+    pub loop_stats: LoopStats,
+    /// Host → device pipe.
+    pub to_device: LinkStats,
+    /// Device → host pipe.
+    pub to_host: LinkStats,
+    /// Device bytes discarded for want of a reading client.
+    pub discarded: u64,
+    /// Device-link clients that connected.
+    pub clients: u64,
+    /// Control requests answered.
+    pub control_requests: u64,
+    /// Control frames that did not decode.
+    pub control_rejected: u64,
+}
+
+impl std::fmt::Display for ServeReport {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let link = |s: &LinkStats| {
+            format!(
+                "{} bytes in, {} out, {} bits flipped, {} dropped, {} duplicated, {} cut",
+                s.bytes_in, s.bytes_out, s.flipped_bits, s.dropped, s.duplicated, s.cut
+            )
+        };
+        writeln!(f, "loop: {}", self.loop_stats)?;
+        writeln!(f, "host → device: {}", link(&self.to_device))?;
+        writeln!(f, "device → host: {}", link(&self.to_host))?;
+        write!(
+            f,
+            "{} clients, {} device bytes discarded without a client, {} control requests, {} control frames rejected",
+            self.clients, self.discarded, self.control_requests, self.control_rejected
+        )
+    }
+}
+
+/// A bound server, ready to run.
+pub struct Server {
+    exo: VirtualExo,
+    device: Endpoint,
+    control: Endpoint,
+    to_device: Pipe,
+    to_host: Pipe,
+    control_decoder: Decoder<SimRequest>,
+    host_bytes: Vec<u8>,
+    scratch: Vec<u8>,
+    handle: ServeHandle,
+    spin: Duration,
+    report_every: Option<Duration>,
+    realtime: bool,
+    report: ServeReport,
+}
+
+impl Server {
+    /// Builds the virtual exo and opens both endpoints.
+    pub fn bind(options: &ServeOptions) -> Result<Server, ServeError> {
+        let mut exo = VirtualExo::new(options.params.clone(), options.seed)?;
+        exo.limit_tx(FIFO_BYTES);
+        Ok(Server {
+            exo,
+            device: Endpoint::open(options.device)?,
+            control: Endpoint::open(options.control)?,
+            to_device: Pipe::new(options.impairments, options.link_seed),
+            to_host: Pipe::new(options.impairments, options.link_seed.wrapping_add(1)),
+            control_decoder: Decoder::new(),
+            host_bytes: Vec::new(),
+            scratch: Vec::new(),
+            handle: ServeHandle::default(),
+            spin: options.spin,
+            report_every: options.report_every,
+            realtime: options.realtime,
+            report: ServeReport::default(),
+        })
+    }
+
+    /// The `--target` of the device link, e.g. `serial:/dev/pts/3` or `tcp:127.0.0.1:7070`.
+    pub fn device_target(&self) -> String {
+        self.device.target()
+    }
+
+    /// The `--sim-control` of the simulator's control channel.
+    pub fn control_target(&self) -> String {
+        self.control.target()
+    }
+
+    /// A handle to stop the server or cut its link from another thread.
+    pub fn handle(&self) -> ServeHandle {
+        self.handle.clone()
+    }
+
+    /// Runs paced to wall-clock time until [`ServeHandle::stop`].
+    pub fn run(mut self) -> Result<ServeReport, ServeError> {
+        if self.realtime {
+            match make_realtime() {
+                Ok(()) => tracing::info!("real-time FIFO scheduling"),
+                Err(e) => tracing::warn!("no real-time scheduling ({e}); running on the default"),
+            }
+        }
+        let period = Duration::from_micros(u64::from(CONTROL_PERIOD_US));
+        let mut pacer = Pacer::new(period, self.spin);
+        let mut next_report_s = self.report_every.map(|d| d.as_secs_f64());
+        tracing::info!(
+            device = %self.device_target(),
+            control = %self.control_target(),
+            "serving the virtual exo"
+        );
+        while !self.handle.stop.load(Ordering::SeqCst) {
+            let now_s = pacer.wait();
+            self.period(now_s)?;
+            if let (Some(due), Some(every)) = (next_report_s, self.report_every)
+                && now_s >= due
+            {
+                next_report_s = Some(due + every.as_secs_f64());
+                let window = pacer.take_window();
+                tracing::info!(
+                    periods = window.periods,
+                    p50_us = window.p50_us,
+                    p99_us = window.p99_us,
+                    max_us = window.max_us,
+                    missed = window.missed,
+                    "real-time loop"
+                );
+            }
+        }
+        self.report.loop_stats = pacer.stats();
+        self.report.to_device = self.to_device.stats();
+        self.report.to_host = self.to_host.stats();
+        self.report.discarded = self.device.discarded;
+        tracing::info!(loop_stats = %self.report.loop_stats, "stopped");
+        Ok(self.report)
+    }
+
+    /// One control period at `now_s`: link in, control channel, tick, link out.
+    fn period(&mut self, now_s: f64) -> Result<(), ServeError> {
+        let cut = self.handle.link_cut.load(Ordering::SeqCst);
+        self.to_device.set_up(!cut);
+        self.to_host.set_up(!cut);
+
+        if let Some(connected) = self.device.poll_client()? {
+            if connected {
+                self.report.clients += 1;
+            }
+            tracing::info!(connected, endpoint = %self.device_target(), "device link");
+            self.host_bytes.clear();
+        }
+        self.device.read(&mut self.host_bytes)?;
+        let n = self.to_device.room(now_s).min(self.host_bytes.len());
+        self.to_device.push(now_s, &self.host_bytes[..n]);
+        self.host_bytes.drain(..n);
+        self.scratch.clear();
+        self.to_device.pop(now_s, &mut self.scratch);
+        self.exo.receive(&self.scratch);
+
+        self.control_channel()?;
+
+        self.exo.tick()?;
+
+        self.scratch.clear();
+        self.exo
+            .transmit_up_to(&mut self.scratch, self.to_host.room(now_s));
+        self.to_host.push(now_s, &self.scratch);
+        self.scratch.clear();
+        self.to_host.pop(now_s, &mut self.scratch);
+        if !self.scratch.is_empty() {
+            self.device.write(&self.scratch)?;
+        }
+        Ok(())
+    }
+
+    fn control_channel(&mut self) -> Result<(), ServeError> {
+        if let Some(connected) = self.control.poll_client()? {
+            tracing::info!(connected, endpoint = %self.control_target(), "control channel");
+            self.control_decoder = Decoder::new();
+        }
+        let mut bytes = Vec::new();
+        self.control.read(&mut bytes)?;
+        let mut input = bytes.as_slice();
+        let mut replies = Vec::new();
+        loop {
+            match self.control_decoder.feed(input) {
+                Feed::Consumed => break,
+                Feed::Error { error, rest } => {
+                    self.report.control_rejected += 1;
+                    tracing::warn!("control channel: frame rejected: {error}");
+                    input = rest;
+                }
+                Feed::Message { message, rest } => {
+                    let reply: SimReply = self.exo.simulate(message);
+                    self.report.control_requests += 1;
+                    tracing::debug!(?message, ?reply, "control request");
+                    let mut wire = [0u8; frame::MAX_FRAME_LEN];
+                    let n =
+                        frame::encode(&reply, &mut wire).expect("simulator replies fit a frame");
+                    replies.extend_from_slice(&wire[..n]);
+                    input = rest;
+                }
+            }
+        }
+        if !replies.is_empty() {
+            self.control.write(&replies)?;
+        }
+        Ok(())
+    }
+}

@@ -1,0 +1,473 @@
+//! The `kneexo` binary end to end: exit codes (0 every expectation held, 1 one failed, 2 the
+//! harness could not run), `model --json`'s shape, `trace summary` / `trace diff`, and
+//! `suite --junit`. Every run writes its trace into a fresh temporary folder (std only).
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+use std::sync::atomic::{AtomicUsize, Ordering};
+
+/// A fresh temporary folder, removed when dropped.
+struct TempDir(PathBuf);
+
+impl TempDir {
+    fn new(name: &str) -> TempDir {
+        static NEXT: AtomicUsize = AtomicUsize::new(0);
+        let n = NEXT.fetch_add(1, Ordering::Relaxed);
+        let dir =
+            std::env::temp_dir().join(format!("kneexo-cli-{}-{n}-{name}", std::process::id()));
+        std::fs::create_dir_all(&dir).expect("create a temporary folder");
+        TempDir(dir)
+    }
+
+    fn write(&self, name: &str, text: &str) -> PathBuf {
+        let p = self.0.join(name);
+        if let Some(parent) = p.parent() {
+            std::fs::create_dir_all(parent).expect("create a subfolder");
+        }
+        std::fs::write(&p, text).expect("write a temporary file");
+        p
+    }
+
+    fn path(&self, name: &str) -> PathBuf {
+        self.0.join(name)
+    }
+}
+
+impl Drop for TempDir {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.0);
+    }
+}
+
+/// Runs `kneexo ARGS` in `dir` (so that a default `kneexo-traces/` lands there).
+fn kneexo(dir: &Path, args: &[&std::ffi::OsStr]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_kneexo"))
+        .args(args)
+        .current_dir(dir)
+        .env_remove("RUST_LOG")
+        .output()
+        .expect("run the kneexo binary")
+}
+
+fn code(o: &Output) -> i32 {
+    o.status.code().expect("an exit code, not a signal")
+}
+
+fn text(bytes: &[u8]) -> String {
+    String::from_utf8_lossy(bytes).into_owned()
+}
+
+/// Prints what the command said, for a failing assertion.
+fn said(o: &Output) -> String {
+    format!(
+        "exit {:?}\n--- stdout\n{}\n--- stderr\n{}",
+        o.status.code(),
+        text(&o.stdout),
+        text(&o.stderr)
+    )
+}
+
+macro_rules! args {
+    ($($a:expr),* $(,)?) => { &[$(std::ffi::OsStr::new(&$a)),*] };
+}
+
+/// Twelve seconds, two repetitions' worth of nothing: unassisted, seated, nothing happens.
+const QUIET: &str = r#"
+[scenario]
+name = "quiet"
+seed = 1
+
+[device]
+mode = "unassisted"
+
+[[motion]]
+sit_s = 3.0
+
+[[expect]]
+kind = "no_fault"
+
+[[expect]]
+kind = "pump_on_time"
+max_s = 0.0
+"#;
+
+/// A short assisted session: charged with the large pump, one rise.
+const ONE_REP: &str = r#"
+[scenario]
+name = "one-rep"
+seed = 1
+
+[device]
+setpoint_bar_gauge = 3.2
+
+[sim]
+pump = "BD-07A-35L"
+
+[[motion]]
+sit_s = 5.0
+
+[[motion]]
+stand_up_s = 2.0
+
+[[motion]]
+stand_s = 1.0
+
+[[expect]]
+kind = "no_fault"
+"#;
+
+#[test]
+fn a_scenario_whose_expectations_hold_exits_0_and_prints_the_verdict() {
+    let d = TempDir::new("pass");
+    let s = d.write("quiet.toml", QUIET);
+    let trace = d.path("quiet.jsonl");
+    let o = kneexo(&d.0, args!["run", s, "--trace", trace]);
+    assert_eq!(code(&o), 0, "{}", said(&o));
+    let out = text(&o.stdout);
+    assert!(out.contains("verdict: PASS"), "{}", said(&o));
+    assert!(trace.exists(), "the trace is where --trace says");
+}
+
+#[test]
+fn a_scenario_with_a_failing_expectation_exits_1_and_names_it_with_its_line() {
+    let d = TempDir::new("fail");
+    let failing = format!(
+        "{QUIET}\n[[expect]]\nkind = \"fault\"\nlabel = \"a fault that never comes\"\nfault = \"heartbeat_lost\"\nwithin_ms = 100\n"
+    );
+    let s = d.write("failing.toml", &failing);
+    let o = kneexo(&d.0, args!["run", s, "--trace", d.path("t.jsonl")]);
+    assert_eq!(code(&o), 1, "{}", said(&o));
+    let out = text(&o.stdout);
+    assert!(
+        out.contains("FAIL a fault that never comes"),
+        "{}",
+        said(&o)
+    );
+    let lines: Vec<&str> = failing.lines().collect();
+    let line = lines
+        .iter()
+        .rposition(|l| *l == "[[expect]]")
+        .expect("the added expectation")
+        + 1;
+    let place = format!("failing.toml:{line}:1");
+    assert!(
+        out.contains(&place),
+        "the expectation's place {place}: {}",
+        said(&o)
+    );
+    assert!(
+        out.contains("heartbeat_lost was never raised"),
+        "{}",
+        said(&o)
+    );
+}
+
+#[test]
+fn a_bad_scenario_file_exits_2_with_file_line_col_and_what_was_expected() {
+    let d = TempDir::new("bad");
+    let s = d.write(
+        "bad.toml",
+        "[scenario]\nname = \"bad\"\n\n[[motion]]\nsit_s = 1.0\n\n[[expect]]\nkind = \"pressure\"\nat = \"seated\"\nbar_gauge = 1.0\ntolerance_bar = 0.1\n",
+    );
+    let o = kneexo(&d.0, args!["run", s]);
+    assert_eq!(code(&o), 2, "{}", said(&o));
+    let err = text(&o.stderr);
+    let want = format!(
+        "{}:9:6: unknown pressure point `seated`, expected `charged`",
+        s.display()
+    );
+    assert!(err.contains(&want), "{}", said(&o));
+    assert_eq!(
+        err.lines().count(),
+        1,
+        "the error prints once, whole: {}",
+        said(&o)
+    );
+    assert!(
+        !d.path("kneexo-traces").exists(),
+        "nothing ran, so no trace"
+    );
+}
+
+#[test]
+fn an_unknown_target_exits_2_and_lists_the_known_ones() {
+    let d = TempDir::new("target");
+    let s = d.write("quiet.toml", QUIET);
+    let o = kneexo(&d.0, args!["run", s, "--target", "bluetooth:exo"]);
+    assert_eq!(code(&o), 2, "{}", said(&o));
+    let err = text(&o.stderr);
+    assert!(
+        err.contains("unknown target `bluetooth:exo`"),
+        "{}",
+        said(&o)
+    );
+    assert!(err.contains("serial:PATH"), "{}", said(&o));
+}
+
+#[test]
+fn a_missing_scenario_file_exits_2_naming_the_file() {
+    let d = TempDir::new("missing");
+    let missing = d.path("no-such-scenario.toml");
+    let o = kneexo(&d.0, args!["run", missing]);
+    assert_eq!(code(&o), 2, "{}", said(&o));
+    let err = text(&o.stderr);
+    assert!(err.contains("no-such-scenario.toml"), "{}", said(&o));
+    assert!(err.contains("cannot read the scenario"), "{}", said(&o));
+}
+
+#[test]
+fn a_serial_port_that_does_not_exist_exits_2() {
+    let d = TempDir::new("serial");
+    let s = d.write("quiet.toml", QUIET);
+    let port = d.path("ttyNONE");
+    let target = format!("serial:{}", port.display());
+    let o = kneexo(&d.0, args!["run", s, "--target", target]);
+    assert_eq!(code(&o), 2, "{}", said(&o));
+    assert!(
+        text(&o.stderr).contains("cannot open serial port"),
+        "{}",
+        said(&o)
+    );
+}
+
+/// The keys of a JSON object, sorted.
+fn keys(v: &serde_json::Value) -> Vec<String> {
+    let mut k: Vec<String> = v
+        .as_object()
+        .unwrap_or_else(|| panic!("an object, got {v}"))
+        .keys()
+        .cloned()
+        .collect();
+    k.sort();
+    k
+}
+
+fn assert_keys(v: &serde_json::Value, want: &[&str], at: &str) {
+    let mut want: Vec<String> = want.iter().map(|s| s.to_string()).collect();
+    want.sort();
+    assert_eq!(keys(v), want, "keys of {at}");
+}
+
+fn assert_number(v: &serde_json::Value, at: &str) {
+    assert!(
+        v.as_f64().is_some_and(f64::is_finite),
+        "{at} is a finite number, got {v}"
+    );
+}
+
+#[test]
+fn model_json_has_exactly_the_shape_of_issue_3() {
+    let d = TempDir::new("model");
+    let o = kneexo(&d.0, args!["model", "--json"]);
+    assert_eq!(code(&o), 0, "{}", said(&o));
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).expect("model --json is JSON");
+    assert_keys(&v, &["table1", "cycle"], "the top level");
+    assert_keys(&v["table1"], &["paper_inputs", "simulated"], "table1");
+    for source in ["paper_inputs", "simulated"] {
+        let t = &v["table1"][source];
+        assert_keys(t, &["BD-04A-20L", "BD-07A-35L"], source);
+        for pump in ["BD-04A-20L", "BD-07A-35L"] {
+            let p = &t[pump];
+            let at = format!("table1.{source}.{pump}");
+            assert_keys(
+                p,
+                &["refill_s", "max_frequency_per_min", "endurance_ratio"],
+                &at,
+            );
+            assert_keys(
+                &p["refill_s"],
+                &["with_recovery", "without_recovery"],
+                &format!("{at}.refill_s"),
+            );
+            for r in ["with_recovery", "without_recovery"] {
+                let legs = &p["refill_s"][r];
+                assert_keys(
+                    legs,
+                    &["one_leg", "both_legs"],
+                    &format!("{at}.refill_s.{r}"),
+                );
+                assert_number(&legs["one_leg"], &format!("{at}.refill_s.{r}.one_leg"));
+                assert_number(&legs["both_legs"], &format!("{at}.refill_s.{r}.both_legs"));
+            }
+            let f = &p["max_frequency_per_min"];
+            assert_keys(
+                f,
+                &["with_recovery", "without_recovery"],
+                &format!("{at}.max_frequency_per_min"),
+            );
+            assert_number(&f["with_recovery"], &at);
+            assert_number(&f["without_recovery"], &at);
+            assert_number(&p["endurance_ratio"], &format!("{at}.endurance_ratio"));
+        }
+    }
+    let c = &v["cycle"];
+    assert_keys(c, &["pressure_bar", "torque_nm"], "cycle");
+    assert_keys(
+        &c["pressure_bar"],
+        &["charged", "standing", "after_return"],
+        "cycle.pressure_bar",
+    );
+    assert_keys(
+        &c["torque_nm"],
+        &["rise_start", "standing", "sit_peak"],
+        "cycle.torque_nm",
+    );
+    for k in ["charged", "standing", "after_return"] {
+        assert_number(&c["pressure_bar"][k], k);
+    }
+    for k in ["rise_start", "standing", "sit_peak"] {
+        assert_number(&c["torque_nm"][k], k);
+    }
+    // Eq. 1 on the paper's pressures (2.46 → 3.2 bar, both PAMs, BD-04A-20L): 7.21 s.
+    let both = v["table1"]["paper_inputs"]["BD-04A-20L"]["refill_s"]["with_recovery"]["both_legs"]
+        .as_f64()
+        .unwrap();
+    assert!(
+        (both - 7.21).abs() < 0.01,
+        "computed from Eq. 1, got {both}"
+    );
+}
+
+#[test]
+fn trace_summary_reads_a_trace_and_names_its_scenario() {
+    let d = TempDir::new("summary");
+    let s = d.write("quiet.toml", QUIET);
+    let trace = d.path("quiet.jsonl");
+    assert_eq!(code(&kneexo(&d.0, args!["run", s, "--trace", trace])), 0);
+    let o = kneexo(&d.0, args!["trace", "summary", trace]);
+    assert_eq!(code(&o), 0, "{}", said(&o));
+    let out = text(&o.stdout);
+    assert!(out.contains("quiet"), "{}", said(&o));
+    assert!(out.contains("sim"), "the target: {}", said(&o));
+}
+
+#[test]
+fn trace_diff_of_a_trace_with_itself_exits_0() {
+    let d = TempDir::new("diff-same");
+    let s = d.write("one.toml", ONE_REP);
+    let trace = d.path("one.jsonl");
+    assert_eq!(code(&kneexo(&d.0, args!["run", s, "--trace", trace])), 0);
+    let o = kneexo(&d.0, args!["trace", "diff", trace, trace]);
+    assert_eq!(code(&o), 0, "{}", said(&o));
+    assert!(
+        text(&o.stdout).contains("same within tolerances"),
+        "{}",
+        said(&o)
+    );
+}
+
+#[test]
+fn trace_diff_of_another_seed_or_another_scenario_exits_1() {
+    let d = TempDir::new("diff-other");
+    let a = d.write("a.toml", ONE_REP);
+    let seed = d.write("seed.toml", &ONE_REP.replace("seed = 1", "seed = 2"));
+    let other = d.write(
+        "other.toml",
+        &ONE_REP.replace("setpoint_bar_gauge = 3.2", "setpoint_bar_gauge = 2.5"),
+    );
+    let (ta, ts, to) = (d.path("a.jsonl"), d.path("s.jsonl"), d.path("o.jsonl"));
+    for (s, t) in [(&a, &ta), (&seed, &ts), (&other, &to)] {
+        let o = kneexo(&d.0, args!["run", s, "--trace", t]);
+        assert_eq!(code(&o), 0, "{}", said(&o));
+    }
+    let o = kneexo(&d.0, args!["trace", "diff", ta, to]);
+    assert_eq!(
+        code(&o),
+        1,
+        "a 2.5 bar session differs from a 3.2 bar one: {}",
+        said(&o)
+    );
+    assert!(text(&o.stdout).contains("traces differ"), "{}", said(&o));
+    let o = kneexo(&d.0, args!["trace", "diff", ta, ts]);
+    assert_eq!(
+        code(&o),
+        1,
+        "another seed's noise differs beyond the tolerances: {}",
+        said(&o)
+    );
+}
+
+#[test]
+fn trace_summary_of_a_file_that_is_not_a_trace_exits_2() {
+    let d = TempDir::new("not-a-trace");
+    let f = d.write("x.jsonl", "{\"type\":\"cue\",\"data\":{}}\n");
+    let o = kneexo(&d.0, args!["trace", "summary", f]);
+    assert_eq!(code(&o), 2, "{}", said(&o));
+}
+
+#[test]
+fn suite_runs_a_folder_and_writes_junit_xml() {
+    let d = TempDir::new("suite");
+    d.write("scenarios/quiet.toml", QUIET);
+    d.write("scenarios/more/one-rep.toml", ONE_REP);
+    let junit = d.path("junit.xml");
+    let o = kneexo(
+        &d.0,
+        args![
+            "suite",
+            d.path("scenarios"),
+            "--junit",
+            junit,
+            "--traces",
+            d.path("traces")
+        ],
+    );
+    assert_eq!(code(&o), 0, "{}", said(&o));
+    assert!(
+        text(&o.stdout).contains("2 passed, 0 failed, 0 could not run"),
+        "{}",
+        said(&o)
+    );
+    let xml = std::fs::read_to_string(&junit).expect("the JUnit file is written");
+    assert!(xml.starts_with("<?xml"), "an XML declaration: {xml}");
+    assert!(xml.contains("<testsuites"), "{xml}");
+    assert_eq!(
+        xml.matches("<testsuite ").count(),
+        2,
+        "one suite per scenario: {xml}"
+    );
+    assert_eq!(
+        xml.matches("<testcase ").count(),
+        3,
+        "one case per expectation: {xml}"
+    );
+    assert!(!xml.contains("<failure"), "{xml}");
+    assert!(xml.trim_end().ends_with("</testsuites>"), "{xml}");
+}
+
+#[test]
+fn suite_with_a_failing_and_a_broken_scenario_exits_2_and_reports_both_in_junit() {
+    let d = TempDir::new("suite-bad");
+    d.write("s/quiet.toml", QUIET);
+    d.write(
+        "s/failing.toml",
+        &format!("{QUIET}\n[[expect]]\nkind = \"pump_on_time\"\nlabel = \"impossible\"\nmax_s = -0.0\n[[expect]]\nkind = \"fault\"\nfault = \"pump_timeout\"\nwithin_ms = 1\n"),
+    );
+    d.write("s/broken.toml", "[scenario]\n");
+    let junit = d.path("junit.xml");
+    let o = kneexo(
+        &d.0,
+        args![
+            "suite",
+            d.path("s"),
+            "--junit",
+            junit,
+            "--traces",
+            d.path("t")
+        ],
+    );
+    assert_eq!(
+        code(&o),
+        2,
+        "a scenario that could not run wins: {}",
+        said(&o)
+    );
+    assert!(
+        text(&o.stdout).contains("1 passed, 1 failed, 1 could not run"),
+        "{}",
+        said(&o)
+    );
+    let xml = std::fs::read_to_string(&junit).expect("the JUnit file is written");
+    assert!(xml.contains("<failure"), "{xml}");
+    assert!(xml.contains("<error"), "{xml}");
+}
