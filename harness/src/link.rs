@@ -42,7 +42,7 @@ impl Default for Impairments {
 }
 
 /// What a pipe did, counted from its start.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub struct LinkStats {
     /// Bytes handed to the pipe.
     pub bytes_in: u64,

@@ -42,14 +42,19 @@ macro_rules! outln {
 }
 
 fn main() -> ExitCode {
+    let cli = Cli::parse();
+    // `sim serve` logs its loop statistics and clients as it goes.
+    let default_filter = match cli.command {
+        Command::Sim(SimSubcommand::Serve(_)) => "warn,kneexo_harness::serve=info",
+        _ => "warn",
+    };
     tracing_subscriber::fmt()
         .with_env_filter(
             tracing_subscriber::EnvFilter::try_from_default_env()
-                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("warn")),
+                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new(default_filter)),
         )
         .with_writer(std::io::stderr)
         .init();
-    let cli = Cli::parse();
     let interrupt = Interrupt::new();
     let flag = interrupt.clone();
     if let Err(e) = ctrlc::set_handler(move || flag.raise()) {

@@ -70,7 +70,7 @@ impl Lateness {
 }
 
 /// Period jitter of a paced loop: how late each period started, µs.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub struct LoopStats {
     /// Periods run.
     pub periods: u64,
@@ -138,11 +138,6 @@ impl Pacer {
         (deadline - self.start).as_secs_f64()
     }
 
-    /// Seconds since the pacer started, on the wall clock.
-    pub fn elapsed_s(&self) -> f64 {
-        self.start.elapsed().as_secs_f64()
-    }
-
     /// Figures since the pacer started.
     pub fn stats(&self) -> LoopStats {
         self.total.stats()
@@ -184,7 +179,6 @@ mod tests {
             last = t;
         }
         assert!((last - 0.019).abs() < 1e-9, "{last}");
-        assert!(p.elapsed_s() >= 0.019);
         assert_eq!(p.stats().periods, 20);
         assert_eq!(p.take_window().periods, 20);
         assert_eq!(p.take_window().periods, 0);

@@ -340,7 +340,7 @@ impl ServeHandle {
 }
 
 /// What a server did, reported when it stops.
-#[derive(Debug, Clone, Copy, Default, serde::Serialize)]
+#[derive(Debug, Clone, Copy, Default)]
 pub struct ServeReport {
     /// The real-time loop.
     pub loop_stats: LoopStats,
@@ -433,6 +433,11 @@ impl Server {
 
     /// Runs paced to wall-clock time until [`ServeHandle::stop`].
     pub fn run(mut self) -> Result<ServeReport, ServeError> {
+        // Sleeps end when asked, not up to the default 50 µs later.
+        #[cfg(target_os = "linux")]
+        if let Err(e) = nix::sys::prctl::set_timerslack(1) {
+            tracing::warn!("timer slack stays at its default: {e}");
+        }
         if self.realtime {
             match make_realtime() {
                 Ok(()) => tracing::info!("real-time FIFO scheduling"),

@@ -235,9 +235,9 @@ fn gaps_in_trace(t: &Trace) -> u64 {
     lost
 }
 
-/// Runs the seated scenario over an impaired pty link; checks it completed, that the
-/// harness's counts match its trace, and returns the run, the device's last link counters and
-/// the server's report.
+/// Runs the seated scenario over an impaired pty link; checks that it completed and passed
+/// and that the harness's lost and rejected counts match its trace; returns the run and the
+/// server's report.
 fn survive(name: &str, impairments: Impairments) -> (RunResult, ServeReport) {
     let path = write_scenario(name, SEATED);
     let served = Served::start(&path, Listen::Pty, impairments);
