@@ -28,11 +28,12 @@ pub const MAX_FRAME_LEN: usize = MAX_ENCODED_BODY_LEN + 1;
 pub const DELIMITER: u8 = 0x00;
 
 /// Lookup strategy of the CRC. On AVR a table would live in SRAM (no program-memory reads),
-/// so the bitwise variant is used there: 0.69 ms per 41-byte telemetry frame at 16 MHz,
-/// which makes a 1 kHz control step that also frames telemetry overrun (firmware README).
-/// The 256-entry table (1 KB of SRAM, 0.08 ms) does not link in the current AVR probe
-/// (`R_AVR_13_PCREL` relocation truncated); the board crate is where framing moves out of
-/// the control step. Elsewhere the sliced 16-table variant.
+/// so the bitwise variant is used there: 0.69 ms per 41-byte telemetry frame at 16 MHz. The
+/// 256-entry table was measured too (`bash firmware/ci.sh` with `Table<1>`): the core's static
+/// RAM grows from 762 B to 1 810 B of its 2 KB budget and the worst telemetry-framing step
+/// falls only from 1 754 µs to 1 274 µs, still over the 1 ms period — the overrun is fixed by
+/// framing outside the control step (the board crate), not by the table. Elsewhere the
+/// sliced 16-table variant.
 #[cfg(target_arch = "avr")]
 type CrcTable = crc::NoTable;
 #[cfg(not(target_arch = "avr"))]
@@ -41,8 +42,9 @@ type CrcTable = crc::Table<16>;
 /// The frame check: CRC-32C. A `static`, so its table exists once.
 pub static CRC32C: crc::Crc<u32, CrcTable> = crc::Crc::<u32, CrcTable>::new(&crc::CRC_32_ISCSI);
 
-/// The CRC-32C of a payload.
-#[inline]
+/// The CRC-32C of a payload. Never inlined: one copy of the table loop, and on AVR a
+/// firmware's long control function stays within the reach of relative branches.
+#[inline(never)]
 pub fn checksum(payload: &[u8]) -> u32 {
     CRC32C.checksum(payload)
 }
