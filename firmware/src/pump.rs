@@ -130,11 +130,6 @@ impl Pump {
         );
     }
 
-    /// Whether the pump runs.
-    pub fn is_on(&self) -> bool {
-        self.on
-    }
-
     /// Total pump-on time since boot up to `now_us`, ms.
     pub fn on_total_ms(&self, now_us: u64) -> u32 {
         if self.on {

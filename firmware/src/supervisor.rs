@@ -50,7 +50,7 @@ pub const fn force_fault(leg: Leg) -> Fault {
 }
 
 /// Jump allowance of the encoder per control period, counts: the fastest plausible knee
-/// over one period plus two counts of quantisation.
+/// over one period (truncated, so one count for that) plus two counts of quantisation.
 const ANGLE_JUMP_COUNTS: u16 =
     (KNEE_RATE_MAX_RAD_S * (CONTROL_PERIOD_US as f32 * 1e-6) / ANGLE_LSB_RAD) as u16 + 3;
 /// The plausible angle window in encoder counts from straight.

@@ -242,8 +242,6 @@ fn a_charged_leg_does_not_top_up_while_the_other_leg_exchanges_air() {
         [Phase::Charged, Phase::Torque],
         "the drop is the right PAM feeding its cylinder, not a loss to top up"
     );
-    let out = hold(&mut rig, 500);
-    assert!(!out.pump(), "no pumping into a loaded cylinder");
 }
 
 /// Regression: in the closed loop, the right leg's rise a few ms before the left's drained

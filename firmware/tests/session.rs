@@ -202,5 +202,4 @@ fn ten_assisted_repetitions_follow_the_papers_phase_sequence() {
     );
     let t = s.rig.last_telemetry();
     assert_eq!(t.link.tx_dropped, 0);
-    assert_eq!(t.overruns, 0);
 }

@@ -134,7 +134,7 @@ impl Analysis {
                 if t.from == Phase::Charging && t.to == Phase::Charged {
                     last_charged_pa = at(t.time_us).map(|s| s.manifold_pressure_pa as f64);
                     if let Some(since) = charging_since.take() {
-                        let d = (t.time_us - since) as f64 * 1e-6;
+                        let d = t.time_us.saturating_sub(since) as f64 * 1e-6;
                         match reps.last_mut() {
                             Some(r) if r.refill_s.is_none() => r.refill_s = Some(d),
                             Some(_) => {}
@@ -338,13 +338,17 @@ impl Analysis {
                 s,
                 tolerance_s,
             } => {
+                let reps = &self.legs[0];
                 let values: Vec<Option<f64>> = match repetition {
                     Some(0) => vec![self.initial_charge_s],
-                    Some(n) => vec![self.legs[0].get(*n as usize - 1).and_then(|r| r.refill_s)],
-                    None => self.legs[0]
+                    Some(n) => vec![reps.get(*n as usize - 1).and_then(|r| r.refill_s)],
+                    // Every repetition's top-up; the last one's only if it completed before
+                    // the timeline ended.
+                    None => reps
                         .iter()
-                        .map(|r| r.refill_s)
-                        .filter(Option::is_some)
+                        .enumerate()
+                        .filter(|(i, r)| *i + 1 < reps.len() || r.refill_s.is_some())
+                        .map(|(_, r)| r.refill_s)
                         .collect(),
                 };
                 band(
@@ -688,6 +692,12 @@ fn conformance(
                 worst_t = (dt, s.time_us as f64 * 1e-6);
             }
         }
+    }
+    if compared == 0 {
+        return (
+            false,
+            "no settled telemetry sample to compare with the model".into(),
+        );
     }
     let ok = worst_p.0 <= pressure_band_pa && worst_t.0 <= torque_band_nm;
     (

@@ -308,10 +308,7 @@ impl Trace {
         for (i, line) in lines.iter().enumerate() {
             match serde_json::from_str::<Record>(line) {
                 Ok(r) => records.push(r),
-                Err(e) if i + 1 == count && !last_complete => {
-                    let _ = e;
-                    truncated = true;
-                }
+                Err(_) if i + 1 == count && !last_complete => truncated = true,
                 Err(e) => {
                     return Err(TraceError::Malformed {
                         path: path.to_path_buf(),

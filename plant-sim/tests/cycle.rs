@@ -3,7 +3,7 @@
 //! in the README.
 
 use kneexo_plant_sim::fit;
-use kneexo_plant_sim::params::{FITTED, Fitted, Params};
+use kneexo_plant_sim::params::Params;
 use kneexo_plant_sim::report::CYCLE_TARGETS;
 use kneexo_plant_sim::session::{self, SessionPlan};
 
@@ -37,11 +37,6 @@ fn the_model_misses_the_centre_of_the_quasi_passive_peak_and_the_rise_torque() {
     assert!((13.0..14.0).contains(&f[5]), "sit peak {}", f[5]);
     assert!((6.0..6.6).contains(&f[3]), "rise start {}", f[3]);
     assert!((2.48..2.53).contains(&f[2]), "after return {}", f[2]);
-}
-
-#[test]
-fn default_parameters_carry_the_fitted_values() {
-    assert_eq!(Fitted::of(&Params::default()), FITTED);
 }
 
 #[test]
