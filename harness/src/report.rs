@@ -9,6 +9,10 @@ use kneexo_protocol::units::bar_gauge_from_pa;
 use crate::analysis::{Analysis, Outcome};
 use crate::scenario::{Scenario, phase_name};
 
+/// Width of the phase column: the paper's whole repetition,
+/// "torque damper air_return holding charging charged", fits.
+const PHASES_W: usize = 52;
+
 fn bar(v: Option<f64>) -> String {
     v.map(|p| format!("{:.2}", bar_gauge_from_pa(p)))
         .unwrap_or_else(|| "–".into())
@@ -25,7 +29,7 @@ pub fn repetition_table(analysis: &Analysis, leg: Leg) -> String {
     let mut out = String::new();
     let _ = writeln!(
         out,
-        "{:>4}  {:<48} {:>7} {:>7} {:>7} {:>7}  {:>7} {:>7} {:>7}  {:>7}",
+        "{:>4}  {:<PHASES_W$} {:>7} {:>7} {:>7} {:>7}  {:>7} {:>7} {:>7}  {:>7}",
         "rep",
         "phases from the rise",
         "p3 bar",
@@ -40,13 +44,13 @@ pub fn repetition_table(analysis: &Analysis, leg: Leg) -> String {
     for (i, r) in reps.iter().enumerate() {
         let phases: Vec<&str> = r.phases.iter().map(|(p, _)| phase_name(*p)).collect();
         let mut phases = phases.join(" ");
-        if phases.len() > 48 {
-            phases.truncate(45);
+        if phases.len() > PHASES_W {
+            phases.truncate(PHASES_W - 3);
             phases.push_str("...");
         }
         let _ = writeln!(
             out,
-            "{:>4}  {:<48} {:>7} {:>7} {:>7} {:>7}  {:>7} {:>7} {:>7}  {:>7}",
+            "{:>4}  {:<PHASES_W$} {:>7} {:>7} {:>7} {:>7}  {:>7} {:>7} {:>7}  {:>7}",
             i + 1,
             phases,
             bar(r.charged_pa),
