@@ -44,6 +44,11 @@ pub trait Board {
     fn receive(&mut self, buf: &mut [u8]) -> usize;
 
     /// Queues bytes for sending; returns how many it took (0 when busy).
+    ///
+    /// Take only what the line will send soon (a UART FIFO's worth, one DMA transfer at a
+    /// time), not a large buffer's worth: the backlog must stay in the core's transmit ring,
+    /// which paces telemetry by it (`crate::outbox`). A board that swallows everything hides
+    /// the link's speed and the host gets stale samples.
     fn transmit(&mut self, bytes: &[u8]) -> usize;
 }
 

@@ -3,7 +3,8 @@
 //! Per control tick the caller feeds the received bytes ([`Controller::handle_rx`]), runs
 //! one [`Controller::step`] with the tick's time and sensor sample, drives the returned
 //! actuator word, sends [`Controller::pending_tx`] and reports the tick's execution time
-//! ([`Controller::record_step_time`]). `step` runs, in order: measurement, the supervisor
+//! ([`Controller::record_step_time`]). The answers to the tick's requests are framed at the
+//! end of `step`, after its events and its telemetry frame. `step` runs, in order: measurement, the supervisor
 //! (sensor rules, then the watchdog), latching of what it found, knee estimation, the
 //! mode's control law, and the final gate — while a fault is latched or the device is
 //! disarmed the output is `Actuators::SAFE`, whatever the control law asked for.
@@ -13,12 +14,27 @@
 //! clears the latched faults whose condition is gone and nacks `FaultPersists` if any
 //! remain; `Bench` only armed in bench mode, and its pump is refused (and cut) at the
 //! setpoint ceiling. A new hello disarms.
+//!
+//! Telemetry (WIRE.md §5): every `telemetry_period_ms`, and besides in the tick in which
+//! anything a state-transition check reads changes against the last frame queued — the
+//! driven actuator word, either leg's phase, the mode, armed, the latched faults — so a
+//! command acknowledged in tick k shows in a telemetry frame queued in tick k, on the wire
+//! ahead of the ack (the outbox frames a tick's answers after its telemetry); each frame
+//! restarts the period. A due frame the transmit ring has no room for (see
+//! [`crate::outbox`]) is deferred to the next tick, never dropped.
+//!
+//! How a change is noticed, cheaply (a field-by-field comparison of that state cost ≈ 25 µs
+//! a step on the ATmega2560): every change of a phase, the mode, armed or the faults is
+//! reported by an event in the tick it happens (`Cycle::set_phase`, `set_mode`, `arm`,
+//! `disarm`, `latch`, `clear_faults`), and the outbox notes that an event was queued
+//! ([`Outbox::take_event_noted`]); the actuator word, which has no event of its own, is
+//! compared with the last frame's.
 
 use kneexo_protocol::plant::SensorSample;
 use kneexo_protocol::sensor::SensorCalibration;
 use kneexo_protocol::{
-    Actuators, Board as BoardKind, Cause, Command, DeviceMessage, EventKind, Fault, FaultFlags,
-    Leg, LegTelemetry, Mode, NackReason, Phase, Telemetry,
+    Actuators, Board as BoardKind, Cause, Command, EventKind, Fault, FaultFlags, Leg, LegTelemetry,
+    Mode, NackReason, Phase, Telemetry,
 };
 
 use crate::cycle::Cycle;
@@ -26,7 +42,7 @@ use crate::detect::{Knee, KneeState};
 use crate::endpoint::{Admission, Endpoint, Session};
 use crate::limits::SETPOINT_CEILING_PA;
 use crate::measure::{Measurements, Scaling};
-use crate::outbox::Outbox;
+use crate::outbox::{Answer, Outbox};
 use crate::pump::{self, PressureBand, Pump};
 use crate::settings::Settings;
 use crate::supervisor::{Supervisor, angle_fault};
@@ -74,6 +90,10 @@ pub struct Controller {
     output: Actuators,
     timing: StepTiming,
     next_telemetry_us: u64,
+    /// The actuator word of the last telemetry frame queued.
+    shown_actuators: Actuators,
+    /// A change since the last telemetry frame queued: it is due now, room permitting.
+    change_due: bool,
 }
 
 impl Controller {
@@ -107,6 +127,8 @@ impl Controller {
             output: Actuators::SAFE,
             timing: StepTiming::new(),
             next_telemetry_us: 0,
+            shown_actuators: Actuators::SAFE,
+            change_due: false,
         }
     }
 
@@ -118,7 +140,8 @@ impl Controller {
     }
 
     /// Feeds bytes received from the host at `now_us`; every complete request is carried
-    /// out and answered at once.
+    /// out at once. Its answer is framed at the end of the tick's [`Controller::step`], after
+    /// the tick's events and telemetry frame (in request order; see [`crate::outbox`]).
     pub fn handle_rx(&mut self, now_us: u64, bytes: &[u8]) {
         let mut input = bytes;
         while let Some((request, rest)) = self.endpoint.receive(input) {
@@ -189,6 +212,7 @@ impl Controller {
         self.output = output;
 
         self.telemetry(now_us, &derived.scaling);
+        self.outbox.end_tick();
         output
     }
 
@@ -271,6 +295,12 @@ impl Controller {
         self.timing
     }
 
+    /// Ticks on which a due telemetry frame waited for room in the transmit ring (the link
+    /// is slower than the stream); such a sample is not sent and not lost (no `seq` gap).
+    pub fn telemetry_deferred(&self) -> u32 {
+        self.outbox.telemetry_deferred()
+    }
+
     fn derived(&mut self) -> Derived {
         let (calibration, settings) = (&self.calibration, &self.settings);
         *self
@@ -321,8 +351,7 @@ impl Controller {
         let result = match command {
             Command::Hello { .. } | Command::Heartbeat => return,
             Command::Ping { nonce } => {
-                self.outbox
-                    .answer(DeviceMessage::Pong { request_id, nonce });
+                self.outbox.answer(Answer::Pong { request_id, nonce });
                 return;
             }
             Command::SetMode(mode) => self.set_mode(now_us, mode),
@@ -342,8 +371,8 @@ impl Controller {
             Command::Bench { actuators } => self.bench_command(actuators),
         };
         self.outbox.answer(match result {
-            Ok(()) => DeviceMessage::Ack { request_id },
-            Err(reason) => DeviceMessage::Nack { request_id, reason },
+            Ok(()) => Answer::Ack { request_id },
+            Err(reason) => Answer::Nack { request_id, reason },
         });
     }
 
@@ -420,10 +449,19 @@ impl Controller {
 
     fn telemetry(&mut self, now_us: u64, scaling: &Scaling) {
         let period = self.settings.telemetry_period_us;
-        if !self.outbox.is_open() || period == 0 || now_us < self.next_telemetry_us {
+        if !self.outbox.is_open() || period == 0 {
             return;
         }
-        self.next_telemetry_us = now_us + period;
+        // Phase, mode, armed and faults change only with an event (see the module notes).
+        self.change_due |= self.outbox.take_event_noted() || self.output != self.shown_actuators;
+        if !self.change_due && now_us < self.next_telemetry_us {
+            return;
+        }
+        if !self.outbox.telemetry_ready() {
+            // The link is behind: try again next tick, with a fresh sample.
+            self.outbox.defer_telemetry();
+            return;
+        }
         let leg = |i: usize| LegTelemetry {
             knee_angle_mrad: crate::measure::mrad_from_counts(self.knee_states[i].angle_counts),
             knee_velocity_mrad_s: self.knee_states[i].velocity_mrad_s(),
@@ -442,6 +480,10 @@ impl Controller {
             overruns: self.timing.overruns(),
             link: self.endpoint.counters(&self.outbox),
         };
-        self.outbox.telemetry(telemetry);
+        if self.outbox.telemetry(telemetry) {
+            self.shown_actuators = self.output;
+            self.change_due = false;
+            self.next_telemetry_us = now_us + period;
+        }
     }
 }

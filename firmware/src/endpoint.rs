@@ -5,16 +5,14 @@
 //! version and schema match, refused otherwise. Before an accepted hello every other
 //! command is refused with `NotConnected` (`VersionMismatch` after a refused hello), except
 //! `Heartbeat`, which is never answered (WIRE.md §5). What passes the gate goes to the
-//! controller.
+//! controller. Answers go to the outbox, which frames them at the end of the tick, after the
+//! tick's telemetry frame (`crate::outbox`); the session opens or closes at once.
 
 use kneexo_protocol::decoder::{Decoder, Feed};
 use kneexo_protocol::handshake::{self, Identity};
-use kneexo_protocol::{
-    Board as BoardKind, Command, DeviceMessage, HelloReply, HostToDevice, LinkCounters, NackReason,
-};
+use kneexo_protocol::{Board as BoardKind, Command, HostToDevice, LinkCounters, NackReason};
 
-use crate::outbox::Outbox;
-use crate::{CONTROL_RATE_HZ, FIRMWARE_VERSION};
+use crate::outbox::{Answer, Outbox};
 
 /// The state of the link.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -98,15 +96,11 @@ impl Endpoint {
                     Session::Refused
                 };
                 outbox.set_open(accepted);
-                outbox.answer(DeviceMessage::HelloReply(HelloReply {
+                outbox.answer(Answer::HelloReply {
                     request_id,
-                    protocol_version: Identity::LOCAL.protocol_version,
-                    schema_id: Identity::LOCAL.schema_id,
                     accepted,
-                    firmware_version: FIRMWARE_VERSION,
                     board: self.board,
-                    control_rate_hz: CONTROL_RATE_HZ,
-                }));
+                });
                 Admission::Hello { accepted }
             }
             command => match self.session {
@@ -121,7 +115,7 @@ impl Endpoint {
                     } else {
                         NackReason::NotConnected
                     };
-                    outbox.answer(DeviceMessage::Nack { request_id, reason });
+                    outbox.answer(Answer::Nack { request_id, reason });
                     Admission::Handled
                 }
             },

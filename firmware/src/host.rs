@@ -7,6 +7,14 @@
 //! `board.wait_tick()`, [`crate::run_tick`], then the plant integrates one period with
 //! `board.driven()`. Host bytes go in with [`HostBoard::push_rx`]; device bytes come out of
 //! [`HostBoard::take_tx`].
+//!
+//! The transmit queue takes up to its capacity, [`HOST_TX_LEN`] unless set otherwise
+//! ([`HostBoard::set_tx_capacity`]). A caller that empties it every tick (the tests, the
+//! in-process simulator on an ideal line) sees every byte in the tick that sent it. A caller
+//! that models a serial line sets the capacity to 0 and drains the core's transmit ring
+//! itself, as the UART's interrupt would, as fast as the line takes bytes
+//! ([`crate::Controller::pending_tx`]): the backlog then stays in the ring, where telemetry
+//! is paced by it, and nothing waits in a board buffer the core cannot see.
 
 use kneexo_protocol::plant::SensorSample;
 use kneexo_protocol::{Actuators, Board as BoardKind};
@@ -28,6 +36,7 @@ pub struct HostBoard {
     rx_len: usize,
     tx: [u8; HOST_TX_LEN],
     tx_len: usize,
+    tx_capacity: usize,
 }
 
 impl Default for HostBoard {
@@ -51,6 +60,7 @@ impl HostBoard {
             rx_len: 0,
             tx: [0; HOST_TX_LEN],
             tx_len: 0,
+            tx_capacity: HOST_TX_LEN,
         }
     }
 
@@ -75,6 +85,12 @@ impl HostBoard {
         self.rx[self.rx_len..self.rx_len + n].copy_from_slice(&bytes[..n]);
         self.rx_len += n;
         n
+    }
+
+    /// How many bytes the transmit queue takes at most (at most [`HOST_TX_LEN`]); 0: none,
+    /// the caller drains the core's ring itself.
+    pub fn set_tx_capacity(&mut self, bytes: usize) {
+        self.tx_capacity = bytes.min(HOST_TX_LEN);
     }
 
     /// Moves the device's bytes into `out`; returns how many.
@@ -115,9 +131,36 @@ impl Board for HostBoard {
     }
 
     fn transmit(&mut self, bytes: &[u8]) -> usize {
-        let n = bytes.len().min(HOST_TX_LEN - self.tx_len);
+        let n = bytes
+            .len()
+            .min(self.tx_capacity.saturating_sub(self.tx_len));
         self.tx[self.tx_len..self.tx_len + n].copy_from_slice(&bytes[..n]);
         self.tx_len += n;
         n
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn transmit_takes_up_to_the_capacity_and_none_at_capacity_0() {
+        let mut board = HostBoard::new();
+        let bytes = [7u8; 40];
+        board.wait_tick();
+        board.set_tx_capacity(16);
+        assert_eq!(board.transmit(&bytes), 16);
+        assert_eq!(board.transmit(&bytes), 0, "full");
+        let mut out = [0u8; 8];
+        assert_eq!(board.take_tx(&mut out[..5]), 5);
+        assert_eq!(board.transmit(&bytes), 5, "refilled as far as it was taken");
+        board.set_tx_capacity(0);
+        assert_eq!(
+            board.take_tx(&mut [0u8; 64]),
+            16,
+            "what it held still comes out"
+        );
+        assert_eq!(board.transmit(&bytes), 0, "capacity 0 takes nothing");
     }
 }

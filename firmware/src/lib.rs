@@ -21,7 +21,8 @@
 //!
 //! One control tick, as [`board::run_tick`] performs it:
 //! 1. [`Controller::handle_rx`] with the bytes received since the last tick;
-//! 2. [`Controller::step`] with the tick's time and sensor sample, returning the actuators;
+//! 2. [`Controller::step`] with the tick's time and sensor sample, returning the actuators
+//!    (it queues the tick's telemetry frame, then frames the answers to the tick's requests);
 //! 3. drive the actuators; send [`Controller::pending_tx`], then [`Controller::consume_tx`];
 //! 4. [`Controller::record_step_time`] with the tick's execution time from the board's clock.
 #![cfg_attr(not(any(test, feature = "std")), no_std)]

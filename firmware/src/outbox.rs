@@ -1,19 +1,172 @@
-//! The transmit side: every device message is numbered (`seq`), framed at once and queued as
+//! The transmit side: every device message is numbered (`seq`) as it is framed and queued as
 //! bytes in a fixed ring the board drains at its own pace.
 //!
 //! Answers (hello replies, acks, nacks, pongs) always go out; events and telemetry only
-//! while a session is open (after an accepted hello). Telemetry leaves room in the ring for
-//! [`EVENT_RESERVE`] bytes so that a telemetry stream never crowds out the events that
-//! follow it. A message that does not fit is dropped and counted (`tx_dropped`); its `seq`
-//! is used anyway, so the host sees the gap.
+//! while a session is open (after an accepted hello). An answer or event that does not fit
+//! is dropped and counted (`tx_dropped`); its `seq` is used anyway, so the host sees the gap.
+//!
+//! **Order within a tick**: events as they happen, then the tick's telemetry frame, then the
+//! answers to the requests handled in the tick, in request order. An answer is *held*
+//! ([`Outbox::answer`], at most [`MAX_HELD_ANSWERS`], compactly as an [`Answer`]) and framed
+//! at [`Outbox::end_tick`], after the telemetry frame, so the frame showing what a command
+//! did is not queued behind the command's ack on the wire; its `seq` is taken when it is
+//! framed, so `seq` counts up in wire order. Room for the held answers is reserved: events
+//! and telemetry are queued only if the held answers still fit behind them (each counted at
+//! its longest frame, [`Answer::max_frame_len`]), so holding never loses an answer. An
+//! answer that cannot be held (the hold is full, or the ring too full to reserve its room)
+//! is framed at once, after the answers held before it, as before holding existed: answers
+//! keep their request order in every case, and none is lost or sent twice.
+//!
+//! Telemetry is paced by the link and never dropped: a frame is queued only while less than
+//! [`TELEMETRY_BACKLOG`] bytes of earlier ticks' output still wait in the ring (what this
+//! tick queued before it does not count: [`Outbox::end_tick`] marks the tick) and the frame
+//! leaves [`EVENT_RESERVE`] bytes free, besides the held answers' room, for what follows it.
+//! Otherwise it is *deferred* ([`Outbox::telemetry_deferred`]): it takes no `seq` number and
+//! nothing is counted as lost; the controller offers a fresh sample on a later tick, so a
+//! slow link shows as a lower sample rate, not as a gap.
+//!
+//! For the pacing to see the link, the board's `transmit` should take only what its UART can
+//! send soon (a FIFO's worth, one DMA transfer at a time), leaving the backlog here.
 
-use kneexo_protocol::frame::{self, MAX_FRAME_LEN};
-use kneexo_protocol::{DeviceMessage, DeviceToHost, Event, EventKind, Telemetry};
+use kneexo_protocol::frame::{self, CRC_LEN, MAX_FRAME_LEN};
+use kneexo_protocol::handshake::Identity;
+use kneexo_protocol::{
+    Board as BoardKind, DeviceMessage, DeviceToHost, Event, EventKind, HelloReply, NackReason,
+    Telemetry,
+};
+
+use crate::board::MAX_RX_PER_TICK;
+use crate::{CONTROL_RATE_HZ, FIRMWARE_VERSION};
 
 /// Size of the transmit ring, bytes.
 pub const TX_BUFFER_LEN: usize = 256;
 /// Bytes kept free for events and answers when telemetry is queued.
 pub const EVENT_RESERVE: usize = 96;
+/// Telemetry is queued only while less than this much output of earlier ticks waits in
+/// the ring, bytes: one two-leg telemetry frame's worth (≤ 48 bytes over a 9.5 h session,
+/// `protocol/tests/sizes.rs`).
+///
+/// Why one frame: a frame held back finds ≥ 48 bytes still waiting, more than the board
+/// sends in one 1 ms tick on any link up to 480 kbaud (11.5 bytes at 115 200 baud), and a
+/// frame queued adds its own ≥ 35 bytes; so while the stream runs flat out the ring never
+/// runs dry between two ticks and the line stays busy back to back. More would only queue
+/// older samples: with this bound a sample waits behind less than 48 bytes (4.2 ms at
+/// 115 200 baud, 50 ms at 9 600) and the ring holds at most two telemetry frames, which
+/// leaves ≥ 256 − 48 − 86 = 122 bytes for events and answers, more than [`EVENT_RESERVE`].
+pub const TELEMETRY_BACKLOG: usize = 48;
+
+/// The shortest frame of a request that is answered, bytes: a command without fields
+/// (`Arm`, `Disarm`, `EmergencyStop`, `ClearFault`) with a one-byte request id — payload 2,
+/// CRC 4, COBS 1, delimiter 1 (checked in the tests).
+pub const MIN_ANSWERED_REQUEST_LEN: usize = 8;
+
+/// Most answers one tick holds for after its telemetry frame: as many requests as
+/// [`crate::run_tick`] can complete in one tick. It hands the core at most
+/// [`MAX_RX_PER_TICK`] = 64 bytes a tick; the first request may need only its last byte (the
+/// rest came in the tick before), every further one at least [`MIN_ANSWERED_REQUEST_LEN`]:
+/// 1 + ⌊63 / 8⌋ = 8. So under the driver loop no answer is ever framed early; only a caller
+/// feeding [`crate::Controller::handle_rx`] more bytes at once gets the early answers (in
+/// order, none lost). Costs 8 × 7 bytes of RAM on the ATmega2560.
+pub const MAX_HELD_ANSWERS: usize = 1 + (MAX_RX_PER_TICK - 1) / MIN_ANSWERED_REQUEST_LEN;
+
+/// Frame length of a payload of at most `payload` bytes (short enough for one COBS block):
+/// payload, CRC, one COBS overhead byte, the delimiter.
+const fn frame_len(payload: usize) -> usize {
+    payload + CRC_LEN + 2
+}
+
+/// Postcard's length of an unsigned integer (a varint: 7 bits a byte).
+const fn varint_len(mut value: u32) -> usize {
+    let mut n = 1;
+    while value >= 0x80 {
+        value >>= 7;
+        n += 1;
+    }
+    n
+}
+
+/// Longest `seq` (a `u16` varint): it is known only when the answer is framed.
+const SEQ: usize = 3;
+/// A variant index (or a `bool`, a `u8`).
+const TAG: usize = 1;
+/// What a hello reply carries besides its request id: protocol version, schema id,
+/// accepted, the three version bytes, board, control rate.
+const HELLO_FIXED: usize = varint_len(Identity::LOCAL.protocol_version as u32)
+    + varint_len(Identity::LOCAL.schema_id)
+    + TAG
+    + 3
+    + TAG
+    + varint_len(CONTROL_RATE_HZ as u32);
+
+/// An answer to a request, as the outbox holds it until it is framed: only what differs
+/// between answers (a hello reply's versions, schema and control rate are this firmware's).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Answer {
+    /// [`DeviceMessage::HelloReply`] with this firmware's identity.
+    HelloReply {
+        /// Echoed.
+        request_id: u16,
+        /// Whether the session is open.
+        accepted: bool,
+        /// This board.
+        board: BoardKind,
+    },
+    /// [`DeviceMessage::Ack`].
+    Ack {
+        /// Echoed.
+        request_id: u16,
+    },
+    /// [`DeviceMessage::Nack`].
+    Nack {
+        /// Echoed.
+        request_id: u16,
+        /// Why.
+        reason: NackReason,
+    },
+    /// [`DeviceMessage::Pong`].
+    Pong {
+        /// Echoed.
+        request_id: u16,
+        /// Echoed.
+        nonce: u32,
+    },
+}
+
+impl Answer {
+    /// The message sent.
+    pub fn message(self) -> DeviceMessage {
+        match self {
+            Answer::HelloReply {
+                request_id,
+                accepted,
+                board,
+            } => DeviceMessage::HelloReply(HelloReply {
+                request_id,
+                protocol_version: Identity::LOCAL.protocol_version,
+                schema_id: Identity::LOCAL.schema_id,
+                accepted,
+                firmware_version: FIRMWARE_VERSION,
+                board,
+                control_rate_hz: CONTROL_RATE_HZ,
+            }),
+            Answer::Ack { request_id } => DeviceMessage::Ack { request_id },
+            Answer::Nack { request_id, reason } => DeviceMessage::Nack { request_id, reason },
+            Answer::Pong { request_id, nonce } => DeviceMessage::Pong { request_id, nonce },
+        }
+    }
+
+    /// Longest frame of this answer, whatever its `seq`, bytes: the room reserved for it
+    /// while it is held (exact for a `seq` of 16 384 or more, else up to 2 bytes over).
+    pub const fn max_frame_len(self) -> usize {
+        let (request_id, rest) = match self {
+            Answer::HelloReply { request_id, .. } => (request_id, HELLO_FIXED),
+            Answer::Ack { request_id } => (request_id, 0),
+            Answer::Nack { request_id, .. } => (request_id, TAG),
+            Answer::Pong { request_id, nonce } => (request_id, varint_len(nonce)),
+        };
+        frame_len(SEQ + TAG + varint_len(request_id as u32) + rest)
+    }
+}
 
 /// The transmit ring and the sequence counter.
 pub struct Outbox {
@@ -23,6 +176,17 @@ pub struct Outbox {
     seq: u16,
     open: bool,
     dropped: u32,
+    deferred: u32,
+    /// Bytes queued since [`Outbox::end_tick`], at the ring's tail.
+    this_tick: usize,
+    /// An event was offered since [`Outbox::take_event_noted`].
+    event_noted: bool,
+    /// Answers of this tick, in request order, not yet framed: `held[..held_len]`.
+    held: [Answer; MAX_HELD_ANSWERS],
+    held_len: usize,
+    /// Room reserved for them: the sum of their [`Answer::max_frame_len`]. Invariant:
+    /// `len + held_bytes <= TX_BUFFER_LEN`.
+    held_bytes: usize,
 }
 
 impl Default for Outbox {
@@ -41,6 +205,12 @@ impl Outbox {
             seq: 0,
             open: false,
             dropped: 0,
+            deferred: 0,
+            this_tick: 0,
+            event_noted: false,
+            held: [Answer::Ack { request_id: 0 }; MAX_HELD_ANSWERS],
+            held_len: 0,
+            held_bytes: 0,
         }
     }
 
@@ -54,34 +224,114 @@ impl Outbox {
         self.open
     }
 
-    /// Queues an answer to a request.
-    pub fn answer(&mut self, message: DeviceMessage) {
-        self.push(message, 0);
+    /// Answers a request: holds the answer for [`Outbox::end_tick`], which frames it after
+    /// the tick's telemetry frame, with its room in the ring reserved. If it cannot be held
+    /// ([`MAX_HELD_ANSWERS`] held already, or the ring has no room left to reserve), the held
+    /// answers and then this one are framed now, this one dropped and counted if it does
+    /// not fit.
+    pub fn answer(&mut self, answer: Answer) {
+        let room = answer.max_frame_len();
+        if self.held_len < MAX_HELD_ANSWERS && self.len + self.held_bytes + room <= TX_BUFFER_LEN {
+            self.held[self.held_len] = answer;
+            self.held_len += 1;
+            self.held_bytes += room;
+        } else {
+            self.frame_held_answers();
+            self.push_or_drop(answer.message());
+        }
     }
 
-    /// Queues an event, if a session is open.
+    /// Answers held for the end of the tick.
+    pub fn held_answers(&self) -> usize {
+        self.held_len
+    }
+
+    /// Queues an event, if a session is open, and notes it (also when it is dropped). It is
+    /// dropped if it does not fit with the held answers' room to spare.
     pub fn event(&mut self, now_us: u64, kind: EventKind) {
         if self.open {
-            self.push(
-                DeviceMessage::Event(Event {
-                    time_us: now_us,
-                    kind,
-                }),
-                0,
-            );
+            self.event_noted = true;
+            self.push_or_drop(DeviceMessage::Event(Event {
+                time_us: now_us,
+                kind,
+            }));
         }
     }
 
-    /// Queues a telemetry frame, if a session is open.
-    pub fn telemetry(&mut self, telemetry: Telemetry) {
-        if self.open {
-            self.push(DeviceMessage::Telemetry(telemetry), EVENT_RESERVE);
+    /// Whether a telemetry frame would be queued now: a session is open, less than
+    /// [`TELEMETRY_BACKLOG`] bytes of earlier ticks wait and the largest frame fits with the
+    /// held answers' room and [`EVENT_RESERVE`] to spare. Checked before the frame is built
+    /// (framing costs ≈ 1.1 ms on the AVR).
+    pub fn telemetry_ready(&self) -> bool {
+        self.open
+            && self.backlog() < TELEMETRY_BACKLOG
+            && self.len + self.held_bytes + MAX_FRAME_LEN + EVENT_RESERVE <= TX_BUFFER_LEN
+    }
+
+    /// Bytes queued before this tick that still wait (the ring is drained from its head,
+    /// so this tick's bytes are the last to go).
+    pub fn backlog(&self) -> usize {
+        self.len.saturating_sub(self.this_tick)
+    }
+
+    /// Ends a control tick: frames the held answers (after everything else the tick queued,
+    /// its telemetry frame included; they fit, their room was reserved), and what is queued
+    /// now is earlier output to the next tick.
+    pub fn end_tick(&mut self) {
+        if self.held_len > 0 {
+            self.frame_held_answers();
         }
+        self.this_tick = 0;
+    }
+
+    /// Queues a telemetry frame if a session is open and [`Outbox::telemetry_ready`];
+    /// returns whether it was queued. A frame not queued in an open session is deferred:
+    /// counted in [`Outbox::telemetry_deferred`], without a `seq` number or a drop.
+    pub fn telemetry(&mut self, telemetry: Telemetry) -> bool {
+        if !self.open {
+            return false;
+        }
+        let queued = self.backlog() < TELEMETRY_BACKLOG
+            && self.push(
+                DeviceMessage::Telemetry(telemetry),
+                self.held_bytes + EVENT_RESERVE,
+            );
+        if !queued {
+            self.defer_telemetry();
+        }
+        queued
+    }
+
+    /// Whether an event was offered in an open session since the last call; the controller
+    /// sends telemetry after every event, since every change of state it shows comes with
+    /// one.
+    pub fn take_event_noted(&mut self) -> bool {
+        core::mem::take(&mut self.event_noted)
+    }
+
+    /// Counts a telemetry frame that was due but not queued for want of room.
+    pub fn defer_telemetry(&mut self) {
+        self.deferred = self.deferred.saturating_add(1);
     }
 
     /// Messages dropped for lack of room (or too long to frame).
     pub fn dropped(&self) -> u32 {
         self.dropped
+    }
+
+    /// Ticks on which a due telemetry frame waited for the link (not sent, nothing lost).
+    pub fn telemetry_deferred(&self) -> u32 {
+        self.deferred
+    }
+
+    /// Bytes waiting in the ring (all of them, also past the wrap).
+    pub fn len(&self) -> usize {
+        self.len
+    }
+
+    /// Whether nothing waits.
+    pub fn is_empty(&self) -> bool {
+        self.len == 0
     }
 
     /// The next bytes to send: a contiguous run from the ring's head (the rest follows once
@@ -101,22 +351,44 @@ impl Outbox {
         }
     }
 
-    fn push(&mut self, message: DeviceMessage, reserve: usize) {
-        let seq = self.seq;
-        self.seq = seq.wrapping_add(1);
-        let mut bytes = [0u8; MAX_FRAME_LEN];
-        let fits = match frame::encode(&DeviceToHost { seq, message }, &mut bytes) {
-            Ok(n) if self.len + n + reserve <= TX_BUFFER_LEN => Some(n),
-            _ => None,
-        };
-        let Some(n) = fits else {
+    /// Frames the held answers, in order. Each fits: their room was kept free. Out of line,
+    /// so that the quiet step's `end_tick` stays a test and a store (inlined, this cost
+    /// every step ≈ 8 µs on the ATmega2560).
+    #[inline(never)]
+    fn frame_held_answers(&mut self) {
+        let held = core::mem::take(&mut self.held_len);
+        self.held_bytes = 0;
+        for i in 0..held {
+            let message = self.held[i].message();
+            self.push_or_drop(message);
+        }
+    }
+
+    /// Queues an answer or event if it fits with the held answers' room to spare; one that
+    /// does not fit uses its `seq` and is counted.
+    fn push_or_drop(&mut self, message: DeviceMessage) {
+        if !self.push(message, self.held_bytes) {
+            self.seq = self.seq.wrapping_add(1);
             self.dropped = self.dropped.saturating_add(1);
-            return;
+        }
+    }
+
+    /// Frames `message` with the next `seq` and queues it if it fits with `reserve` bytes to
+    /// spare; the `seq` is used only then.
+    fn push(&mut self, message: DeviceMessage, reserve: usize) -> bool {
+        let seq = self.seq;
+        let mut bytes = [0u8; MAX_FRAME_LEN];
+        let n = match frame::encode(&DeviceToHost { seq, message }, &mut bytes) {
+            Ok(n) if self.len + n + reserve <= TX_BUFFER_LEN => n,
+            _ => return false,
         };
+        self.seq = seq.wrapping_add(1);
+        self.this_tick += n;
         for &b in &bytes[..n] {
             self.ring[(self.head + self.len) % TX_BUFFER_LEN] = b;
             self.len += 1;
         }
+        true
     }
 }
 
@@ -147,11 +419,12 @@ mod tests {
         let mut outbox = Outbox::new();
         let mut next = 0u16;
         for round in 0..40u16 {
-            outbox.answer(DeviceMessage::Ack { request_id: round });
-            outbox.answer(DeviceMessage::Pong {
+            outbox.answer(Answer::Ack { request_id: round });
+            outbox.answer(Answer::Pong {
                 request_id: round,
                 nonce: 0xdead_beef,
             });
+            outbox.end_tick();
             for m in drain(&mut outbox) {
                 assert_eq!(m.seq, next);
                 next += 1;
@@ -165,13 +438,76 @@ mod tests {
     fn a_full_ring_drops_and_leaves_a_gap_in_seq() {
         let mut outbox = Outbox::new();
         for id in 0..100 {
-            outbox.answer(DeviceMessage::Ack { request_id: id });
+            outbox.answer(Answer::Ack { request_id: id });
         }
         assert!(outbox.dropped() > 0);
+        outbox.end_tick();
         let got = drain(&mut outbox);
         assert_eq!(got.len() as u32 + outbox.dropped(), 100);
-        outbox.answer(DeviceMessage::Ack { request_id: 0 });
+        assert!(got.windows(2).all(|w| w[1].seq > w[0].seq));
+        outbox.answer(Answer::Ack { request_id: 0 });
+        outbox.end_tick();
         assert_eq!(drain(&mut outbox)[0].seq, 100);
+    }
+
+    fn telemetry(time_us: u64) -> Telemetry {
+        let leg = kneexo_protocol::LegTelemetry {
+            knee_angle_mrad: 1_745,
+            knee_velocity_mrad_s: 0,
+            cylinder_force_dn: 0,
+            phase: kneexo_protocol::Phase::Safe,
+        };
+        Telemetry {
+            time_us,
+            legs: [leg, leg],
+            manifold_pressure_pa: 101_325,
+            actuators: kneexo_protocol::Actuators::SAFE,
+            mode: kneexo_protocol::Mode::Unassisted,
+            armed: false,
+            faults: kneexo_protocol::FaultFlags::NONE,
+            worst_step_us: 0,
+            overruns: 0,
+            link: kneexo_protocol::LinkCounters::default(),
+        }
+    }
+
+    #[test]
+    fn telemetry_waits_for_the_backlog_and_a_deferred_frame_takes_no_seq() {
+        let mut outbox = Outbox::new();
+        assert!(!outbox.telemetry(telemetry(0)), "no session");
+        assert_eq!(outbox.telemetry_deferred(), 0, "closed: nothing is due");
+        outbox.set_open(true);
+        assert!(outbox.telemetry_ready());
+        // What the same tick queued before does not hold telemetry back.
+        for _ in 0..3 {
+            outbox.event(0, EventKind::ArmChanged { armed: false });
+        }
+        assert!(outbox.telemetry(telemetry(1)));
+        let first = outbox.len();
+        assert!(first >= TELEMETRY_BACKLOG, "{first}");
+        drain(&mut outbox);
+        assert!(outbox.telemetry(telemetry(1)));
+        outbox.end_tick();
+        assert!((30..TELEMETRY_BACKLOG).contains(&outbox.backlog()));
+        // Below the backlog bound the next tick's frame goes in behind the first.
+        assert!(outbox.telemetry(telemetry(2)));
+        outbox.end_tick();
+        assert!(outbox.backlog() >= TELEMETRY_BACKLOG);
+        // Now it waits, however often it is offered, and nothing is lost.
+        for t in 3..10 {
+            assert!(!outbox.telemetry_ready());
+            assert!(!outbox.telemetry(telemetry(t)));
+            outbox.end_tick();
+        }
+        assert_eq!((outbox.telemetry_deferred(), outbox.dropped()), (7, 0));
+        // Answers still go in.
+        outbox.answer(Answer::Ack { request_id: 7 });
+        outbox.end_tick();
+        let got = drain(&mut outbox);
+        assert_eq!(got.iter().map(|m| m.seq).collect::<Vec<_>>(), [4, 5, 6]);
+        outbox.end_tick();
+        assert!(outbox.telemetry(telemetry(10)));
+        assert_eq!(drain(&mut outbox)[0].seq, 7, "no gap after deferred frames");
     }
 
     #[test]
@@ -182,5 +518,187 @@ mod tests {
         outbox.set_open(true);
         outbox.event(1, EventKind::ArmChanged { armed: false });
         assert!(!outbox.pending().is_empty());
+    }
+
+    fn kinds(got: &[DeviceToHost]) -> Vec<char> {
+        got.iter()
+            .map(|m| match m.message {
+                DeviceMessage::Telemetry(_) => 'T',
+                DeviceMessage::Event(_) => 'E',
+                DeviceMessage::Ack { .. } => 'A',
+                DeviceMessage::Pong { .. } => 'P',
+                DeviceMessage::Nack { .. } => 'N',
+                DeviceMessage::HelloReply(_) => 'H',
+            })
+            .collect()
+    }
+
+    fn gapless(got: &[DeviceToHost]) -> bool {
+        got.windows(2).all(|w| w[1].seq == w[0].seq.wrapping_add(1))
+    }
+
+    #[test]
+    fn held_answers_follow_the_tick_s_telemetry_and_are_numbered_in_wire_order() {
+        let mut outbox = Outbox::new();
+        outbox.set_open(true);
+        outbox.answer(Answer::Pong {
+            request_id: 1,
+            nonce: 9,
+        });
+        outbox.event(0, EventKind::ArmChanged { armed: true });
+        outbox.answer(Answer::Ack { request_id: 2 });
+        assert_eq!(outbox.held_answers(), 2);
+        assert!(outbox.telemetry(telemetry(0)));
+        outbox.answer(Answer::Nack {
+            request_id: 3,
+            reason: NackReason::NotArmed,
+        });
+        outbox.end_tick();
+        assert_eq!(outbox.held_answers(), 0);
+        let got = drain(&mut outbox);
+        assert_eq!(kinds(&got), ['E', 'T', 'P', 'A', 'N']);
+        assert!(gapless(&got) && got[0].seq == 0);
+        // A tick without telemetry: the answers at its end, all the same.
+        outbox.answer(Answer::Ack { request_id: 4 });
+        outbox.end_tick();
+        assert_eq!(drain(&mut outbox)[0].seq, 5);
+    }
+
+    #[test]
+    fn answers_beyond_the_hold_are_framed_at_once_in_order_and_none_is_lost() {
+        let mut outbox = Outbox::new();
+        outbox.set_open(true);
+        let n = MAX_HELD_ANSWERS as u16 + 3;
+        for request_id in 0..n {
+            outbox.answer(Answer::Ack { request_id });
+        }
+        // The hold filled up: the next answer framed it and itself; two are held again.
+        assert_eq!(outbox.held_answers(), 2);
+        assert!(outbox.telemetry(telemetry(0)));
+        outbox.end_tick();
+        let got = drain(&mut outbox);
+        let mut expected = vec!['A'; MAX_HELD_ANSWERS + 1];
+        expected.extend(['T', 'A', 'A']);
+        assert_eq!(kinds(&got), expected);
+        let ids: Vec<u16> = got
+            .iter()
+            .filter_map(|m| match m.message {
+                DeviceMessage::Ack { request_id } => Some(request_id),
+                _ => None,
+            })
+            .collect();
+        assert_eq!(
+            ids,
+            (0..n).collect::<Vec<_>>(),
+            "each once, in request order"
+        );
+        assert!(gapless(&got));
+        assert_eq!(outbox.dropped(), 0);
+    }
+
+    #[test]
+    fn events_and_telemetry_never_take_the_room_of_held_answers() {
+        let mut outbox = Outbox::new();
+        outbox.set_open(true);
+        for request_id in 0..MAX_HELD_ANSWERS as u16 {
+            outbox.answer(Answer::Pong {
+                request_id,
+                nonce: u32::MAX,
+            });
+        }
+        let mut events = 0;
+        while outbox.dropped() == 0 {
+            outbox.event(u64::MAX, EventKind::ArmChanged { armed: true });
+            events += 1;
+        }
+        assert!(!outbox.telemetry_ready());
+        assert!(!outbox.telemetry(telemetry(0)));
+        outbox.end_tick();
+        let got = drain(&mut outbox);
+        assert_eq!(got.len(), events - 1 + MAX_HELD_ANSWERS);
+        assert!(kinds(&got).ends_with(&['P'; MAX_HELD_ANSWERS]));
+        assert_eq!(outbox.dropped(), 1, "only the event that did not fit");
+    }
+
+    #[test]
+    fn an_answer_the_ring_has_no_room_to_reserve_for_is_framed_at_once() {
+        let mut outbox = Outbox::new();
+        outbox.set_open(true);
+        let ack = Answer::Ack { request_id: 1 };
+        while outbox.len() + ack.max_frame_len() <= TX_BUFFER_LEN {
+            outbox.event(0, EventKind::ArmChanged { armed: true });
+        }
+        let before = outbox.len();
+        outbox.answer(ack);
+        assert_eq!(outbox.held_answers(), 0);
+        // Framed now: it fits (its longest frame did not), or is dropped and counted.
+        assert!(outbox.len() > before || outbox.dropped() == 1);
+    }
+
+    #[test]
+    fn max_frame_len_is_the_frame_length_at_the_longest_seq() {
+        let check = |answer: Answer| {
+            for (seq, slack) in [(u16::MAX, 0), (16_384, 0), (16_383, 1), (127, 2), (0, 2)] {
+                let mut bytes = [0u8; MAX_FRAME_LEN];
+                let message = answer.message();
+                let n = frame::encode(&DeviceToHost { seq, message }, &mut bytes).unwrap();
+                assert_eq!(n + slack, answer.max_frame_len(), "{answer:?} at seq {seq}");
+            }
+        };
+        for request_id in [0, 127, 128, 16_383, 16_384, u16::MAX] {
+            check(Answer::Ack { request_id });
+            for reason in [NackReason::NotConnected, NackReason::FaultPersists] {
+                check(Answer::Nack { request_id, reason });
+            }
+            for nonce in [0, 127, 128, 1 << 21, 1 << 28, u32::MAX] {
+                check(Answer::Pong { request_id, nonce });
+            }
+            for board in [BoardKind::Mega2560, BoardKind::HostSimulator] {
+                for accepted in [false, true] {
+                    check(Answer::HelloReply {
+                        request_id,
+                        accepted,
+                        board,
+                    });
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn the_shortest_answered_request_is_min_answered_request_len() {
+        use kneexo_protocol::{Actuators, Command, HostToDevice, Mode};
+        let commands = [
+            Command::Hello {
+                protocol_version: 0,
+                schema_id: 0,
+            },
+            Command::SetMode(Mode::Unassisted),
+            Command::Configure(crate::DEFAULT_CONFIG),
+            Command::Arm,
+            Command::Disarm,
+            Command::EmergencyStop,
+            Command::ClearFault,
+            Command::Ping { nonce: 0 },
+            Command::Bench {
+                actuators: Actuators::SAFE,
+            },
+        ];
+        let shortest = commands
+            .iter()
+            .map(|&command| {
+                let mut bytes = [0u8; MAX_FRAME_LEN];
+                frame::encode(
+                    &HostToDevice {
+                        request_id: 0,
+                        command,
+                    },
+                    &mut bytes,
+                )
+                .unwrap()
+            })
+            .min();
+        assert_eq!(shortest, Some(MIN_ANSWERED_REQUEST_LEN));
+        assert_eq!(MAX_HELD_ANSWERS, 8);
     }
 }

@@ -15,7 +15,7 @@
 //! | air return | 500 ms | cylinder air flows back through one MHE2 in ~0.1 s; margin |
 //! | velocity filter | 30 ms | first-order low-pass on the 1 kHz difference quotient |
 //! | heartbeat timeout | 250 ms | `handshake::DEFAULT_HEARTBEAT_TIMEOUT_MS` |
-//! | telemetry period | 10 ms | the wire specification's default |
+//! | telemetry period | 10 ms | the wire specification's default; 0 = off, 1 ms = as fast as the link takes (see [`MIN_TELEMETRY_PERIOD_MS`]) |
 
 use kneexo_protocol::handshake::{
     DEFAULT_HEARTBEAT_TIMEOUT_MS, MAX_HEARTBEAT_TIMEOUT_MS, MIN_HEARTBEAT_TIMEOUT_MS,
@@ -61,9 +61,17 @@ pub const DWELL_RANGE_MS: (u16, u16) = (10, 2_000);
 pub const AIR_RETURN_RANGE_MS: (u16, u16) = (50, 5_000);
 /// Range of the velocity-filter time constant, ms.
 pub const VELOCITY_FILTER_RANGE_MS: (u16, u16) = (5, 500);
-/// Shortest telemetry period other than 0 (off), ms: 100 frames/s of ≤ 48 bytes use less
-/// than half of a 115 200 baud link.
-pub const MIN_TELEMETRY_PERIOD_MS: u16 = 10;
+/// Shortest telemetry period other than 0 (off), ms: one frame per control tick. A shorter
+/// period than the link can carry is harmless: telemetry is paced by the transmit ring
+/// (`crate::outbox`), a frame the link has no room for waits for the next tick and none is
+/// dropped, so period 1 ms means "as fast as the link takes" (≈ 280 frames/s of ≈ 41 bytes
+/// at 115 200 baud). Frames also go out on every state change, whatever the period.
+///
+/// On the ATmega2560 framing one telemetry frame takes ≈ 1.1 ms of a step (≈ 1.75 ms worst,
+/// firmware/README.md), so there a period below ≈ 4 ms overruns the 1 ms control period on
+/// most ticks (the overrun counter in telemetry shows it); Cortex-M and the host are not
+/// affected.
+pub const MIN_TELEMETRY_PERIOD_MS: u16 = 1;
 
 /// Fractional bits of the fixed-point knee velocity (encoder counts per control period).
 pub const VELOCITY_FRAC_BITS: u32 = 12;
@@ -227,12 +235,22 @@ mod tests {
             |c| c.thresholds.dwell_ms = 0,
             |c| c.thresholds.velocity_filter_ms = 0,
             |c| c.heartbeat_timeout_ms = MIN_HEARTBEAT_TIMEOUT_MS - 1,
-            |c| c.telemetry_period_ms = 1,
+            |c| c.pressure_hysteresis_pa = MAX_HYSTERESIS_PA + 1,
         ];
         for (i, edit) in cases.iter().enumerate() {
             let mut c = DEFAULT_CONFIG;
             edit(&mut c);
             assert_eq!(Settings::new(c), Err(NackReason::InvalidValue), "case {i}");
+        }
+    }
+
+    #[test]
+    fn telemetry_period_zero_is_off_and_one_ms_is_the_shortest() {
+        for (ms, us) in [(0u16, 0u64), (1, 1_000), (4, 4_000), (u16::MAX, 65_535_000)] {
+            let mut c = DEFAULT_CONFIG;
+            c.telemetry_period_ms = ms;
+            let s = Settings::new(c).unwrap_or_else(|e| panic!("{ms} ms refused: {e:?}"));
+            assert_eq!(s.telemetry_period_us, us, "{ms} ms");
         }
     }
 }

@@ -1,63 +1,37 @@
 //! Benchmarks of the served virtual exo over a real pseudo-terminal (harness/SERVE.md):
 //!
-//! - `latency [N]`: N valve commands in bench mode; for each, the time from sending it to
-//!   its acknowledgement (the firmware drives the valve in the tick that acknowledges) and
-//!   to the first telemetry frame showing it.
-//! - `throughput [SECONDS]`: the telemetry stream against the baud rate: bytes per second
-//!   received against the line's capacity, frames lost (sequence gaps), rejected, and
-//!   dropped by the device for want of room; then at 115 200 baud with pings answered on top
-//!   of the telemetry, to fill the line.
+//! - `latency [N] [PERIOD_MS]`: N valve commands in bench mode at 115 200 baud, each at a
+//!   random phase of the telemetry period (default 10 ms; 1000 for a quiet line); for each,
+//!   the time from sending it to the first telemetry frame showing it (queued in the tick
+//!   that carries out the command and drives the valve, ahead of the command's ack) and to
+//!   its acknowledgement (framed at the end of that tick, behind the telemetry frame, so
+//!   about the telemetry frame's wire time later), split by whether the device's line was
+//!   idle in the tick that carried out the command or still sending an earlier frame,
+//!   against the goal of two control periods plus the command's and the telemetry frame's
+//!   time on the wire.
+//! - `throughput [SECONDS]`: the telemetry stream at period 1 ms ("as fast as the link
+//!   takes") against the baud rate: bytes per second received against the line's capacity,
+//!   telemetry frames per second, frames lost (sequence gaps), rejected, and dropped by the
+//!   device for want of room, with a ping every 100 ms answered on top (and its round trip);
+//!   then at 115 200 baud with more pings.
 //!
-//! `KNEEXO_REALTIME=1` serves under `SCHED_FIFO`. The loop's period jitter is measured by `kneexo sim serve` itself (its report at Ctrl-C).
-//! Run with `--release`: `cargo run --release -p kneexo-harness --example serve_bench -- latency`.
+//! `KNEEXO_REALTIME=1` serves under `SCHED_FIFO`. The loop's period jitter is measured by
+//! `kneexo sim serve` itself (its report at Ctrl-C). Run with `--release`:
+//! `cargo run --release -p kneexo-harness --example serve_bench -- latency`.
 
-use std::cell::Cell;
-use std::rc::Rc;
 use std::time::{Duration, Instant};
 
 use kneexo_harness::link::{BITS_PER_BYTE, Impairments};
 use kneexo_harness::serve::{Listen, ServeHandle, ServeOptions, ServeReport, Server};
-use kneexo_harness::session::{Interrupt, Session};
-use kneexo_harness::trace::{self, Header, TraceWriter};
-use kneexo_harness::transport::{
-    SerialTransport, SimulatorChannel, TargetSpec, Transport, TransportError,
-};
+use kneexo_harness::transport::{SerialTransport, TargetSpec, Transport};
 use kneexo_plant_sim::Params;
 use kneexo_plant_sim::rng::Rng;
 use kneexo_protocol::{
     Actuators, Command, Decoder, DeviceMessage, DeviceToHost, Feed, HostToDevice, Mode, frame,
 };
 
-/// A transport whose clock the benchmark shares, so that send times and arrival times are
-/// on one clock.
-struct SharedClock {
-    inner: SerialTransport,
-    start: Instant,
-    bytes: Rc<Cell<u64>>,
-}
-
-impl Transport for SharedClock {
-    fn describe(&self) -> String {
-        self.inner.describe()
-    }
-    fn now_s(&self) -> f64 {
-        self.start.elapsed().as_secs_f64()
-    }
-    fn send(&mut self, bytes: &[u8]) -> Result<(), TransportError> {
-        self.inner.send(bytes)
-    }
-    fn wait(&mut self, until_s: f64, rx: &mut Vec<u8>) -> Result<(), TransportError> {
-        let left = (until_s - self.now_s()).max(0.0);
-        let before = rx.len();
-        let r = self.inner.wait(self.inner.now_s() + left, rx);
-        self.bytes
-            .set(self.bytes.get() + (rx.len() - before) as u64);
-        r
-    }
-    fn simulator(&mut self) -> Option<&mut dyn SimulatorChannel> {
-        None
-    }
-}
+/// The control period of the firmware, s.
+const PERIOD_S: f64 = kneexo_firmware::CONTROL_PERIOD_US as f64 * 1e-6;
 
 fn serve(baud: u32) -> (ServeHandle, std::thread::JoinHandle<ServeReport>, String) {
     let server = Server::bind(&ServeOptions {
@@ -81,40 +55,21 @@ fn serve(baud: u32) -> (ServeHandle, std::thread::JoinHandle<ServeReport>, Strin
     (handle, thread, device)
 }
 
-fn connect(device: &str, baud: u32) -> (SharedClock, TraceWriter) {
-    let TargetSpec::Serial { path, .. } = TargetSpec::parse(device).expect("target") else {
-        unreachable!("the server serves a pty");
-    };
-    let header = Header {
-        format: trace::FORMAT.into(),
-        format_version: trace::FORMAT_VERSION,
-        scenario: "serve-bench".into(),
-        scenario_file: String::new(),
-        scenario_source: String::new(),
-        target: device.into(),
-        seed: 0,
-        harness_version: env!("CARGO_PKG_VERSION").into(),
-        protocol_version: kneexo_protocol::PROTOCOL_VERSION,
-        schema_id: kneexo_protocol::SCHEMA_ID,
-        started_unix_s: None,
-    };
-    let trace_path = std::env::temp_dir().join(format!("kneexo-serve-bench-{baud}.jsonl"));
-    let transport = SharedClock {
-        inner: SerialTransport::open(&path, baud).expect("open the pty"),
-        start: Instant::now(),
-        bytes: Rc::new(Cell::new(0)),
-    };
-    (
-        transport,
-        TraceWriter::create(&trace_path, header).expect("trace"),
-    )
+/// One byte's time on an 8N1 line at `baud`, s.
+fn byte_s(baud: u32) -> f64 {
+    f64::from(BITS_PER_BYTE) / f64::from(baud)
 }
 
-fn percentiles(mut v: Vec<f64>) -> String {
+/// p50 / p99 / max of durations in s, as ms.
+fn percentiles(v: &[f64]) -> String {
+    if v.is_empty() {
+        return "—".into();
+    }
+    let mut v = v.to_vec();
     v.sort_by(f64::total_cmp);
     let at = |q: f64| v[((q * v.len() as f64).ceil() as usize).clamp(1, v.len()) - 1] * 1e3;
     format!(
-        "p50 {:.2} ms, p99 {:.2} ms, max {:.2} ms (n = {})",
+        "p50 {:>6.2} ms, p99 {:>6.2} ms, max {:>6.2} ms (n = {})",
         at(0.5),
         at(0.99),
         at(1.0),
@@ -122,31 +77,65 @@ fn percentiles(mut v: Vec<f64>) -> String {
     )
 }
 
-fn frame_len(command: Command) -> usize {
-    let mut wire = [0u8; frame::MAX_FRAME_LEN];
-    frame::encode(
-        &HostToDevice {
-            request_id: 1000,
-            command,
-        },
-        &mut wire,
-    )
-    .expect("fits")
+fn median(v: &[f64]) -> f64 {
+    let mut v = v.to_vec();
+    v.sort_by(f64::total_cmp);
+    v.get(v.len() / 2).copied().unwrap_or(f64::NAN)
 }
 
-/// A bare client for the latency figures: every device message stamped as it arrives,
-/// without the session's 5 ms polling of answers.
+/// A device message as it arrived: host time of the read that completed it, frame length.
+#[derive(Debug, Clone, Copy)]
+struct Arrival {
+    t: f64,
+    len: usize,
+    message: DeviceToHost,
+}
+
+/// A bare client: every device frame stamped as it arrives (the session polls its answers
+/// every 5 ms, which would hide the figures), with the session's loss accounting.
 struct Raw {
-    link: SharedClock,
+    link: SerialTransport,
+    start: Instant,
     decoder: Decoder<DeviceToHost>,
+    frame: Vec<u8>,
     rx: Vec<u8>,
     next_id: u16,
+    /// Arrivals since the caller last cleared it.
+    log: Vec<Arrival>,
+    bytes: u64,
+    lost: u64,
+    rejected: u64,
+    last_seq: Option<u16>,
 }
 
 impl Raw {
-    fn send(&mut self, command: Command) -> u16 {
+    fn connect(device: &str, baud: u32) -> Raw {
+        let TargetSpec::Serial { path, .. } = TargetSpec::parse(device).expect("target") else {
+            unreachable!("the server serves a pty");
+        };
+        Raw {
+            link: SerialTransport::open(&path, baud).expect("open the pty"),
+            start: Instant::now(),
+            decoder: Decoder::new(),
+            frame: Vec::new(),
+            rx: Vec::new(),
+            next_id: 1,
+            log: Vec::new(),
+            bytes: 0,
+            lost: 0,
+            rejected: 0,
+            last_seq: None,
+        }
+    }
+
+    fn now_s(&self) -> f64 {
+        self.start.elapsed().as_secs_f64()
+    }
+
+    /// Sends a command; returns its request id and frame length.
+    fn send(&mut self, command: Command) -> (u16, usize) {
         let request_id = self.next_id;
-        self.next_id += 1;
+        self.next_id = self.next_id.wrapping_add(1).max(1);
         let mut wire = [0u8; frame::MAX_FRAME_LEN];
         let n = frame::encode(
             &HostToDevice {
@@ -157,202 +146,398 @@ impl Raw {
         )
         .expect("fits");
         self.link.send(&wire[..n]).expect("send");
-        request_id
+        (request_id, n)
     }
 
-    /// Reads until `until_s`, or until `done` says so of a message; returns its arrival.
+    /// Reads what arrives until `until_s`, or until an arrival satisfies `done`; returns the
+    /// index in [`Raw::log`] of that arrival.
     fn read_until(
         &mut self,
         until_s: f64,
-        mut done: impl FnMut(&DeviceMessage) -> bool,
-    ) -> Option<f64> {
-        while self.link.now_s() < until_s {
+        mut done: impl FnMut(&Arrival) -> bool,
+    ) -> Option<usize> {
+        loop {
+            let now = self.now_s();
+            if now >= until_s {
+                return None;
+            }
             self.rx.clear();
+            let until_link = self.link.now_s() + (until_s - now);
             let mut rx = std::mem::take(&mut self.rx);
-            self.link.wait(until_s, &mut rx).expect("read");
-            let t = self.link.now_s();
-            let mut input = rx.as_slice();
-            let mut hit = false;
-            loop {
-                match self.decoder.feed(input) {
-                    Feed::Consumed => break,
-                    Feed::Error { rest, .. } => input = rest,
-                    Feed::Message { message, rest } => {
-                        hit |= done(&message.message);
-                        input = rest;
-                    }
+            self.link.wait(until_link, &mut rx).expect("read");
+            let t = self.now_s();
+            self.bytes += rx.len() as u64;
+            let first = self.log.len();
+            for &b in &rx {
+                self.frame.push(b);
+                if b == frame::DELIMITER {
+                    self.frame_ended(t);
                 }
             }
             self.rx = rx;
-            if hit {
-                return Some(t);
+            if let Some(i) = (first..self.log.len()).find(|&i| done(&self.log[i])) {
+                return Some(i);
             }
         }
-        None
     }
 
-    fn request(&mut self, command: Command) -> (DeviceMessage, f64) {
-        let id = self.send(command);
-        let mut answer = None;
-        let t = self
-            .read_until(self.link.now_s() + 1.0, |m| match *m {
-                DeviceMessage::Ack { request_id }
-                | DeviceMessage::Nack { request_id, .. }
-                | DeviceMessage::Pong { request_id, .. }
-                    if request_id == id =>
-                {
-                    answer = Some(*m);
-                    true
+    fn frame_ended(&mut self, t: f64) {
+        let raw = std::mem::take(&mut self.frame);
+        let mut input = raw.as_slice();
+        loop {
+            match self.decoder.feed(input) {
+                Feed::Consumed => break,
+                Feed::Error { rest, .. } => {
+                    self.rejected += 1;
+                    input = rest;
                 }
-                DeviceMessage::HelloReply(h) if h.request_id == id => {
-                    answer = Some(*m);
-                    true
+                Feed::Message { message, rest } => {
+                    if let Some(last) = self.last_seq
+                        && !matches!(message.message, DeviceMessage::HelloReply(_))
+                    {
+                        self.lost += u64::from(message.seq.wrapping_sub(last).wrapping_sub(1));
+                    }
+                    self.last_seq = Some(message.seq);
+                    self.log.push(Arrival {
+                        t,
+                        len: raw.len(),
+                        message,
+                    });
+                    input = rest;
                 }
-                _ => false,
-            })
-            .expect("an answer within 1 s");
-        (answer.expect("answered"), t)
+            }
+        }
+        self.frame = raw;
+        self.frame.clear();
+    }
+
+    /// Sends a request and waits up to 2 s for its answer; returns it and its index in the
+    /// log.
+    fn request(&mut self, command: Command) -> (DeviceMessage, usize) {
+        let (id, _) = self.send(command);
+        let i = self
+            .read_until(self.now_s() + 2.0, |a| answers(&a.message.message, id))
+            .unwrap_or_else(|| panic!("no answer to {command:?} within 2 s"));
+        (self.log[i].message.message, i)
+    }
+
+    fn ok(&mut self, command: Command) {
+        let (answer, _) = self.request(command);
+        assert!(
+            matches!(
+                answer,
+                DeviceMessage::Ack { .. } | DeviceMessage::HelloReply(_)
+            ),
+            "{command:?}: {answer:?}"
+        );
+    }
+
+    fn hello(&mut self) {
+        let local = kneexo_protocol::handshake::Identity::LOCAL;
+        self.ok(Command::Hello {
+            protocol_version: local.protocol_version,
+            schema_id: local.schema_id,
+        });
+    }
+
+    fn configure_period(&mut self, period_ms: u16) {
+        let mut config = kneexo_firmware::DEFAULT_CONFIG;
+        config.telemetry_period_ms = period_ms;
+        self.ok(Command::Configure(config));
     }
 }
 
-fn latency(n: usize) {
-    let baud = 115_200;
-    let (handle, thread, device) = serve(baud);
-    let (link, _trace) = connect(&device, baud);
-    let mut raw = Raw {
-        link,
-        decoder: Decoder::new(),
-        rx: Vec::new(),
-        next_id: 1,
-    };
-    let local = kneexo_protocol::handshake::Identity::LOCAL;
-    raw.request(Command::Hello {
-        protocol_version: local.protocol_version,
-        schema_id: local.schema_id,
-    });
-    for c in [Command::Disarm, Command::SetMode(Mode::Bench), Command::Arm] {
-        let (answer, _) = raw.request(c);
-        assert!(
-            matches!(answer, DeviceMessage::Ack { .. }),
-            "{c:?}: {answer:?}"
-        );
+/// Whether `m` answers request `id`.
+fn answers(m: &DeviceMessage, id: u16) -> bool {
+    match *m {
+        DeviceMessage::Ack { request_id }
+        | DeviceMessage::Nack { request_id, .. }
+        | DeviceMessage::Pong { request_id, .. } => request_id == id,
+        DeviceMessage::HelloReply(h) => h.request_id == id,
+        _ => false,
     }
+}
+
+/// One valve command's figures.
+struct Sample {
+    ack_s: f64,
+    seen_s: f64,
+    /// The ack arrived after the telemetry frame showing the command (its tick's answers go
+    /// out behind its telemetry).
+    ack_after_seen: bool,
+    /// The device's line was still sending an earlier frame in the tick that carried out the
+    /// command.
+    busy: bool,
+    /// How much longer that frame was on the wire then, s (device time).
+    ahead_s: f64,
+    /// The goal for this command: 2 periods + its frame's and the telemetry frame's wire time.
+    goal_s: f64,
+}
+
+fn latency(n: usize, period_ms: u16) {
+    let baud = 115_200;
+    let byte = byte_s(baud);
+    let (handle, thread, device) = serve(baud);
+    let mut raw = Raw::connect(&device, baud);
+    raw.hello();
+    raw.ok(Command::Disarm);
+    raw.ok(Command::SetMode(Mode::Bench));
+    raw.configure_period(period_ms);
+    raw.ok(Command::Arm);
     let mut rng = Rng::new(7);
     let words = [0b0000_0101u8, 0b0000_1010];
-    let (mut ack, mut seen) = (Vec::new(), Vec::new());
+    let mut samples = Vec::new();
+    let (mut cmd_len, mut tel_len, mut ack_len) = (0, 0, 0);
     for i in 0..n {
         let word = Actuators::from_bits(words[i % 2]).expect("valves");
-        // Send at a random phase of the 10 ms telemetry period; the heartbeat feeds the
-        // watchdog.
+        // Send at a random phase of the telemetry period (of at most 50 ms: the heartbeat
+        // before it feeds the 250 ms watchdog).
         raw.send(Command::Heartbeat);
-        let idle = raw.link.now_s() + 0.002 + 0.01 * rng.uniform();
+        let spread_s = f64::from(period_ms.min(50)) * 1e-3;
+        let idle = raw.now_s() + 0.002 + spread_s * rng.uniform();
         raw.read_until(idle, |_| false);
-        let t_sent = raw.link.now_s();
-        let (answer, t_ack) = raw.request(Command::Bench { actuators: word });
-        assert!(matches!(answer, DeviceMessage::Ack { .. }), "{answer:?}");
-        ack.push(t_ack - t_sent);
-        let t_seen = raw
-            .read_until(
-                t_sent + 1.0,
-                |m| matches!(m, DeviceMessage::Telemetry(t) if t.actuators == word),
-            )
+        // Keep the last frames: the one ahead of this command may have arrived already.
+        let keep = raw.log.len().saturating_sub(4);
+        raw.log.drain(..keep);
+        // What arrives from here on may show this command; what came before cannot.
+        let first = raw.log.len();
+        let t_sent = raw.now_s();
+        let (id, len) = raw.send(Command::Bench { actuators: word });
+        let ack = raw
+            .read_until(t_sent + 1.0, |a| answers(&a.message.message, id))
+            .expect("an ack within 1 s");
+        assert!(
+            matches!(raw.log[ack].message.message, DeviceMessage::Ack { .. }),
+            "{:?}",
+            raw.log[ack].message
+        );
+        let shows = |a: &Arrival| matches!(a.message.message, DeviceMessage::Telemetry(t) if t.actuators == word);
+        // It normally came ahead of the ack (or in the same read); it comes after the ack
+        // only if the device deferred it for want of room.
+        let seen = (first..raw.log.len())
+            .find(|&i| shows(&raw.log[i]))
+            .or_else(|| raw.read_until(t_sent + 1.0, shows))
             .expect("telemetry within 1 s");
-        seen.push(t_seen - t_sent);
+        // Whether the line was busy, on the device's clock: the telemetry frame showing the
+        // valve was queued in the tick that carried out the command; the last telemetry
+        // frame before it went on the line in its own tick (the line takes a frame at
+        // once when idle) and kept it busy for its length.
+        let DeviceMessage::Telemetry(shown) = raw.log[seen].message.message else {
+            unreachable!()
+        };
+        let ahead_s = raw.log[..seen]
+            .iter()
+            .rev()
+            .find_map(|a| match a.message.message {
+                DeviceMessage::Telemetry(t) => Some(
+                    t.time_us as f64 * 1e-6 + a.len as f64 * byte - shown.time_us as f64 * 1e-6,
+                ),
+                _ => None,
+            })
+            .unwrap_or(0.0)
+            .max(0.0);
+        cmd_len = cmd_len.max(len);
+        ack_len = ack_len.max(raw.log[ack].len);
+        tel_len = tel_len.max(raw.log[seen].len);
+        samples.push(Sample {
+            ack_s: raw.log[ack].t - t_sent,
+            seen_s: raw.log[seen].t - t_sent,
+            ack_after_seen: seen < ack,
+            busy: ahead_s > 0.0,
+            ahead_s,
+            goal_s: 2.0 * PERIOD_S + (len + raw.log[seen].len) as f64 * byte,
+        });
     }
-    raw.request(Command::Disarm);
-    raw.request(Command::SetMode(Mode::Unassisted));
+    raw.ok(Command::Disarm);
+    raw.ok(Command::SetMode(Mode::Unassisted));
     handle.stop();
     let report = thread.join().expect("server");
-    let byte_s = f64::from(BITS_PER_BYTE) / f64::from(baud);
-    let wire = |c: Command| frame_len(c) as f64 * byte_s * 1e3;
-    let cmd = wire(Command::Bench {
-        actuators: Actuators::SAFE,
-    });
-    println!("command-to-effect at {baud} baud over a pty ({n} valve commands, bench mode):");
+
+    let pick = |f: &dyn Fn(&Sample) -> bool, v: &dyn Fn(&Sample) -> f64| -> Vec<f64> {
+        samples.iter().filter(|s| f(s)).map(v).collect()
+    };
+    let all = |_: &Sample| true;
+    let idle = |s: &Sample| !s.busy;
+    let busy = |s: &Sample| s.busy;
+    let goal = 2.0 * PERIOD_S + (cmd_len + tel_len) as f64 * byte;
+    let met = |f: &dyn Fn(&Sample) -> bool| {
+        let v: Vec<&Sample> = samples.iter().filter(|s| f(s)).collect();
+        let ok = v.iter().filter(|s| s.seen_s <= s.goal_s).count();
+        format!(
+            "{ok} of {} ({:.0} %)",
+            v.len(),
+            100.0 * ok as f64 / v.len().max(1) as f64
+        )
+    };
     println!(
-        "  command → its ack (the valve is driven in the tick that acks): {}",
-        percentiles(ack)
+        "command-to-effect at {baud} baud over a pty ({n} valve commands, bench mode, telemetry period {period_ms} ms):"
     );
     println!(
-        "  command → first telemetry showing it (10 ms period):          {}",
-        percentiles(seen)
+        "  command → first telemetry showing it (queued in that tick): {}",
+        percentiles(&pick(&all, &|s| s.seen_s))
     );
     println!(
-        "  bench command {cmd:.2} ms on the wire; goal for the effect: 2 periods + wire = {:.2} ms",
-        2.0 + cmd
+        "    line idle when the command arrived:                      {}",
+        percentiles(&pick(&idle, &|s| s.seen_s))
+    );
+    println!(
+        "    line busy with an earlier frame:                         {}",
+        percentiles(&pick(&busy, &|s| s.seen_s))
+    );
+    if samples.iter().any(busy) {
+        println!(
+            "    cost of the busy line: median +{:.2} ms; the frame ahead still had median {:.2} ms, max {:.2} ms on the wire",
+            (median(&pick(&busy, &|s| s.seen_s)) - median(&pick(&idle, &|s| s.seen_s))) * 1e3,
+            median(&pick(&busy, &|s| s.ahead_s)) * 1e3,
+            pick(&busy, &|s| s.ahead_s).into_iter().fold(0.0, f64::max) * 1e3
+        );
+    }
+    println!(
+        "  goal: 2 periods + bench command ({cmd_len} B, {:.2} ms) + telemetry frame ({tel_len} B, {:.2} ms) on the wire = {:.2} ms",
+        cmd_len as f64 * byte * 1e3,
+        tel_len as f64 * byte * 1e3,
+        goal * 1e3
+    );
+    println!(
+        "  within the goal (each with its own frame lengths): all {}, idle {}, busy {}",
+        met(&all),
+        met(&idle),
+        met(&busy)
+    );
+    println!(
+        "  of it on the wire in any case: command + telemetry = {:.2} ms (the telemetry goes ahead of the ack); the rest is the tick and the served loop's 1 ms steps each way, and the pty",
+        (cmd_len + tel_len) as f64 * byte * 1e3
+    );
+    let behind = samples.iter().filter(|s| s.ack_after_seen).count();
+    println!(
+        "  command → its ack (framed in that tick, behind its telemetry): {}",
+        percentiles(&pick(&all, &|s| s.ack_s))
+    );
+    println!(
+        "    the ack followed the telemetry showing it in {behind} of {n}, by {}; on the wire: command + telemetry + ack ({ack_len} B, {:.2} ms) = {:.2} ms",
+        percentiles(&pick(&|s: &Sample| s.ack_after_seen, &|s| s.ack_s - s.seen_s)),
+        ack_len as f64 * byte * 1e3,
+        (cmd_len + tel_len + ack_len) as f64 * byte * 1e3
     );
     println!("  server loop: {}", report.loop_stats);
 }
 
-/// One row of the throughput table: the device's stream at `baud`, with `pings_per_s`
-/// pings answered on top of the telemetry, measured over `seconds`.
+/// One row of the throughput table: the device's stream at period 1 ms over `baud`, with
+/// `pings_per_s` pings answered on top, measured over `seconds`.
 fn measure(baud: u32, pings_per_s: u32, seconds: f64) {
     let (handle, thread, device) = serve(baud);
-    let (mut transport, mut trace) = connect(&device, baud);
-    let clock = transport.start;
-    let now = move || clock.elapsed().as_secs_f64();
-    let counter = transport.bytes.clone();
-    let (lost, rejected, dropped, received, elapsed);
-    {
-        let mut s = Session::new(&mut transport, &mut trace, Interrupt::new());
-        s.handshake().expect("hello");
-        let per_slot = pings_per_s / 100;
-        let mut nonce = 0u32;
-        let mut window = |s: &mut Session<'_>, until: f64| {
-            while now() < until {
-                s.send(Command::Heartbeat).expect("heartbeat");
-                for _ in 0..per_slot {
-                    nonce += 1;
-                    s.send(Command::Ping { nonce }).expect("ping");
-                }
-                s.pump(now() + 0.01).expect("pump");
+    let mut raw = Raw::connect(&device, baud);
+    raw.hello();
+    raw.configure_period(1);
+    let every_s = 1.0 / f64::from(pings_per_s.max(1));
+    let window = |raw: &mut Raw, until: f64, pings: &mut Vec<(u16, f64)>| {
+        let mut next_heartbeat = raw.now_s();
+        let mut next_ping = raw.now_s();
+        loop {
+            let now = raw.now_s();
+            if now >= until {
+                return;
             }
-        };
-        // Let the stream settle, then count.
-        window(&mut s, now() + 0.5);
-        let before = s.recording.clone();
-        let bytes_before = counter.get();
-        let t_start = now();
-        window(&mut s, t_start + seconds);
-        lost = s.recording.lost_frames - before.lost_frames;
-        rejected = s.recording.rejected_frames - before.rejected_frames;
-        let link = |r: &kneexo_harness::session::Recording| {
-            r.telemetry.last().map_or(0, |t| t.value.link.tx_dropped)
-        };
-        dropped = link(&s.recording) - link(&before);
-        received = (counter.get() - bytes_before) as f64;
-        elapsed = now() - t_start;
-    }
+            if now >= next_heartbeat {
+                raw.send(Command::Heartbeat);
+                next_heartbeat += 0.05;
+            }
+            if pings_per_s > 0 && now >= next_ping {
+                let nonce = pings.len() as u32;
+                let (id, _) = raw.send(Command::Ping { nonce });
+                pings.push((id, now));
+                next_ping += every_s;
+            }
+            let wake = next_heartbeat.min(if pings_per_s > 0 { next_ping } else { until });
+            raw.read_until(wake.min(until), |_| false);
+            // Keep the log short: only what the figures need.
+            raw.log.retain(|a| {
+                matches!(
+                    a.message.message,
+                    DeviceMessage::Pong { .. } | DeviceMessage::Telemetry(_)
+                )
+            });
+        }
+    };
+    // Let the stream settle, then count.
+    let mut pings = Vec::new();
+    let settled = raw.now_s() + 0.5;
+    window(&mut raw, settled, &mut pings);
+    pings.clear();
+    raw.log.clear();
+    let (lost0, rejected0, bytes0) = (raw.lost, raw.rejected, raw.bytes);
+    let t_start = raw.now_s();
+    window(&mut raw, t_start + seconds, &mut pings);
+    let elapsed = raw.now_s() - t_start;
+    let received = (raw.bytes - bytes0) as f64;
+    let telemetry: Vec<_> = raw
+        .log
+        .iter()
+        .filter_map(|a| match a.message.message {
+            DeviceMessage::Telemetry(t) => Some(t),
+            _ => None,
+        })
+        .collect();
+    let frames = telemetry.len();
+    let dropped = telemetry.last().map_or(0, |t| t.link.tx_dropped);
+    // The pongs of the last pings may still be on the way.
+    raw.read_until(raw.now_s() + 0.3, |_| false);
+    let rtt: Vec<f64> = pings
+        .iter()
+        .filter_map(|&(id, sent)| {
+            raw.log
+                .iter()
+                .find(|a| answers(&a.message.message, id))
+                .map(|a| a.t - sent)
+        })
+        .collect();
+    let (lost, rejected) = (raw.lost - lost0, raw.rejected - rejected0);
     handle.stop();
     thread.join().expect("server");
     let capacity = f64::from(baud) / f64::from(BITS_PER_BYTE);
     let rate = received / elapsed;
+    let rtt_text = match rtt.iter().copied().reduce(f64::max) {
+        None => "—".to_string(),
+        Some(max) => format!("{:.1} / {:.1}", median(&rtt) * 1e3, max * 1e3),
+    };
     println!(
-        "  {baud:>6}  {pings_per_s:>7}   {capacity:>12.0}   {rate:>12.0}   {:>4.0} %  {lost:>5}  {rejected:>8}  {dropped:>17}",
-        100.0 * rate / capacity
+        "  {baud:>6}  {pings_per_s:>7}   {capacity:>8.0}   {rate:>8.0}   {:>4.0} %   {:>6.0}   {lost:>4}  {rejected:>8}  {dropped:>10}   {:>4}/{:<4}  {rtt_text:>13}",
+        100.0 * rate / capacity,
+        frames as f64 / elapsed,
+        rtt.len(),
+        pings.len(),
     );
 }
 
 fn throughput(seconds: f64) {
     println!(
-        "device → host stream: telemetry every 10 ms (the firmware's minimum) plus pongs, {seconds} s each:"
+        "device → host stream: telemetry period 1 ms (as fast as the link takes) plus pongs, {seconds} s each:"
     );
     println!(
-        "    baud  pings/s   capacity B/s   received B/s   share   lost  rejected  device tx_dropped"
+        "    baud  pings/s   capacity   received   share   tel./s   lost  rejected  tx_dropped   pongs      rtt p50/max"
     );
-    for baud in [115_200u32, 57_600, 38_400, 28_800, 19_200, 9_600] {
-        measure(baud, 0, seconds);
+    println!(
+        "                       B/s        B/s                                                                 ms"
+    );
+    for baud in [
+        921_600u32, 460_800, 230_400, 115_200, 57_600, 38_400, 19_200, 9_600,
+    ] {
+        measure(baud, 10, seconds);
     }
-    for pings in [400, 600, 700, 800, 1000] {
+    for pings in [100, 300] {
         measure(115_200, pings, seconds);
     }
 }
 
 fn main() {
     let args: Vec<String> = std::env::args().skip(1).collect();
+    let arg = |i: usize| args.get(i).and_then(|a| a.parse::<f64>().ok());
     match args.first().map(String::as_str) {
-        Some("latency") => latency(args.get(1).and_then(|a| a.parse().ok()).unwrap_or(200)),
-        Some("throughput") => throughput(args.get(1).and_then(|a| a.parse().ok()).unwrap_or(5.0)),
-        _ => eprintln!("usage: serve_bench latency [N] | throughput [SECONDS]"),
+        Some("latency") => latency(
+            arg(1).map_or(200, |n| n as usize),
+            arg(2).map_or(10, |p| p as u16),
+        ),
+        Some("throughput") => throughput(arg(1).unwrap_or(5.0)),
+        _ => eprintln!("usage: serve_bench latency [N] [PERIOD_MS] | throughput [SECONDS]"),
     }
 }

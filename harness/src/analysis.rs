@@ -8,7 +8,7 @@
 //! transition's device time. Torque is the measured cylinder force times the lever arm of the
 //! plant model at the measured knee angle.
 
-use kneexo_protocol::types::{Cause, Fault, Leg, Phase};
+use kneexo_protocol::types::{Cause, Fault, FaultFlags, Leg, Phase};
 use kneexo_protocol::{Actuators, EventKind, Telemetry, units};
 
 use crate::scenario::{Check, LegSelection, Point, Scenario, fault_name, nack_name, phase_name};
@@ -35,8 +35,9 @@ pub trait Model {
 pub struct LegRepetition {
     /// Host time of the rise, s.
     pub rise_s: f64,
-    /// Phases entered, with their causes, from the rise on.
-    pub phases: Vec<(Phase, Cause)>,
+    /// Phases entered, with their causes, from the rise on (no cause: the phase change was
+    /// seen only in the telemetry, its event lost on the link).
+    pub phases: Vec<(Phase, Option<Cause>)>,
     /// Manifold pressure when the setpoint was reached before this rise, Pa.
     pub charged_pa: Option<f64>,
     /// Manifold pressure at the rise, Pa.
@@ -64,7 +65,9 @@ pub struct Analysis {
     pub legs: [Vec<LegRepetition>; 2],
     /// Pump-on time of the timeline, s.
     pub pump_on_s: f64,
-    /// Faults raised during the timeline: host time, fault.
+    /// Faults raised during the timeline, in time order: host time, fault. From the fault
+    /// events, and from the telemetry's fault flags where the event did not arrive (a
+    /// damaged or cut link loses it; the latched flag shows in the next telemetry frame).
     pub faults: Vec<(f64, Fault)>,
 }
 
@@ -87,7 +90,7 @@ struct Transition {
     leg: Leg,
     from: Phase,
     to: Phase,
-    cause: Cause,
+    cause: Option<Cause>,
 }
 
 impl Analysis {
@@ -114,11 +117,12 @@ impl Analysis {
                     leg,
                     from,
                     to,
-                    cause,
+                    cause: Some(cause),
                 }),
                 _ => None,
             })
             .collect();
+        let transitions = with_lost_transitions(transitions, rec, end);
         let telemetry = rec.telemetry_values();
         let at = |time_us: u64| sample_at(&telemetry, time_us);
         let mut out = Analysis::default();
@@ -179,15 +183,7 @@ impl Analysis {
             out.legs[leg.index()] = reps;
         }
         out.pump_on_s = pump_on_s(rec, end);
-        out.faults = rec
-            .events
-            .iter()
-            .filter(|e| e.t <= end)
-            .filter_map(|e| match e.value.kind {
-                EventKind::FaultRaised { fault } => Some((e.t, fault)),
-                _ => None,
-            })
-            .collect();
+        out.faults = faults_raised(rec, end);
         out
     }
 
@@ -414,6 +410,55 @@ impl Analysis {
                     ),
                 )
             }
+            Check::LinkDamage {
+                rejected,
+                lost,
+                device_rejected,
+            } => {
+                let last_link = rec.telemetry.last().map(|s| s.value.link);
+                let device_rx_errors = last_link.map_or(0, |l| l.rx_errors);
+                let within =
+                    |n: u64, (lo, hi): (u32, u32)| (u64::from(lo)..=u64::from(hi)).contains(&n);
+                let ok = within(rec.rejected_frames, *rejected)
+                    && within(rec.lost_frames, *lost)
+                    && within(u64::from(device_rx_errors), *device_rejected);
+                let bounds = |(lo, hi): (u32, u32)| {
+                    if hi == u32::MAX {
+                        format!("≥ {lo}")
+                    } else {
+                        format!("{lo} … {hi}")
+                    }
+                };
+                let damage = match rec.link_damage {
+                    Some([to_device, to_host]) => format!(
+                        "; the link flipped {} bits, dropped {}, duplicated {}, cut {} of {} bytes to the device and flipped {} bits, dropped {}, duplicated {}, cut {} of {} bytes to the host",
+                        to_device.flipped_bits,
+                        to_device.dropped,
+                        to_device.duplicated,
+                        to_device.cut,
+                        to_device.bytes,
+                        to_host.flipped_bits,
+                        to_host.dropped,
+                        to_host.duplicated,
+                        to_host.cut,
+                        to_host.bytes
+                    ),
+                    None => String::new(),
+                };
+                (
+                    ok,
+                    format!(
+                        "host rejected {} frames ({}), lost {} ({}); device rejected {} ({}), could not send {}{damage}",
+                        rec.rejected_frames,
+                        bounds(*rejected),
+                        rec.lost_frames,
+                        bounds(*lost),
+                        device_rx_errors,
+                        bounds(*device_rejected),
+                        last_link.map_or(0, |l| l.tx_dropped),
+                    ),
+                )
+            }
             Check::NoFault => match self.faults.first() {
                 None => (true, "no fault raised".into()),
                 Some((t, f)) => (
@@ -536,9 +581,12 @@ fn leg_name(leg: Leg) -> &'static str {
     }
 }
 
-fn describe_phases(p: &[(Phase, Cause)]) -> String {
+fn describe_phases(p: &[(Phase, Option<Cause>)]) -> String {
     p.iter()
-        .map(|(p, c)| format!("{} ({c:?})", phase_name(*p)))
+        .map(|(p, c)| match c {
+            Some(c) => format!("{} ({c:?})", phase_name(*p)),
+            None => format!("{} (seen in telemetry only)", phase_name(*p)),
+        })
         .collect::<Vec<_>>()
         .join(" → ")
 }
@@ -713,4 +761,192 @@ fn conformance(
             compared
         ),
     )
+}
+
+/// The phase changes whose events the link lost, rebuilt from the telemetry's phases: a
+/// change between two telemetry frames with no event of that leg entering that phase in
+/// between becomes a transition at the later frame (its time an upper bound, one telemetry
+/// period at most late). Several changes between two frames show as one.
+fn with_lost_transitions(
+    mut from_events: Vec<Transition>,
+    rec: &Recording,
+    end: f64,
+) -> Vec<Transition> {
+    let mut rebuilt = Vec::new();
+    for leg in Leg::BOTH {
+        let mut prev: Option<(u64, Phase)> = None;
+        for s in rec.telemetry.iter().filter(|s| s.t <= end) {
+            let phase = s.value.legs[leg.index()].phase;
+            if let Some((prev_us, prev_phase)) = prev
+                && phase != prev_phase
+                && !from_events.iter().any(|t| {
+                    t.leg == leg
+                        && t.to == phase
+                        && t.time_us > prev_us
+                        && t.time_us <= s.value.time_us
+                })
+            {
+                rebuilt.push(Transition {
+                    t: s.t,
+                    time_us: s.value.time_us,
+                    leg,
+                    from: prev_phase,
+                    to: phase,
+                    cause: None,
+                });
+            }
+            prev = Some((s.value.time_us, phase));
+        }
+    }
+    if !rebuilt.is_empty() {
+        from_events.extend(rebuilt);
+        from_events.sort_by_key(|t| t.time_us);
+    }
+    from_events
+}
+
+/// How close a fault flag's first telemetry frame must come to the fault's event, s, to be
+/// taken for the same raise.
+const SAME_RAISE_S: f64 = 0.1;
+
+/// Fault raises up to `end`: every fault event, and every rise of a telemetry fault flag
+/// without an event of that fault within [`SAME_RAISE_S`].
+fn faults_raised(rec: &Recording, end: f64) -> Vec<(f64, Fault)> {
+    let mut out: Vec<(f64, Fault)> = rec
+        .events
+        .iter()
+        .filter(|e| e.t <= end)
+        .filter_map(|e| match e.value.kind {
+            EventKind::FaultRaised { fault } => Some((e.t, fault)),
+            _ => None,
+        })
+        .collect();
+    let from_events = out.clone();
+    let mut before = FaultFlags::NONE;
+    for s in rec.telemetry.iter().filter(|s| s.t <= end) {
+        for fault in Fault::ALL {
+            if s.value.faults.contains(fault)
+                && !before.contains(fault)
+                && !from_events
+                    .iter()
+                    .any(|(t, f)| *f == fault && (t - s.t).abs() <= SAME_RAISE_S)
+            {
+                out.push((s.t, fault));
+            }
+        }
+        before = s.value.faults;
+    }
+    out.sort_by(|a, b| a.0.total_cmp(&b.0));
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::session::Timed;
+    use kneexo_protocol::{LegTelemetry, LinkCounters, Mode};
+
+    fn model() -> crate::sim::PlantModel {
+        crate::sim::PlantModel::new(kneexo_plant_sim::Params::default()).unwrap()
+    }
+
+    fn sample(time_us: u64, phase: Phase, faults: FaultFlags) -> Timed<Telemetry> {
+        let leg = LegTelemetry {
+            knee_angle_mrad: 1_600,
+            knee_velocity_mrad_s: 0,
+            cylinder_force_dn: 0,
+            phase,
+        };
+        Timed {
+            t: time_us as f64 * 1e-6,
+            value: Telemetry {
+                time_us,
+                legs: [leg, leg],
+                manifold_pressure_pa: 421_325,
+                actuators: Actuators::SAFE,
+                mode: Mode::Assisted,
+                armed: true,
+                faults,
+                worst_step_us: 0,
+                overruns: 0,
+                link: LinkCounters::default(),
+            },
+        }
+    }
+
+    /// The events of a rise and of a latched fault were lost on the link; the telemetry
+    /// that followed shows both, so the analysis still sees the repetition and the fault.
+    #[test]
+    fn a_phase_change_and_a_fault_whose_events_were_lost_come_from_the_telemetry() {
+        let none = FaultFlags::NONE;
+        let lost = none.with(Fault::HeartbeatLost);
+        let rec = Recording {
+            telemetry: vec![
+                sample(10_000, Phase::Charged, none),
+                sample(20_000, Phase::Torque, none),
+                sample(30_000, Phase::Torque, none),
+                sample(40_000, Phase::Safe, lost),
+                sample(50_000, Phase::Safe, lost),
+            ],
+            end_s: 1.0,
+            ..Recording::default()
+        };
+        let a = Analysis::of(&rec, &model());
+        assert_eq!(a.faults, vec![(0.04, Fault::HeartbeatLost)]);
+        for leg in &a.legs {
+            assert_eq!(leg.len(), 1, "one repetition per leg");
+            assert!((leg[0].rise_s - 0.02).abs() < 1e-12);
+            assert_eq!(
+                leg[0].phases,
+                vec![(Phase::Torque, None), (Phase::Safe, None)]
+            );
+        }
+    }
+
+    /// When the events did arrive, the telemetry adds nothing.
+    #[test]
+    fn telemetry_does_not_duplicate_transitions_and_faults_whose_events_arrived() {
+        let none = FaultFlags::NONE;
+        let lost = none.with(Fault::HeartbeatLost);
+        let event = |time_us: u64, kind: EventKind| Timed {
+            t: time_us as f64 * 1e-6,
+            value: kneexo_protocol::Event { time_us, kind },
+        };
+        let mut events = Vec::new();
+        for leg in Leg::BOTH {
+            events.push(event(
+                20_000,
+                EventKind::PhaseChanged {
+                    leg,
+                    from: Phase::Charged,
+                    to: Phase::Torque,
+                    cause: Cause::RiseDetected,
+                },
+            ));
+        }
+        events.push(event(
+            40_000,
+            EventKind::FaultRaised {
+                fault: Fault::HeartbeatLost,
+            },
+        ));
+        let rec = Recording {
+            telemetry: vec![
+                sample(10_000, Phase::Charged, none),
+                sample(20_000, Phase::Torque, none),
+                sample(40_000, Phase::Torque, lost),
+            ],
+            events,
+            end_s: 1.0,
+            ..Recording::default()
+        };
+        let a = Analysis::of(&rec, &model());
+        assert_eq!(a.faults, vec![(0.04, Fault::HeartbeatLost)]);
+        for leg in &a.legs {
+            assert_eq!(
+                leg[0].phases,
+                vec![(Phase::Torque, Some(Cause::RiseDetected))]
+            );
+        }
+    }
 }

@@ -109,7 +109,9 @@ pub struct RunArgs {
     #[arg(long, default_value = "sim")]
     pub target: String,
     /// The simulator's control channel of a served virtual exo (`kneexo sim serve` prints
-    /// it): `serial:PATH` or `tcp:HOST:PORT`. Scenario cues and fault injections go there.
+    /// it): `serial:PATH` or `tcp:HOST:PORT`. The harness power-cycles the virtual exo into
+    /// the scenario's plant (`[sim]`, seed) and link (`[link]`) through it, then sends the
+    /// scenario's cues, fault injections and link cuts there.
     #[arg(long)]
     pub sim_control: Option<String>,
     /// The trace file (default: kneexo-traces/NAME.sim.jsonl, or NAME.UNIXTIME.jsonl on hardware).
@@ -128,6 +130,10 @@ pub struct SuiteArgs {
     /// Where (see `kneexo run --target`).
     #[arg(long, default_value = "sim")]
     pub target: String,
+    /// The simulator's control channel of a served virtual exo (see `kneexo run
+    /// --sim-control`); each scenario power-cycles it into the scenario's plant first.
+    #[arg(long)]
+    pub sim_control: Option<String>,
     /// Write JUnit XML here.
     #[arg(long)]
     pub junit: Option<PathBuf>,

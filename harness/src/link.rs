@@ -7,6 +7,7 @@
 use std::collections::VecDeque;
 
 use kneexo_plant_sim::rng::Rng;
+use kneexo_protocol::sim::{LinkDamage, LinkSetup};
 
 /// Bit times per byte on an 8N1 line: start bit, eight data bits, stop bit.
 pub const BITS_PER_BYTE: u32 = 10;
@@ -40,6 +41,48 @@ impl Default for Impairments {
         }
     }
 }
+
+/// Parts per billion in a probability.
+const PPB: f64 = 1e9;
+
+impl Impairments {
+    /// From the simulator channel's settings.
+    pub fn from_setup(setup: &LinkSetup) -> Impairments {
+        Impairments {
+            baud: (setup.baud > 0).then_some(setup.baud),
+            flip_rate: f64::from(setup.flip_ppb) / PPB,
+            drop_rate: f64::from(setup.drop_ppb) / PPB,
+            dup_rate: f64::from(setup.dup_ppb) / PPB,
+            delay_s: f64::from(setup.delay_us) * 1e-6,
+        }
+    }
+
+    /// As the simulator channel's settings, with the damage's seed; rates round to parts
+    /// per billion, the delay to µs.
+    pub fn to_setup(&self, seed: u64) -> LinkSetup {
+        let ppb = |p: f64| (p.clamp(0.0, 1.0) * PPB).round() as u32;
+        LinkSetup {
+            baud: self.baud.unwrap_or(0),
+            flip_ppb: ppb(self.flip_rate),
+            drop_ppb: ppb(self.drop_rate),
+            dup_ppb: ppb(self.dup_rate),
+            delay_us: (self.delay_s.max(0.0) * 1e6)
+                .round()
+                .min(f64::from(u32::MAX)) as u32,
+            seed,
+        }
+    }
+}
+
+/// An ideal link: no baud limit, no damage, as the in-process simulator has by default.
+pub const IDEAL_LINK: LinkSetup = LinkSetup {
+    baud: 0,
+    flip_ppb: 0,
+    drop_ppb: 0,
+    dup_ppb: 0,
+    delay_us: 0,
+    seed: 0,
+};
 
 /// What a pipe did, counted from its start.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
@@ -154,8 +197,126 @@ impl Pipe {
         self.stats
     }
 
+    /// Takes new impairments from now on, its damage drawn afresh from `seed`; bytes in
+    /// flight and the counters carry on.
+    pub fn set_impairments(&mut self, impairments: Impairments, seed: u64) {
+        self.impairments = impairments;
+        self.rng = Rng::new(seed);
+    }
+
     fn chance(&mut self, p: f64) -> bool {
         p > 0.0 && self.rng.uniform() < p
+    }
+}
+
+impl LinkStats {
+    /// As the simulator channel reports it (counts saturate at `u32::MAX`).
+    pub fn damage(&self) -> LinkDamage {
+        let c = |n: u64| n.min(u64::from(u32::MAX)) as u32;
+        LinkDamage {
+            bytes: c(self.bytes_in),
+            flipped_bits: c(self.flipped_bits),
+            dropped: c(self.dropped),
+            duplicated: c(self.duplicated),
+            cut: c(self.cut),
+        }
+    }
+}
+
+/// Both directions of the virtual serial link between a host and a virtual exo: the bytes
+/// the host wrote wait until the line has room (the host side has no FIFO limit: an OS
+/// buffer), then cross the host → device [`Pipe`]; the device's bytes cross the other. The
+/// caller passes the time, the virtual exo's own.
+pub struct Line {
+    setup: LinkSetup,
+    to_device: Pipe,
+    to_host: Pipe,
+    from_host: Vec<u8>,
+    cut_until_s: f64,
+    cut_by_hand: bool,
+}
+
+impl Line {
+    /// A line with `setup`'s impairments; host → device damage is drawn from `setup.seed`,
+    /// device → host damage from the next seed.
+    pub fn new(setup: LinkSetup) -> Line {
+        let imp = Impairments::from_setup(&setup);
+        Line {
+            setup,
+            to_device: Pipe::new(imp, setup.seed),
+            to_host: Pipe::new(imp, setup.seed.wrapping_add(1)),
+            from_host: Vec::new(),
+            cut_until_s: f64::NEG_INFINITY,
+            cut_by_hand: false,
+        }
+    }
+
+    /// Its settings.
+    pub fn setup(&self) -> LinkSetup {
+        self.setup
+    }
+
+    /// Whether the line has a baud rate (the device then sees a UART's FIFO).
+    pub fn paced(&self) -> bool {
+        self.setup.baud > 0
+    }
+
+    /// New impairments from now on, both ways; bytes in flight and counters carry on.
+    pub fn set(&mut self, setup: LinkSetup) {
+        let imp = Impairments::from_setup(&setup);
+        self.to_device.set_impairments(imp, setup.seed);
+        self.to_host
+            .set_impairments(imp, setup.seed.wrapping_add(1));
+        self.setup = setup;
+    }
+
+    /// Cuts the line both ways from `now_s` for `duration_s`.
+    pub fn cut_for(&mut self, now_s: f64, duration_s: f64) {
+        self.cut_until_s = now_s + duration_s;
+    }
+
+    /// Cuts the line (`true`) until told otherwise, or restores it.
+    pub fn cut_by_hand(&mut self, cut: bool) {
+        self.cut_by_hand = cut;
+    }
+
+    /// Bytes the host wrote.
+    pub fn host_wrote(&mut self, bytes: &[u8]) {
+        self.from_host.extend_from_slice(bytes);
+    }
+
+    /// Forgets what the host wrote and has not reached the line yet (a new client).
+    pub fn forget_host_bytes(&mut self) {
+        self.from_host.clear();
+    }
+
+    /// At `now_s`: puts the host's bytes on the line as it has room, and appends to `out`
+    /// the bytes that reached the device.
+    pub fn towards_device(&mut self, now_s: f64, out: &mut Vec<u8>) {
+        let up = !self.cut_by_hand && now_s >= self.cut_until_s;
+        self.to_device.set_up(up);
+        self.to_host.set_up(up);
+        let n = self.to_device.room(now_s).min(self.from_host.len());
+        self.to_device.push(now_s, &self.from_host[..n]);
+        self.from_host.drain(..n);
+        self.to_device.pop(now_s, out);
+    }
+
+    /// How many bytes the device may hand over at `now_s`.
+    pub fn device_room(&self, now_s: f64) -> usize {
+        self.to_host.room(now_s)
+    }
+
+    /// At `now_s`: puts the device's bytes on the line and appends to `out` the bytes that
+    /// reached the host.
+    pub fn towards_host(&mut self, now_s: f64, bytes: &[u8], out: &mut Vec<u8>) {
+        self.to_host.push(now_s, bytes);
+        self.to_host.pop(now_s, out);
+    }
+
+    /// Host → device and device → host counters.
+    pub fn stats(&self) -> (LinkStats, LinkStats) {
+        (self.to_device.stats(), self.to_host.stats())
     }
 }
 
@@ -225,6 +386,45 @@ mod tests {
         assert_eq!(out.len() as u64, stats.bytes_out);
         let ones: u64 = out.iter().map(|b| u64::from(b.count_ones())).sum();
         assert!(ones <= stats.flipped_bits + stats.duplicated * 8);
+    }
+
+    #[test]
+    fn settings_cross_the_simulator_channel_and_back() {
+        let imp = Impairments {
+            baud: Some(57_600),
+            flip_rate: 1e-4,
+            drop_rate: 2.5e-7,
+            dup_rate: 0.0,
+            delay_s: 0.005,
+        };
+        let setup = imp.to_setup(9);
+        assert_eq!(
+            (setup.baud, setup.flip_ppb, setup.drop_ppb, setup.delay_us),
+            (57_600, 100_000, 250, 5_000)
+        );
+        assert_eq!(Impairments::from_setup(&setup), imp);
+        assert_eq!(Impairments::from_setup(&IDEAL_LINK).baud, None);
+    }
+
+    #[test]
+    fn a_line_cut_for_a_while_loses_both_ways_then_carries_again() {
+        let mut line = Line::new(Impairments::default().to_setup(1));
+        line.cut_for(0.0, 0.1);
+        line.host_wrote(b"hello");
+        let mut at_device = Vec::new();
+        line.towards_device(0.0, &mut at_device);
+        let mut at_host = Vec::new();
+        line.towards_host(0.0, b"telemetry", &mut at_host);
+        line.towards_device(0.05, &mut at_device);
+        line.towards_host(0.05, &[], &mut at_host);
+        assert!(at_device.is_empty() && at_host.is_empty());
+        line.host_wrote(b"again");
+        line.towards_device(0.1, &mut at_device);
+        line.towards_device(0.2, &mut at_device);
+        assert_eq!(at_device, b"again");
+        let (to_device, to_host) = line.stats();
+        assert_eq!((to_device.cut, to_host.cut), (5, 9));
+        assert_eq!(to_device.damage().cut, 5);
     }
 
     #[test]

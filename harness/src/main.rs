@@ -15,7 +15,7 @@ use kneexo_harness::runner::{RunOptions, run_scenario_with};
 use kneexo_harness::scenario::Scenario;
 use kneexo_harness::serve::{Listen, ServeOptions, Server};
 use kneexo_harness::session::Interrupt;
-use kneexo_harness::sim::plant_params;
+use kneexo_harness::sim::{plant_params, plant_setup};
 use kneexo_harness::trace::Trace;
 use kneexo_harness::trace_tools::{self, Tolerances};
 use kneexo_harness::transport::TargetSpec;
@@ -176,7 +176,18 @@ fn run_one(args: &RunArgs, interrupt: &Interrupt) -> anyhow::Result<u8> {
 
 fn run_suite(args: &SuiteArgs, interrupt: &Interrupt) -> anyhow::Result<u8> {
     let target = TargetSpec::parse(&args.target)?;
-    let entries = suite::run_suite(&args.dir, &target, &args.traces, interrupt)?;
+    let sim_control = args
+        .sim_control
+        .as_deref()
+        .map(TargetSpec::parse)
+        .transpose()?;
+    let entries = suite::run_suite(
+        &args.dir,
+        &target,
+        sim_control.as_ref(),
+        &args.traces,
+        interrupt,
+    )?;
     if let Some(path) = &args.junit {
         suite::write_junit(&entries, path)?;
     }
@@ -221,7 +232,7 @@ fn serve(args: &ServeArgs, interrupt: &Interrupt) -> anyhow::Result<u8> {
     let (params, scenario_seed) = match &args.scenario {
         Some(path) => {
             let s = Scenario::load(path, kneexo_firmware::DEFAULT_CONFIG)?;
-            (plant_params(&s.sim), Some(s.seed))
+            (plant_params(&plant_setup(&s.sim, s.seed)), Some(s.seed))
         }
         None => (Params::default(), None),
     };

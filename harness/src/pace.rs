@@ -138,6 +138,37 @@ impl Pacer {
         (deadline - self.start).as_secs_f64()
     }
 
+    /// As [`Pacer::wait`], calling `serve` about every `step` until the deadline, with the
+    /// time since the last deadline, s: the line's bytes move between ticks. The sleep is
+    /// cut into steps; the spin before the deadline calls `serve` too, and is cut short by
+    /// nothing but the deadline.
+    pub fn wait_serving<E>(
+        &mut self,
+        step: Duration,
+        mut serve: impl FnMut(f64) -> Result<(), E>,
+    ) -> Result<f64, E> {
+        let deadline = self.next;
+        let last = deadline.checked_sub(self.period).unwrap_or(self.start);
+        loop {
+            let now = Instant::now();
+            if now >= deadline {
+                break;
+            }
+            serve(now.saturating_duration_since(last).as_secs_f64())?;
+            let now = Instant::now();
+            let left = deadline.saturating_duration_since(now);
+            if left > self.spin {
+                std::thread::sleep(step.min(left - self.spin));
+            } else {
+                let until = (now + step).min(deadline);
+                while Instant::now() < until {
+                    std::hint::spin_loop();
+                }
+            }
+        }
+        Ok(self.wait())
+    }
+
     /// Figures since the pacer started.
     pub fn stats(&self) -> LoopStats {
         self.total.stats()
@@ -182,5 +213,26 @@ mod tests {
         assert_eq!(p.stats().periods, 20);
         assert_eq!(p.take_window().periods, 20);
         assert_eq!(p.take_window().periods, 0);
+    }
+
+    #[test]
+    fn between_deadlines_the_line_is_served_in_steps_with_the_time_into_the_period() {
+        let mut p = Pacer::new(Duration::from_millis(2), Duration::from_micros(300));
+        p.wait();
+        let mut calls = Vec::new();
+        let t = p
+            .wait_serving(Duration::from_micros(250), |into: f64| {
+                calls.push(into);
+                Ok::<(), ()>(())
+            })
+            .unwrap();
+        assert!((t - 0.002).abs() < 1e-9, "{t}");
+        assert!(calls.len() >= 2, "{calls:?}");
+        assert!(calls.windows(2).all(|w| w[0] <= w[1]), "{calls:?}");
+        assert!(
+            calls.iter().all(|&c| (0.0..0.002).contains(&c)),
+            "{calls:?}"
+        );
+        assert_eq!(p.stats().periods, 2);
     }
 }

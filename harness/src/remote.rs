@@ -170,14 +170,6 @@ impl RemoteSimulator {
     }
 }
 
-fn reply_id(reply: &SimReply) -> u16 {
-    match *reply {
-        SimReply::Ack { request_id }
-        | SimReply::Nack { request_id, .. }
-        | SimReply::Status { request_id, .. } => request_id,
-    }
-}
-
 impl SimulatorChannel for RemoteSimulator {
     fn request(&mut self, command: SimCommand) -> Result<SimReply, TransportError> {
         let request_id = self.next_id;
@@ -212,7 +204,7 @@ impl SimulatorChannel for RemoteSimulator {
                         input = rest;
                     }
                     Feed::Message { message, rest } => {
-                        if reply_id(&message) == request_id {
+                        if message.request_id() == request_id {
                             return Ok(message);
                         }
                         input = rest;
@@ -266,5 +258,9 @@ impl Transport for WithSimulator {
 
     fn simulator(&mut self) -> Option<&mut dyn SimulatorChannel> {
         Some(&mut self.sim)
+    }
+
+    fn discard_stale_input(&mut self) -> Result<usize, TransportError> {
+        self.inner.discard_stale_input()
     }
 }

@@ -10,7 +10,7 @@ use crate::analysis::{Analysis, Outcome};
 use crate::remote::{RemoteSimulator, TcpTransport, WithSimulator};
 use crate::scenario::{LoadError, Scenario};
 use crate::session::{Interrupt, Recording, Session, SessionError};
-use crate::sim::{PlantModel, SimTarget, plant_params};
+use crate::sim::{PlantModel, SimTarget, plant_params, plant_setup};
 use crate::trace::{FORMAT, FORMAT_VERSION, Header, Record, TraceError, TraceWriter};
 use crate::transport::{SerialTransport, TargetSpec, Transport, TransportError};
 
@@ -167,7 +167,7 @@ pub fn run_scenario_with(
             source,
         });
     }
-    let model = PlantModel::new(plant_params(&scenario.sim))?;
+    let model = PlantModel::new(plant_params(&plant_setup(&scenario.sim, scenario.seed)))?;
     let analysis = Analysis::of(&recording, &model);
     let outcomes = analysis.verdicts(&scenario, &recording, &model);
     for o in &outcomes {

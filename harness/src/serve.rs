@@ -3,10 +3,13 @@
 //! simulator's control channel ([`SimRequest`] in, [`SimReply`] out, framed as on the device
 //! link).
 //!
-//! The same virtual-time core as `--target sim` ([`VirtualExo::tick`], one control period),
-//! driven by a [`Pacer`]: per period the server takes what the client sent, carries it through
-//! the impaired [`Pipe`] towards the device, answers control requests, ticks the exo and sends
-//! its output through the other pipe, at the line's rate. A client may come and go: while none
+//! The same virtual-time core as `--target sim` ([`Rig::period`], one control period of the
+//! virtual exo on its serial line), driven by a [`Pacer`]: per period the server takes what
+//! the client sent, answers control requests, and runs the period, which carries the client's
+//! bytes across the impaired line to the device, ticks firmware and plant, and carries the
+//! device's output back at the line's rate; between ticks it carries the line on every
+//! [`IO_STEP`] ([`Rig::carry`]), so that bytes cross when a UART would carry them, not once a
+//! tick. A client may come and go: while none
 //! is connected the device's output is discarded (as a USB serial port that nobody opened
 //! does), the heartbeat watchdog makes the device safe, and the next hello opens a new
 //! session. Without a controller on the control channel the subject sits still.
@@ -22,12 +25,16 @@ use std::time::Duration;
 
 use kneexo_firmware::CONTROL_PERIOD_US;
 use kneexo_plant_sim::{Params, PlantError};
-use kneexo_protocol::sim::{SimReply, SimRequest};
+use kneexo_protocol::sim::{SimCommand, SimReply, SimRequest};
 use kneexo_protocol::{Decoder, Feed, frame};
 
-use crate::link::{FIFO_BYTES, Impairments, LinkStats, Pipe};
+use crate::link::{Impairments, LinkStats};
 use crate::pace::{LoopStats, Pacer};
-use crate::sim::VirtualExo;
+use crate::sim::Rig;
+
+/// How often the line is carried on between two ticks: bytes reach the client, and the
+/// client's bytes the line, at most this late, as a UART's would not wait for a tick.
+const IO_STEP: Duration = Duration::from_micros(250);
 
 /// Output for a client that does not read is kept up to this many bytes, then discarded.
 const MAX_PENDING_OUT: usize = 64 * 1024;
@@ -79,7 +86,8 @@ pub struct ServeOptions {
     pub device: Listen,
     /// The simulator's control channel.
     pub control: Listen,
-    /// What the device link does to the bytes, both ways.
+    /// What the device link does to the bytes, both ways, until a client's
+    /// `SimCommand::SetLink` changes it.
     pub impairments: Impairments,
     /// Seed of the link's damage.
     pub link_seed: u64,
@@ -344,9 +352,9 @@ impl ServeHandle {
 pub struct ServeReport {
     /// The real-time loop.
     pub loop_stats: LoopStats,
-    /// Host → device pipe.
+    /// Host → device pipe, since the last reset of the virtual exo.
     pub to_device: LinkStats,
-    /// Device → host pipe.
+    /// Device → host pipe, since the last reset of the virtual exo.
     pub to_host: LinkStats,
     /// Device bytes discarded for want of a reading client.
     pub discarded: u64,
@@ -379,13 +387,10 @@ impl std::fmt::Display for ServeReport {
 
 /// A bound server, ready to run.
 pub struct Server {
-    exo: VirtualExo,
+    rig: Rig,
     device: Endpoint,
     control: Endpoint,
-    to_device: Pipe,
-    to_host: Pipe,
     control_decoder: Decoder<SimRequest>,
-    host_bytes: Vec<u8>,
     scratch: Vec<u8>,
     handle: ServeHandle,
     spin: Duration,
@@ -397,16 +402,16 @@ pub struct Server {
 impl Server {
     /// Builds the virtual exo and opens both endpoints.
     pub fn bind(options: &ServeOptions) -> Result<Server, ServeError> {
-        let mut exo = VirtualExo::new(options.params.clone(), options.seed)?;
-        exo.limit_tx(FIFO_BYTES);
+        let rig = Rig::new(
+            options.params.clone(),
+            options.seed,
+            options.impairments.to_setup(options.link_seed),
+        )?;
         Ok(Server {
-            exo,
+            rig,
             device: Endpoint::open(options.device)?,
             control: Endpoint::open(options.control)?,
-            to_device: Pipe::new(options.impairments, options.link_seed),
-            to_host: Pipe::new(options.impairments, options.link_seed.wrapping_add(1)),
             control_decoder: Decoder::new(),
-            host_bytes: Vec::new(),
             scratch: Vec::new(),
             handle: ServeHandle::default(),
             spin: options.spin,
@@ -453,8 +458,9 @@ impl Server {
             "serving the virtual exo"
         );
         while !self.handle.stop.load(Ordering::SeqCst) {
-            let now_s = pacer.wait();
-            self.period(now_s)?;
+            let now_s =
+                pacer.wait_serving(IO_STEP, |into_period_s| self.serve_line(into_period_s))?;
+            self.period()?;
             if let (Some(due), Some(every)) = (next_report_s, self.report_every)
                 && now_s >= due
             {
@@ -471,44 +477,46 @@ impl Server {
             }
         }
         self.report.loop_stats = pacer.stats();
-        self.report.to_device = self.to_device.stats();
-        self.report.to_host = self.to_host.stats();
+        (self.report.to_device, self.report.to_host) = self.rig.line().stats();
         self.report.discarded = self.device.discarded;
         tracing::info!(loop_stats = %self.report.loop_stats, "stopped");
         Ok(self.report)
     }
 
-    /// One control period at `now_s`: link in, control channel, tick, link out.
-    fn period(&mut self, now_s: f64) -> Result<(), ServeError> {
+    /// Between ticks: the client's bytes onto the line, the line carried on, what reached
+    /// the client written to it.
+    fn serve_line(&mut self, into_period_s: f64) -> Result<(), ServeError> {
+        self.scratch.clear();
+        self.device.read(&mut self.scratch)?;
+        self.rig.host_wrote(&self.scratch);
+        self.scratch.clear();
+        self.rig.carry(into_period_s, &mut self.scratch);
+        if !self.scratch.is_empty() {
+            self.device.write(&self.scratch)?;
+        }
+        Ok(())
+    }
+
+    /// One control period: the client's bytes, the control channel, the rig's period.
+    fn period(&mut self) -> Result<(), ServeError> {
         let cut = self.handle.link_cut.load(Ordering::SeqCst);
-        self.to_device.set_up(!cut);
-        self.to_host.set_up(!cut);
+        self.rig.line_mut().cut_by_hand(cut);
 
         if let Some(connected) = self.device.poll_client()? {
             if connected {
                 self.report.clients += 1;
             }
             tracing::info!(connected, endpoint = %self.device_target(), "device link");
-            self.host_bytes.clear();
+            self.rig.line_mut().forget_host_bytes();
         }
-        self.device.read(&mut self.host_bytes)?;
-        let n = self.to_device.room(now_s).min(self.host_bytes.len());
-        self.to_device.push(now_s, &self.host_bytes[..n]);
-        self.host_bytes.drain(..n);
         self.scratch.clear();
-        self.to_device.pop(now_s, &mut self.scratch);
-        self.exo.receive(&self.scratch);
+        self.device.read(&mut self.scratch)?;
+        self.rig.host_wrote(&self.scratch);
 
         self.control_channel()?;
 
-        self.exo.tick()?;
-
         self.scratch.clear();
-        self.exo
-            .transmit_up_to(&mut self.scratch, self.to_host.room(now_s));
-        self.to_host.push(now_s, &self.scratch);
-        self.scratch.clear();
-        self.to_host.pop(now_s, &mut self.scratch);
+        self.rig.period(&mut self.scratch)?;
         if !self.scratch.is_empty() {
             self.device.write(&self.scratch)?;
         }
@@ -533,7 +541,10 @@ impl Server {
                     input = rest;
                 }
                 Feed::Message { message, rest } => {
-                    let reply: SimReply = self.exo.simulate(message);
+                    let reply: SimReply = self.rig.simulate(message);
+                    if matches!(message.command, SimCommand::Reset(_)) {
+                        tracing::info!("the virtual exo was power-cycled");
+                    }
                     self.report.control_requests += 1;
                     tracing::debug!(?message, ?reply, "control request");
                     let mut wire = [0u8; frame::MAX_FRAME_LEN];

@@ -9,13 +9,14 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 
 use kneexo_protocol::handshake::{self, HEARTBEAT_PERIOD_MS, Identity};
-use kneexo_protocol::sim::{Cue, Legs, Motion, SimCommand, SimReply};
+use kneexo_protocol::sim::{Cue, Legs, LinkDamage, LinkSetup, Motion, SimCommand, SimReply};
 use kneexo_protocol::{
     Command, Config, Decoder, DeviceMessage, DeviceToHost, Event, Feed, HelloReply, HostToDevice,
     Mode, NackReason, Telemetry, frame,
 };
 
 use crate::scenario::{Action, Scenario};
+use crate::sim::plant_setup;
 use crate::trace::{self, Direction, Record, TraceError, TraceWriter};
 use crate::transport::{Transport, TransportError};
 
@@ -62,7 +63,9 @@ pub enum SessionError {
         reason: NackReason,
     },
     /// The scenario needs a simulator and the target is not one.
-    #[error("{location}: action `{action}` needs the simulator; target {target} is not simulated")]
+    #[error(
+        "{location}: {action} needs the simulator; target {target} is not simulated (a served virtual exo needs --sim-control)"
+    )]
     NeedsSimulator {
         /// Where the scenario asks for it.
         location: String,
@@ -119,6 +122,10 @@ pub struct Recording {
     pub rejected_frames: u64,
     /// Requests sent again for want of an answer.
     pub retries: u64,
+    /// The simulated link's settings, when the target is simulated.
+    pub link: Option<LinkSetup>,
+    /// What the simulated link did, host → device and device → host, read at the end.
+    pub link_damage: Option<[LinkDamage; 2]>,
 }
 
 impl Recording {
@@ -196,18 +203,22 @@ impl<'a> Session<'a> {
     pub fn run(&mut self, scenario: &Scenario) -> Result<(), SessionError> {
         let result = self.run_inner(scenario);
         let safe = self.make_safe();
-        result.and(safe)
+        let damage = self.read_link_damage();
+        result.and(safe).and(damage)
     }
 
     fn run_inner(&mut self, scenario: &Scenario) -> Result<(), SessionError> {
-        if let Some(a) = scenario.needs_simulator()
+        if let Some((location, what)) = scenario.needs_simulator()
             && self.transport.simulator().is_none()
         {
             return Err(SessionError::NeedsSimulator {
-                location: a.location.to_string(),
-                action: format!("{:?}", a.action),
+                location: location.to_string(),
+                action: what,
                 target: self.transport.describe(),
             });
+        }
+        if self.transport.simulator().is_some() {
+            self.prepare_simulator(scenario)?;
         }
         self.handshake()?;
         self.setup(scenario.mode, scenario.config)?;
@@ -215,6 +226,51 @@ impl<'a> Session<'a> {
         self.timeline(scenario)?;
         self.recording.end_s = self.transport.now_s();
         Ok(())
+    }
+
+    /// Makes a simulated target the scenario's: power-cycles it into the scenario's plant
+    /// and seed, impairs its link as the scenario says, reads the link's settings back for
+    /// the trace, and throws away what the old firmware had on the line.
+    fn prepare_simulator(&mut self, scenario: &Scenario) -> Result<(), SessionError> {
+        self.sim_ok(
+            SimCommand::Reset(plant_setup(&scenario.sim, scenario.seed)),
+            "reset",
+        )?;
+        if let Some(link) = &scenario.link {
+            self.sim_ok(SimCommand::SetLink(link.setup), "the link's impairments")?;
+        }
+        if let SimReply::Link { setup, .. } = self.sim(SimCommand::GetLink)? {
+            self.recording.link = Some(setup);
+        }
+        let stale = self.transport.discard_stale_input()?;
+        if stale > 0 {
+            tracing::debug!(bytes = stale, "discarded what the old firmware had sent");
+        }
+        Ok(())
+    }
+
+    /// Reads the simulated link's counters into the recording and the trace.
+    fn read_link_damage(&mut self) -> Result<(), SessionError> {
+        if self.transport.simulator().is_none() {
+            return Ok(());
+        }
+        if let SimReply::LinkCounters {
+            to_device, to_host, ..
+        } = self.sim(SimCommand::GetLinkCounters)?
+        {
+            self.recording.link_damage = Some([to_device, to_host]);
+        }
+        Ok(())
+    }
+
+    /// A simulator request that must be acknowledged.
+    fn sim_ok(&mut self, command: SimCommand, what: &str) -> Result<(), SessionError> {
+        match self.sim(command)? {
+            SimReply::Ack { .. } => Ok(()),
+            reply => Err(SessionError::Transport(TransportError::Simulator(format!(
+                "the simulator refused {what}: {reply:?}"
+            )))),
+        }
     }
 
     /// Sends the hello and checks the reply.
@@ -370,8 +426,13 @@ impl<'a> Session<'a> {
             action: format!("{action:?}"),
         })?;
         match action {
-            Action::InjectFault(fault) => self.sim(SimCommand::InjectFault(fault))?,
-            Action::ClearPlantFaults => self.sim(SimCommand::ClearFaults)?,
+            Action::InjectFault(fault) => self.sim(SimCommand::InjectFault(fault)).map(|_| ())?,
+            Action::ClearPlantFaults => self.sim(SimCommand::ClearFaults).map(|_| ())?,
+            Action::CutLink { duration_s } => self
+                .sim(SimCommand::CutLink {
+                    duration_ms: (duration_s * 1e3).round() as u32,
+                })
+                .map(|_| ())?,
             Action::SilenceHost { duration_s } => self.silent_until_s = t + duration_s,
             Action::EmergencyStop => self.timeline_command(Command::EmergencyStop)?,
             Action::ClearFault => self.timeline_command(Command::ClearFault)?,
@@ -392,7 +453,7 @@ impl<'a> Session<'a> {
         self.last_config
     }
 
-    fn sim(&mut self, command: SimCommand) -> Result<(), SessionError> {
+    fn sim(&mut self, command: SimCommand) -> Result<SimReply, SessionError> {
         let t = self.transport.now_s();
         let sim = self
             .transport
@@ -400,7 +461,7 @@ impl<'a> Session<'a> {
             .ok_or_else(|| TransportError::Simulator("this target has no simulator".into()))?;
         let reply = sim.request(command)?;
         self.trace.write(&Record::Sim { t, command, reply })?;
-        Ok(())
+        Ok(reply)
     }
 
     /// A command during the timeline: a refusal is recorded for the expectations, not fatal.
@@ -443,6 +504,11 @@ impl<'a> Session<'a> {
                 let now = self.transport.now_s();
                 if now >= deadline {
                     break;
+                }
+                // Waiting for an answer that a damaged link may have lost must not starve
+                // the device's watchdog.
+                if self.recording.hello.is_some() {
+                    self.heartbeat_if_due()?;
                 }
                 self.pump(deadline.min(now + 0.005))?;
             }

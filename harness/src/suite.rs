@@ -8,7 +8,7 @@ use std::time::{Duration, Instant};
 use indicatif::{ProgressBar, ProgressStyle};
 use quick_junit::{NonSuccessKind, Report, TestCase, TestCaseStatus, TestSuite};
 
-use crate::runner::{RunError, RunOptions, RunResult, run_scenario};
+use crate::runner::{RunError, RunOptions, RunResult, run_scenario_with};
 use crate::session::Interrupt;
 use crate::transport::TargetSpec;
 
@@ -71,10 +71,12 @@ pub fn scenarios_in(dir: &Path) -> Result<Vec<PathBuf>, SuiteError> {
     Ok(files)
 }
 
-/// Runs every scenario of `dir`.
+/// Runs every scenario of `dir`; against a served virtual exo, `sim_control` is its control
+/// channel, and each scenario begins by power-cycling it into the scenario's plant.
 pub fn run_suite(
     dir: &Path,
     target: &TargetSpec,
+    sim_control: Option<&TargetSpec>,
     traces: &Path,
     interrupt: &Interrupt,
 ) -> Result<Vec<SuiteEntry>, SuiteError> {
@@ -99,13 +101,14 @@ pub fn run_suite(
             TargetSpec::Sim => traces.join(format!("{stem}.sim.jsonl")),
             _ => traces.join(format!("{stem}.jsonl")),
         };
-        let result = run_scenario(
+        let result = run_scenario_with(
             &path,
             &RunOptions {
                 target: target.clone(),
                 trace: Some(trace),
                 interrupt: interrupt.clone(),
             },
+            sim_control,
         );
         out.push(SuiteEntry {
             path,

@@ -4,6 +4,7 @@
 use std::collections::BTreeMap;
 use std::fmt::Write as _;
 
+use kneexo_protocol::sim::{LinkSetup, SimReply};
 use kneexo_protocol::units::bar_gauge_from_pa;
 use kneexo_protocol::{DeviceMessage, Event, EventKind, Telemetry};
 
@@ -41,6 +42,33 @@ fn decoded(trace: &Trace) -> Decoded {
         }
     }
     d
+}
+
+/// A simulated link's settings in words: `115200 baud 8N1, bit flips 1e-4, …` or `ideal`.
+pub fn describe_link(setup: &LinkSetup) -> String {
+    let mut parts = Vec::new();
+    if setup.baud > 0 {
+        parts.push(format!("{} baud 8N1", setup.baud));
+    }
+    for (name, ppb) in [
+        ("bit flips", setup.flip_ppb),
+        ("byte drops", setup.drop_ppb),
+        ("byte duplicates", setup.dup_ppb),
+    ] {
+        if ppb > 0 {
+            parts.push(format!("{name} {:.1e}", f64::from(ppb) * 1e-9));
+        }
+    }
+    if setup.delay_us > 0 {
+        parts.push(format!("delay {} ms", f64::from(setup.delay_us) * 1e-3));
+    }
+    if parts.is_empty() {
+        return "ideal (no line rate, no damage)".into();
+    }
+    if setup.flip_ppb + setup.drop_ppb + setup.dup_ppb > 0 {
+        parts.push(format!("damage seed {}", setup.seed));
+    }
+    parts.join(", ")
 }
 
 /// The readable summary of a trace.
@@ -144,6 +172,28 @@ pub fn summary(trace: &Trace) -> String {
             "device     worst control step {worst} µs, {overruns} overruns; link rx {} ok / {} rejected, tx {} dropped",
             last.rx_frames, last.rx_errors, last.tx_dropped
         );
+    }
+    for r in &trace.records {
+        let Record::Sim { reply, .. } = r else {
+            continue;
+        };
+        match *reply {
+            SimReply::Link { setup, .. } => {
+                let _ = writeln!(out, "link       {}", describe_link(&setup));
+            }
+            SimReply::LinkCounters {
+                to_device, to_host, ..
+            } => {
+                for (dir, d) in [("to device", to_device), ("to host  ", to_host)] {
+                    let _ = writeln!(
+                        out,
+                        "link {dir} {} bytes: {} bits flipped, {} dropped, {} duplicated, {} cut",
+                        d.bytes, d.flipped_bits, d.dropped, d.duplicated, d.cut
+                    );
+                }
+            }
+            _ => {}
+        }
     }
     let mut transitions: BTreeMap<String, usize> = BTreeMap::new();
     let mut faults = Vec::new();

@@ -51,7 +51,33 @@ pub trait Transport {
     fn wait(&mut self, until_s: f64, rx: &mut Vec<u8>) -> Result<(), TransportError>;
     /// The simulator's control channel, if this target is simulated.
     fn simulator(&mut self) -> Option<&mut dyn SimulatorChannel>;
+    /// Reads and throws away what the device sent before now (after a power cycle: the
+    /// rest of a frame the old firmware had begun), until the line has been quiet for
+    /// [`QUIET_S`] or [`MAX_DISCARD_S`] have passed; returns the bytes discarded.
+    fn discard_stale_input(&mut self) -> Result<usize, TransportError> {
+        let start = self.now_s();
+        let mut quiet_since = start;
+        let mut discarded = 0;
+        let mut junk = Vec::new();
+        loop {
+            let now = self.now_s();
+            if now - quiet_since >= QUIET_S || now - start >= MAX_DISCARD_S {
+                return Ok(discarded);
+            }
+            junk.clear();
+            self.wait(quiet_since + QUIET_S, &mut junk)?;
+            if !junk.is_empty() {
+                discarded += junk.len();
+                quiet_since = self.now_s();
+            }
+        }
+    }
 }
+
+/// How long a line must be quiet before stale input counts as gone, s.
+pub const QUIET_S: f64 = 0.02;
+/// Longest [`Transport::discard_stale_input`] reads, s.
+pub const MAX_DISCARD_S: f64 = 0.5;
 
 /// The simulator's control channel: cue the simulated subject, inject faults.
 pub trait SimulatorChannel {

@@ -230,6 +230,34 @@ fn a_serial_port_that_does_not_exist_exits_2() {
     );
 }
 
+/// A scenario that impairs the simulated link cannot run on a serial target without a
+/// simulator's control channel: it exits 2 naming the `[link]` section's line, before it
+/// sends anything (a pseudo-terminal nobody answers stands in for the exo).
+#[test]
+fn a_link_scenario_on_hardware_exits_2_naming_the_link_section() {
+    let d = TempDir::new("link-on-hardware");
+    let pty = nix::pty::openpty(None, None).expect("a pseudo-terminal");
+    let path = nix::unistd::ttyname(&pty.slave).expect("its name");
+    let scenario = Path::new(env!("CARGO_MANIFEST_DIR")).join("../scenarios/link/cut.toml");
+    let target = format!("serial:{}", path.display());
+    let o = kneexo(&d.0, args!["run", scenario, "--target", target]);
+    assert_eq!(code(&o), 2, "{}", said(&o));
+    let line = std::fs::read_to_string(&scenario)
+        .unwrap()
+        .lines()
+        .position(|l| l.trim() == "[link]")
+        .expect("cut.toml has a [link] section")
+        + 1;
+    let err = text(&o.stderr);
+    assert!(
+        err.contains(&format!(
+            "scenarios/link/cut.toml:{line}:1: [link] impairments needs the simulator"
+        )) && err.contains("--sim-control"),
+        "{}",
+        said(&o)
+    );
+}
+
 /// The keys of a JSON object, sorted.
 fn keys(v: &serde_json::Value) -> Vec<String> {
     let mut k: Vec<String> = v

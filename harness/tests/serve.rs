@@ -3,7 +3,10 @@
 //! as it reaches the bench hardware. A short scenario gives the in-process target's verdicts;
 //! each link impairment is survived with every lost or rejected frame counted and traced; a
 //! link dead for longer than the watchdog timeout leaves the device safe, and a new client's
-//! hello opens a new session. No timing is asserted: the machine may be loaded.
+//! hello opens a new session. The server starts with the default plant: the harness
+//! power-cycles it into each scenario's plant and link through the control channel, so a
+//! suite of scenarios runs against one server. No timing is asserted: the machine may be
+//! loaded.
 
 use std::net::SocketAddr;
 use std::path::{Path, PathBuf};
@@ -12,12 +15,12 @@ use std::time::{Duration, Instant};
 
 use kneexo_harness::link::Impairments;
 use kneexo_harness::runner::{RunOptions, RunResult, run_scenario, run_scenario_with};
-use kneexo_harness::scenario::Scenario;
 use kneexo_harness::serve::{Listen, ServeHandle, ServeOptions, ServeReport, Server};
 use kneexo_harness::session::{Interrupt, Session};
-use kneexo_harness::sim::plant_params;
+use kneexo_harness::suite::run_suite;
 use kneexo_harness::trace::{self, Header, Record, Trace, TraceWriter};
 use kneexo_harness::transport::{SerialTransport, TargetSpec};
+use kneexo_plant_sim::Params;
 use kneexo_protocol::{Command, DeviceMessage, Fault, Mode};
 
 /// One repetition with the BD-07A-35L (first charge 2.81 s): 11 s of session.
@@ -107,15 +110,16 @@ struct Served {
 }
 
 impl Served {
-    fn start(scenario: &Path, listen: Listen, impairments: Impairments) -> Served {
-        let s = Scenario::load(scenario, kneexo_firmware::DEFAULT_CONFIG).unwrap();
+    /// A server with the default plant (BD-04A-20L pump, seed 1), not the scenario's: the
+    /// harness's reset must make it the scenario's.
+    fn start(listen: Listen, impairments: Impairments) -> Served {
         let control = match listen {
             Listen::Pty => Listen::Pty,
             Listen::Tcp(_) => Listen::Tcp(loopback()),
         };
         let server = Server::bind(&ServeOptions {
-            params: plant_params(&s.sim),
-            seed: s.seed,
+            params: Params::default(),
+            seed: 1,
             device: listen,
             control,
             impairments,
@@ -175,10 +179,11 @@ fn verdicts(r: &RunResult) -> Vec<(String, bool)> {
         .collect()
 }
 
-fn same_verdicts_as_in_process(listen: Listen, name: &str) {
-    let path = write_scenario(name, SHORT);
+/// Runs `path` in process and on `served`; asserts that the in-process run passed and that
+/// the served run gave the same verdicts; returns the served run.
+fn same_verdicts(served: &Served, path: &Path, name: &str) -> RunResult {
     let in_process = run_scenario(
-        &path,
+        path,
         &RunOptions {
             target: TargetSpec::Sim,
             trace: Some(scratch(&format!("{name}.sim.jsonl"))),
@@ -186,14 +191,12 @@ fn same_verdicts_as_in_process(listen: Listen, name: &str) {
         },
     )
     .unwrap();
-    let served = Served::start(&path, listen, Impairments::default());
-    let remote = served.run(&path, &format!("{name}.served.jsonl"));
-    let report = served.stop();
-    assert!(in_process.passed(), "{:?}", verdicts(&in_process));
+    let remote = served.run(path, &format!("{name}.served.jsonl"));
+    assert!(in_process.passed(), "{name}: {:?}", verdicts(&in_process));
     assert_eq!(
         verdicts(&remote),
         verdicts(&in_process),
-        "{}",
+        "{name}: {}",
         remote
             .outcomes
             .iter()
@@ -201,6 +204,14 @@ fn same_verdicts_as_in_process(listen: Listen, name: &str) {
             .collect::<Vec<_>>()
             .join("\n")
     );
+    remote
+}
+
+fn same_verdicts_as_in_process(listen: Listen, name: &str) {
+    let path = write_scenario(name, SHORT);
+    let served = Served::start(listen, Impairments::default());
+    let remote = same_verdicts(&served, &path, name);
+    let report = served.stop();
     assert_eq!(remote.recording.lost_frames, 0);
     assert_eq!(remote.recording.rejected_frames, 0);
     assert!(report.control_requests >= 5, "cues reached the plant");
@@ -235,12 +246,13 @@ fn gaps_in_trace(t: &Trace) -> u64 {
     lost
 }
 
-/// Runs the seated scenario over an impaired pty link; checks that it completed and passed
-/// and that the harness's lost and rejected counts match its trace; returns the run and the
-/// server's report.
-fn survive(name: &str, impairments: Impairments) -> (RunResult, ServeReport) {
-    let path = write_scenario(name, SEATED);
-    let served = Served::start(&path, Listen::Pty, impairments);
+/// Runs the seated scenario with a `[link]` section over a pty link (the server impaired by
+/// `impairments` to begin with, the scenario's `[link]` through the control channel); checks
+/// that it completed and passed and that the harness's lost and rejected counts match its
+/// trace; returns the run and the server's report.
+fn survive(name: &str, link: &str, impairments: Impairments) -> (RunResult, ServeReport) {
+    let path = write_scenario(name, &format!("{SEATED}\n{link}"));
+    let served = Served::start(Listen::Pty, impairments);
     let result = served.run(&path, &format!("{name}.jsonl"));
     let report = served.stop();
     assert!(
@@ -271,10 +283,8 @@ fn device_link(r: &RunResult) -> kneexo_protocol::LinkCounters {
 fn flipped_bits_are_rejected_and_counted_on_both_sides() {
     let (r, report) = survive(
         "flips",
-        Impairments {
-            flip_rate: 1e-3,
-            ..Impairments::default()
-        },
+        "[link]\nflip_rate = 1e-3\n",
+        Impairments::default(),
     );
     assert!(report.to_host.flipped_bits > 0 && report.to_device.flipped_bits > 0);
     assert!(
@@ -289,10 +299,8 @@ fn flipped_bits_are_rejected_and_counted_on_both_sides() {
 fn dropped_bytes_lose_frames_that_are_counted() {
     let (r, report) = survive(
         "drops",
-        Impairments {
-            drop_rate: 1e-3,
-            ..Impairments::default()
-        },
+        "[link]\ndrop_rate = 1e-3\n",
+        Impairments::default(),
     );
     assert!(report.to_host.dropped > 0 && report.to_device.dropped > 0);
     assert!(r.recording.lost_frames > 0);
@@ -302,13 +310,7 @@ fn dropped_bytes_lose_frames_that_are_counted() {
 
 #[test]
 fn duplicated_bytes_are_rejected_and_counted() {
-    let (r, report) = survive(
-        "dups",
-        Impairments {
-            dup_rate: 1e-3,
-            ..Impairments::default()
-        },
-    );
+    let (r, report) = survive("dups", "[link]\ndup_rate = 1e-3\n", Impairments::default());
     assert!(report.to_host.duplicated > 0 && report.to_device.duplicated > 0);
     assert!(r.recording.rejected_frames > 0);
     assert!(device_link(&r).rx_errors > 0);
@@ -316,17 +318,116 @@ fn duplicated_bytes_are_rejected_and_counted() {
 
 #[test]
 fn delayed_bytes_lose_nothing() {
-    let (r, _) = survive(
-        "delay",
-        Impairments {
-            delay_s: 0.03,
-            ..Impairments::default()
-        },
-    );
+    let (r, _) = survive("delay", "[link]\ndelay_ms = 30\n", Impairments::default());
     assert_eq!(r.recording.lost_frames, 0);
     assert_eq!(r.recording.rejected_frames, 0);
     assert_eq!(device_link(&r).rx_errors, 0);
     assert_eq!(device_link(&r).tx_dropped, 0);
+}
+
+#[test]
+fn the_servers_own_impairments_apply_when_the_scenario_names_none() {
+    let (r, report) = survive(
+        "server-flips",
+        "",
+        Impairments {
+            flip_rate: 1e-3,
+            ..Impairments::default()
+        },
+    );
+    assert!(report.to_host.flipped_bits > 0 && report.to_device.flipped_bits > 0);
+    assert!(r.recording.rejected_frames > 0 && device_link(&r).rx_errors > 0);
+    let link = r
+        .recording
+        .link
+        .expect("the link's settings were read back");
+    assert_eq!(link.flip_ppb, 1_000_000, "{link:?}");
+    let damage = r.recording.link_damage.expect("and its counters");
+    assert!(damage[1].flipped_bits > 0, "{damage:?}");
+}
+
+/// A pump killed by one scenario, then a scenario that needs a working pump and a fresh
+/// plant at atmospheric pressure, with another pump than the server's: the second passes
+/// only if the harness power-cycled the served exo into its plant.
+#[test]
+fn a_suite_against_one_served_exo_power_cycles_it_into_each_scenarios_plant() {
+    let dir = scratch("suite");
+    std::fs::create_dir_all(&dir).unwrap();
+    std::fs::write(
+        dir.join("1-pump-dead.toml"),
+        r#"
+[scenario]
+name = "suite-pump-dead"
+seed = 8
+[device]
+mode = "assisted"
+setpoint_bar_gauge = 3.2
+[[motion]]
+sit_s = 2.0
+[[action]]
+at_s = 0.0
+do = "pump_weak"
+flow_percent = 0
+[[expect]]
+kind = "pressure"
+label = "nothing rises with a dead pump"
+from_s = 0.5
+to_s = 2.0
+min_bar_gauge = -0.1
+max_bar_gauge = 0.1
+"#,
+    )
+    .unwrap();
+    let short = SHORT.replace("serve-short", "suite-short");
+    std::fs::write(dir.join("2-short.toml"), short).unwrap();
+    let served = Served::start(Listen::Pty, Impairments::default());
+    let entries = run_suite(
+        &dir,
+        &TargetSpec::parse(&served.device).unwrap(),
+        Some(&TargetSpec::parse(&served.control).unwrap()),
+        &dir.join("traces"),
+        &Interrupt::new(),
+    )
+    .unwrap();
+    served.stop();
+    assert_eq!(entries.len(), 2);
+    for e in &entries {
+        let r = e.result.as_ref().unwrap_or_else(|err| panic!("{err}"));
+        assert!(
+            r.passed(),
+            "{}: {:?}",
+            e.path.display(),
+            r.outcomes
+                .iter()
+                .map(|o| format!("{}: {}", o.label, o.detail))
+                .collect::<Vec<_>>()
+        );
+        let t = Trace::read(&r.trace).unwrap();
+        assert!(
+            t.records.iter().any(|rec| matches!(
+                rec,
+                Record::Sim {
+                    command: kneexo_protocol::sim::SimCommand::Reset(_),
+                    ..
+                }
+            )),
+            "the trace records the reset"
+        );
+    }
+}
+
+/// The shipped link scenarios over a real pty give the in-process verdicts.
+#[test]
+fn shipped_link_scenarios_over_a_pty_give_the_in_process_verdicts() {
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../scenarios/link");
+    let served = Served::start(Listen::Pty, Impairments::default());
+    for name in ["cut", "bit-flips"] {
+        same_verdicts(
+            &served,
+            &dir.join(format!("{name}.toml")),
+            &format!("shipped-{name}"),
+        );
+    }
 }
 
 /// A session by hand over a served pty: the session's requests, with heartbeats from here.
@@ -383,8 +484,7 @@ fn keep_alive(session: &mut Session<'_>, opened: Instant, s: f64) {
 
 #[test]
 fn a_link_dead_beyond_the_watchdog_timeout_leaves_the_device_safe_and_a_new_hello_restarts() {
-    let path = write_scenario("dead-link", SEATED);
-    let served = Served::start(&path, Listen::Pty, Impairments::default());
+    let served = Served::start(Listen::Pty, Impairments::default());
     {
         let mut client = Client::open(&served.device, "dead-link-1");
         let (mut session, opened) = client.session();

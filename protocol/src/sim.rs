@@ -112,6 +112,71 @@ pub enum PlantFault {
     },
 }
 
+/// The pump model of the simulated plant (the paper's two, Table I).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize, Schema)]
+#[cfg_attr(feature = "proptest", derive(proptest_derive::Arbitrary))]
+pub enum SimPump {
+    /// BD-04A-20L.
+    Bd04a20l,
+    /// BD-07A-35L.
+    Bd07a35l,
+}
+
+/// The simulated plant a scenario runs against: what [`SimCommand::Reset`] builds. Angles in
+/// µrad and times in µs, so that a setup crosses the wire exactly and the in-process
+/// simulator, which builds its plant from the same setup, is the served one bit for bit.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize, Schema)]
+#[cfg_attr(feature = "proptest", derive(proptest_derive::Arbitrary))]
+pub struct PlantSetup {
+    /// The pump.
+    pub pump: SimPump,
+    /// The subject's seated knee angle, µrad; `None`: the plant's calibrated one.
+    pub seated_angle_urad: Option<u32>,
+    /// The right leg starts each movement this much after the left, µs.
+    pub right_leg_delay_us: u32,
+    /// The right knee's seated angle minus the left's, µrad.
+    pub right_seated_offset_urad: i32,
+    /// Standard deviation of the subject's knee-angle tremor, µrad.
+    pub tremor_urad: u32,
+    /// Seed of the plant's noise.
+    pub seed: u64,
+}
+
+/// What the virtual serial link does to the bytes it carries, both directions; each
+/// direction draws its damage from its own generator seeded from `seed`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize, Schema)]
+#[cfg_attr(feature = "proptest", derive(proptest_derive::Arbitrary))]
+pub struct LinkSetup {
+    /// Line rate, baud, 8N1 (ten bit times a byte); 0: as fast as the bytes come.
+    pub baud: u32,
+    /// Probability that a bit is flipped, parts per billion.
+    pub flip_ppb: u32,
+    /// Probability that a byte is lost, parts per billion.
+    pub drop_ppb: u32,
+    /// Probability that a byte arrives twice, parts per billion.
+    pub dup_ppb: u32,
+    /// Extra delay of every byte after its time on the wire, µs.
+    pub delay_us: u32,
+    /// Seed of the damage.
+    pub seed: u64,
+}
+
+/// What one direction of the virtual link did since the last reset.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default, Serialize, Deserialize, Schema)]
+#[cfg_attr(feature = "proptest", derive(proptest_derive::Arbitrary))]
+pub struct LinkDamage {
+    /// Bytes handed to the line.
+    pub bytes: u32,
+    /// Bits flipped.
+    pub flipped_bits: u32,
+    /// Bytes lost at random.
+    pub dropped: u32,
+    /// Bytes delivered twice.
+    pub duplicated: u32,
+    /// Bytes lost while the link was cut.
+    pub cut: u32,
+}
+
 /// A command on the simulator's control channel.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Schema)]
 #[cfg_attr(feature = "proptest", derive(proptest_derive::Arbitrary))]
@@ -124,6 +189,22 @@ pub enum SimCommand {
     ClearFaults,
     /// Ask for a [`SimReply::Status`].
     Status,
+    /// Power-cycle the virtual exo: a new plant from this setup, the firmware rebooted (its
+    /// session closed, its faults and counters cleared), the link's queues and counters
+    /// emptied. The link keeps its [`LinkSetup`].
+    Reset(PlantSetup),
+    /// Impair the virtual serial link from now on (both directions; counters carry on).
+    SetLink(LinkSetup),
+    /// Ask for a [`SimReply::Link`].
+    GetLink,
+    /// Ask for a [`SimReply::LinkCounters`].
+    GetLinkCounters,
+    /// Cut the virtual serial link both ways for this long, ms: everything sent meanwhile
+    /// is lost, as with a pulled cable.
+    CutLink {
+        /// How long, ms.
+        duration_ms: u32,
+    },
 }
 
 /// A request on the simulator's control channel.
@@ -140,7 +221,8 @@ pub struct SimRequest {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize, Schema)]
 #[cfg_attr(feature = "proptest", derive(proptest_derive::Arbitrary))]
 pub enum SimRefusal {
-    /// A parameter is outside its range (duration 0, flow above 100 %).
+    /// A parameter is outside its range (duration 0, flow above 100 %, a probability above
+    /// one, a plant the simulator cannot build).
     InvalidValue,
     /// Too many faults are injected already.
     TooManyFaults,
@@ -173,4 +255,33 @@ pub enum SimReply {
         /// Faults injected at the moment.
         injected_faults: u8,
     },
+    /// The virtual link's settings.
+    Link {
+        /// The request answered.
+        request_id: u16,
+        /// Its settings.
+        setup: LinkSetup,
+    },
+    /// What the virtual link did since the last reset.
+    LinkCounters {
+        /// The request answered.
+        request_id: u16,
+        /// Host → device.
+        to_device: LinkDamage,
+        /// Device → host since the last reset.
+        to_host: LinkDamage,
+    },
+}
+
+impl SimReply {
+    /// The request this answers.
+    pub fn request_id(&self) -> u16 {
+        match *self {
+            SimReply::Ack { request_id }
+            | SimReply::Nack { request_id, .. }
+            | SimReply::Status { request_id, .. }
+            | SimReply::Link { request_id, .. }
+            | SimReply::LinkCounters { request_id, .. } => request_id,
+        }
+    }
 }

@@ -72,3 +72,53 @@ fn largest_telemetry_fits_the_frame_limit() {
     };
     assert!(frame_len(&msg) <= frame::MAX_FRAME_LEN);
 }
+
+/// The simulator channel's largest requests and replies, every field at its widest.
+#[test]
+fn largest_simulator_messages_fit_the_frame_limit() {
+    use kneexo_protocol::sim::*;
+    let damage = LinkDamage {
+        bytes: u32::MAX,
+        flipped_bits: u32::MAX,
+        dropped: u32::MAX,
+        duplicated: u32::MAX,
+        cut: u32::MAX,
+    };
+    let setup = LinkSetup {
+        baud: u32::MAX,
+        flip_ppb: u32::MAX,
+        drop_ppb: u32::MAX,
+        dup_ppb: u32::MAX,
+        delay_us: u32::MAX,
+        seed: u64::MAX,
+    };
+    let plant = PlantSetup {
+        pump: SimPump::Bd07a35l,
+        seated_angle_urad: Some(u32::MAX),
+        right_leg_delay_us: u32::MAX,
+        right_seated_offset_urad: i32::MIN,
+        tremor_urad: u32::MAX,
+        seed: u64::MAX,
+    };
+    for command in [SimCommand::Reset(plant), SimCommand::SetLink(setup)] {
+        let n = frame_len(&SimRequest {
+            request_id: u16::MAX,
+            command,
+        });
+        assert!(n <= frame::MAX_FRAME_LEN, "{command:?}: {n} bytes");
+    }
+    for reply in [
+        SimReply::Link {
+            request_id: u16::MAX,
+            setup,
+        },
+        SimReply::LinkCounters {
+            request_id: u16::MAX,
+            to_device: damage,
+            to_host: damage,
+        },
+    ] {
+        let n = frame_len(&reply);
+        assert!(n <= frame::MAX_FRAME_LEN, "{reply:?}: {n} bytes");
+    }
+}

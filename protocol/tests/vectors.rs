@@ -9,7 +9,8 @@ use std::collections::BTreeMap;
 
 use kneexo_protocol::plant::{BoardToPlant, PlantToBoard, SensorSample};
 use kneexo_protocol::sim::{
-    Chamber, Cue, Legs, Motion, PlantFault, SimCommand, SimRefusal, SimReply, SimRequest,
+    Chamber, Cue, Legs, LinkDamage, LinkSetup, Motion, PlantFault, PlantSetup, SimCommand, SimPump,
+    SimRefusal, SimReply, SimRequest,
 };
 use kneexo_protocol::*;
 use serde::{Serialize, de::DeserializeOwned};
@@ -311,6 +312,57 @@ fn table() -> Vec<(&'static str, Any)> {
         ("sim.clear_faults", sim(9, SimCommand::ClearFaults)),
         ("sim.status", sim(10, SimCommand::Status)),
         (
+            "sim.reset",
+            sim(
+                11,
+                SimCommand::Reset(PlantSetup {
+                    pump: SimPump::Bd07a35l,
+                    seated_angle_urad: Some(1_618_443),
+                    right_leg_delay_us: 150_000,
+                    right_seated_offset_urad: -20_000,
+                    tremor_urad: 2_000,
+                    seed: 7,
+                }),
+            ),
+        ),
+        ("sim.set_link", sim(12, SimCommand::SetLink(LINK))),
+        ("sim.get_link", sim(13, SimCommand::GetLink)),
+        (
+            "sim.get_link_counters",
+            sim(14, SimCommand::GetLinkCounters),
+        ),
+        (
+            "sim.cut_link",
+            sim(15, SimCommand::CutLink { duration_ms: 600 }),
+        ),
+        (
+            "sim.reply.link",
+            Any::SimRep(SimReply::Link {
+                request_id: 13,
+                setup: LINK,
+            }),
+        ),
+        (
+            "sim.reply.link_counters",
+            Any::SimRep(SimReply::LinkCounters {
+                request_id: 14,
+                to_device: LinkDamage {
+                    bytes: 3_644,
+                    flipped_bits: 7,
+                    dropped: 0,
+                    duplicated: 0,
+                    cut: 0,
+                },
+                to_host: LinkDamage {
+                    bytes: 75_661,
+                    flipped_bits: 57,
+                    dropped: 9,
+                    duplicated: 6,
+                    cut: 0,
+                },
+            }),
+        ),
+        (
             "sim.reply.ack",
             Any::SimRep(SimReply::Ack { request_id: 1 }),
         ),
@@ -350,6 +402,15 @@ fn table() -> Vec<(&'static str, Any)> {
         ),
     ]
 }
+
+const LINK: LinkSetup = LinkSetup {
+    baud: 115_200,
+    flip_ppb: 100_000,
+    drop_ppb: 0,
+    dup_ppb: 1_000,
+    delay_us: 5_000,
+    seed: 3,
+};
 
 struct Vector {
     payload: Vec<u8>,

@@ -8,7 +8,7 @@ encoder and decoder. Run: python3 protocol/tools/wire_vectors.py > /tmp/vectors.
 """
 import sys
 
-SCHEMA_ID = int(sys.argv[1], 16) if len(sys.argv) > 1 else 0x263D65EC
+SCHEMA_ID = int(sys.argv[1], 16) if len(sys.argv) > 1 else 0x2E5C658B
 
 
 def varint(n):
@@ -163,10 +163,22 @@ VECTORS = [
                                            varint(SENSOR["AngleRight"]))),
     ("sim.clear_faults", cat(varint(9), varint(2))),
     ("sim.status", cat(varint(10), varint(3))),
+    ("sim.reset", cat(varint(11), varint(4), varint(1), u8(1), varint(1_618_443),
+                      varint(150_000), zigzag(-20_000), varint(2_000), varint(7))),
+    ("sim.set_link", cat(varint(12), varint(5), varint(115_200), varint(100_000), varint(0),
+                         varint(1_000), varint(5_000), varint(3))),
+    ("sim.get_link", cat(varint(13), varint(6))),
+    ("sim.get_link_counters", cat(varint(14), varint(7))),
+    ("sim.cut_link", cat(varint(15), varint(8), varint(600))),
     ("sim.reply.ack", cat(varint(0), varint(1))),
     ("sim.reply.nack", cat(varint(1), varint(2), varint(0))),
     ("sim.reply.status", cat(varint(2), varint(10), varint(12_500_000), zigzag(1867), zigzag(0),
                              u8(1))),
+    ("sim.reply.link", cat(varint(3), varint(13), varint(115_200), varint(100_000), varint(0),
+                           varint(1_000), varint(5_000), varint(3))),
+    ("sim.reply.link_counters", cat(varint(4), varint(14), varint(3_644), varint(7), varint(0),
+                                    varint(0), varint(0), varint(75_661), varint(57), varint(9),
+                                    varint(6), varint(0))),
     ("plant.sample", cat(varint(0), varint(4242), varint(2889), varint(2889), varint(392),
                          varint(526), varint(526))),
     ("plant.outputs", cat(varint(0), varint(4242), u8(0b10_1010))),

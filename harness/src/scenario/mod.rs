@@ -12,7 +12,7 @@ use std::fmt;
 use std::ops::Range;
 use std::path::Path;
 
-use kneexo_protocol::sim::{Chamber, Motion, PlantFault};
+use kneexo_protocol::sim::{Chamber, LinkSetup, Motion, PlantFault};
 use kneexo_protocol::types::{Fault, Mode, Phase, Sensor, Valve, ValvePosition};
 use kneexo_protocol::{Config, NackReason, units};
 use toml::Spanned;
@@ -86,6 +86,16 @@ pub struct SimSettings {
     pub tremor_rad: f64,
 }
 
+/// A scenario's `[link]` section: the virtual serial link's impairments.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct LinkImpairments {
+    /// As the simulator channel carries them.
+    pub setup: LinkSetup,
+    /// Where the file states them.
+    #[serde(skip)]
+    pub location: Location,
+}
+
 /// One movement of the subject, at its place in the timeline.
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
 pub struct Movement {
@@ -117,6 +127,11 @@ pub enum Action {
     Disarm,
     /// Arms.
     Arm,
+    /// Cuts the virtual serial link both ways for this long, s (simulator only).
+    CutLink {
+        /// Duration, s.
+        duration_s: f64,
+    },
     /// Sends a new pressure setpoint (absolute Pa), the rest of the configuration unchanged;
     /// the harness disarms before and re-arms after.
     SetSetpoint {
@@ -128,7 +143,10 @@ pub enum Action {
 impl Action {
     /// Whether only a simulated plant can carry this out.
     pub fn simulator_only(&self) -> bool {
-        matches!(self, Action::InjectFault(_) | Action::ClearPlantFaults)
+        matches!(
+            self,
+            Action::InjectFault(_) | Action::ClearPlantFaults | Action::CutLink { .. }
+        )
     }
 }
 
@@ -239,6 +257,16 @@ pub enum Check {
     },
     /// No frame lost or rejected in either direction.
     NoLinkErrors,
+    /// The link's damage is seen and counted on both sides, within bounds: frames the host's
+    /// decoder rejected, device frames lost (gaps in `seq`), host frames the device rejected.
+    LinkDamage {
+        /// Rejected by the host, least and most.
+        rejected: (u32, u32),
+        /// Lost, least and most.
+        lost: (u32, u32),
+        /// Rejected by the device, least and most.
+        device_rejected: (u32, u32),
+    },
     /// The fault is raised, and the device in its safe state, within a time of a moment of
     /// the timeline (by default the session's first action).
     FaultRaised {
@@ -293,6 +321,8 @@ pub struct Scenario {
     pub config: Config,
     /// Simulator-only settings.
     pub sim: SimSettings,
+    /// Impairments of the virtual serial link (simulator only); `None`: the target's own.
+    pub link: Option<LinkImpairments>,
     /// The subject's movements, in time order, back to back.
     pub motion: Vec<Movement>,
     /// Timed actions, in time order.
@@ -339,8 +369,14 @@ impl Scenario {
     }
 
     /// Whether any action needs a simulated plant.
-    pub fn needs_simulator(&self) -> Option<&TimedAction> {
-        self.actions.iter().find(|a| a.action.simulator_only())
+    pub fn needs_simulator(&self) -> Option<(&Location, String)> {
+        if let Some(link) = &self.link {
+            return Some((&link.location, "[link] impairments".to_string()));
+        }
+        self.actions
+            .iter()
+            .find(|a| a.action.simulator_only())
+            .map(|a| (&a.location, format!("{:?}", a.action)))
     }
 }
 
@@ -348,6 +384,13 @@ struct Resolver<'a> {
     text: &'a str,
     file: &'a str,
 }
+
+/// Slowest and fastest line rates a `[link]` may name, baud.
+const MIN_BAUD: u32 = 300;
+const MAX_BAUD: u32 = 4_000_000;
+/// Largest probability a `[link]` may name: beyond one damaged bit or byte in ten nothing
+/// gets through, and a typo (`1e-1` for `1e-4`) should be an error.
+const MAX_LINK_RATE: f64 = 0.1;
 
 /// Deepest nesting of repeat blocks.
 const MAX_REPEAT_DEPTH: usize = 4;
@@ -382,6 +425,10 @@ impl Resolver<'_> {
         }
         let (mode, config) = self.device(&raw.device, defaults)?;
         let sim = self.sim(&raw.sim)?;
+        let link = match &raw.link {
+            Some(l) => Some(self.link(l, raw.scenario.seed)?),
+            None => None,
+        };
         let mut motion = Vec::new();
         let mut t = 0.0;
         for item in &raw.motion {
@@ -405,9 +452,51 @@ impl Resolver<'_> {
             mode,
             config,
             sim,
+            link,
             motion,
             actions,
             expectations,
+        })
+    }
+
+    fn link(&self, l: &Spanned<raw::Link>, seed: u64) -> Result<LinkImpairments, ScenarioError> {
+        let r = l.get_ref();
+        let baud = match &r.baud {
+            None => crate::transport::DEFAULT_BAUD,
+            Some(b) => {
+                let v = *b.get_ref();
+                if v != 0 && !(MIN_BAUD..=MAX_BAUD).contains(&v) {
+                    return Err(self.error(
+                        b.span(),
+                        format!(
+                            "link.baud must be 0 (unlimited) or {MIN_BAUD} … {MAX_BAUD}, got {v}"
+                        ),
+                    ));
+                }
+                v
+            }
+        };
+        let rate = |v: &Option<Spanned<f64>>, key: &str| -> Result<f64, ScenarioError> {
+            match v {
+                None => Ok(0.0),
+                Some(v) => self.finite_in(v, 0.0, MAX_LINK_RATE, key, "(a probability)"),
+            }
+        };
+        let delay_s = match &r.delay_ms {
+            None => 0.0,
+            Some(v) => self.finite_in(v, 0.0, 1_000.0, "link.delay_ms", "milliseconds")? * 1e-3,
+        };
+        let impairments = crate::link::Impairments {
+            baud: (baud > 0).then_some(baud),
+            flip_rate: rate(&r.flip_rate, "link.flip_rate")?,
+            drop_rate: rate(&r.drop_rate, "link.drop_rate")?,
+            dup_rate: rate(&r.dup_rate, "link.dup_rate")?,
+            delay_s,
+        };
+        let seed = r.seed.as_ref().map_or(seed, |s| *s.get_ref());
+        Ok(LinkImpairments {
+            setup: impairments.to_setup(seed),
+            location: self.location(l.span().start),
         })
     }
 
@@ -668,6 +757,11 @@ impl Resolver<'_> {
                 let duration_s = self.finite_in(d, 0.001, 3_600.0, "duration_s", "seconds")?;
                 (Action::SilenceHost { duration_s }, &["duration_s"])
             }
+            "cut_link" => {
+                let d = self.required(&r.duration_s, a, "duration_s")?;
+                let duration_s = self.finite_in(d, 0.001, 3_600.0, "duration_s", "seconds")?;
+                (Action::CutLink { duration_s }, &["duration_s"])
+            }
             "emergency_stop" => (Action::EmergencyStop, &[]),
             "clear_fault" => (Action::ClearFault, &[]),
             "disarm" => (Action::Disarm, &[]),
@@ -826,6 +920,42 @@ impl Resolver<'_> {
                 &["min_bar"],
             ),
             "no_link_errors" => (Check::NoLinkErrors, &[]),
+            "link_damage" => {
+                let range = |lo: &Option<Spanned<u32>>,
+                             hi: &Option<Spanned<u32>>,
+                             key: &str|
+                 -> Result<(u32, u32), ScenarioError> {
+                    let lo_v = lo.as_ref().map_or(0, |v| *v.get_ref());
+                    let hi_v = hi.as_ref().map_or(u32::MAX, |v| *v.get_ref());
+                    if lo_v > hi_v {
+                        let span = hi.as_ref().map_or(e.span(), |v| v.span());
+                        return Err(self.error(
+                            span,
+                            format!("max_{key} ({hi_v}) must not be below min_{key} ({lo_v})"),
+                        ));
+                    }
+                    Ok((lo_v, hi_v))
+                };
+                (
+                    Check::LinkDamage {
+                        rejected: range(&r.min_rejected, &r.max_rejected, "rejected")?,
+                        lost: range(&r.min_lost, &r.max_lost, "lost")?,
+                        device_rejected: range(
+                            &r.min_device_rejected,
+                            &r.max_device_rejected,
+                            "device_rejected",
+                        )?,
+                    },
+                    &[
+                        "min_rejected",
+                        "max_rejected",
+                        "min_lost",
+                        "max_lost",
+                        "min_device_rejected",
+                        "max_device_rejected",
+                    ],
+                )
+            }
             "no_fault" => (Check::NoFault, &[]),
             "fault" => {
                 let f = self.required(&r.fault, e, "fault")?;
@@ -996,7 +1126,8 @@ impl ParamSet {
         present!(r; leg, sequence, repetitions, at, repetition, bar_gauge, tolerance_bar,
                  min_bar_gauge, max_bar_gauge, from_s, to_s, nm, tolerance_nm, s, tolerance_s,
                  max_s, min_bar, fault, within_ms, after_s, reason, pressure_band_bar,
-                 torque_band_nm)
+                 torque_band_nm, min_rejected, max_rejected, min_lost, max_lost,
+                 min_device_rejected, max_device_rejected)
     }
 
     fn only(&self, r: &Resolver<'_>, allowed: &[&str], what: &str) -> Result<(), ScenarioError> {
@@ -1031,6 +1162,7 @@ const ACTIONS: &[&str] = &[
     "sensor_disconnected",
     "clear_plant_faults",
     "silence_host",
+    "cut_link",
     "emergency_stop",
     "clear_fault",
     "disarm",
@@ -1046,6 +1178,7 @@ const EXPECTS: &[&str] = &[
     "pump_on_time",
     "air_recovered",
     "no_link_errors",
+    "link_damage",
     "no_fault",
     "fault",
     "nack",

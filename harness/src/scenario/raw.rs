@@ -14,6 +14,7 @@ pub struct File {
     pub device: Device,
     #[serde(default)]
     pub sim: Sim,
+    pub link: Option<Spanned<Link>>,
     #[serde(default)]
     pub motion: Vec<Spanned<MotionItem>>,
     #[serde(default)]
@@ -67,6 +68,18 @@ pub struct Sim {
     pub right_seated_offset_deg: Option<Spanned<f64>>,
     /// Standard deviation of the knee-angle tremor the subject adds, degrees.
     pub tremor_deg: Option<Spanned<f64>>,
+}
+
+/// The virtual serial link's impairments (simulator only).
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Link {
+    pub baud: Option<Spanned<u32>>,
+    pub flip_rate: Option<Spanned<f64>>,
+    pub drop_rate: Option<Spanned<f64>>,
+    pub dup_rate: Option<Spanned<f64>>,
+    pub delay_ms: Option<Spanned<f64>>,
+    pub seed: Option<Spanned<u64>>,
 }
 
 /// One entry of the motion script: a single movement or a repeat block.
@@ -131,4 +144,10 @@ pub struct Expect {
     pub reason: Option<Spanned<String>>,
     pub pressure_band_bar: Option<Spanned<f64>>,
     pub torque_band_nm: Option<Spanned<f64>>,
+    pub min_rejected: Option<Spanned<u32>>,
+    pub max_rejected: Option<Spanned<u32>>,
+    pub min_lost: Option<Spanned<u32>>,
+    pub max_lost: Option<Spanned<u32>>,
+    pub min_device_rejected: Option<Spanned<u32>>,
+    pub max_device_rejected: Option<Spanned<u32>>,
 }

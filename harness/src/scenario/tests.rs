@@ -166,3 +166,54 @@ fn columns_count_characters_not_bytes() {
         "{e}"
     );
 }
+
+#[test]
+fn a_link_section_resolves_into_the_simulator_channel_settings() {
+    let s = parse(
+        "[scenario]\nname = \"x\"\nseed = 4\n[link]\nflip_rate = 1e-4\ndelay_ms = 5\n\
+         [[action]]\nat_s = 1\ndo = \"cut_link\"\nduration_s = 0.6\n",
+    )
+    .unwrap();
+    let link = s.link.as_ref().expect("a [link] section");
+    assert_eq!(
+        (
+            link.setup.baud,
+            link.setup.flip_ppb,
+            link.setup.drop_ppb,
+            link.setup.delay_us,
+            link.setup.seed
+        ),
+        (115_200, 100_000, 0, 5_000, 4),
+        "115 200 baud unless told, the scenario's seed unless told"
+    );
+    assert_eq!(link.location.line, 4);
+    assert_eq!(s.actions[0].action, Action::CutLink { duration_s: 0.6 });
+    let (location, what) = s.needs_simulator().expect("a link needs the simulator");
+    assert_eq!((location.line, what.as_str()), (4, "[link] impairments"));
+    assert!(parse("[scenario]\nname = \"x\"\n").unwrap().link.is_none());
+}
+
+#[test]
+fn bad_link_settings_point_at_the_value() {
+    let e = err("[scenario]\nname = \"x\"\n[link]\nbaud = 100\n");
+    assert_eq!(
+        e,
+        "s.toml:4:8: link.baud must be 0 (unlimited) or 300 … 4000000, got 100"
+    );
+    let e = err("[scenario]\nname = \"x\"\n[link]\nflip_rate = 0.5\n");
+    assert!(
+        e.starts_with("s.toml:4:13: link.flip_rate must be 0 … 0.1"),
+        "{e}"
+    );
+    let e = err("[scenario]\nname = \"x\"\n[link]\nloss = 0.1\n");
+    assert!(e.starts_with("s.toml:4:1: unknown field `loss`"), "{e}");
+    let e = err(
+        "[scenario]\nname = \"x\"\n[[expect]]\nkind = \"link_damage\"\nmin_lost = 5\nmax_lost = 2\n",
+    );
+    assert_eq!(
+        e,
+        "s.toml:6:12: max_lost (2) must not be below min_lost (5)"
+    );
+    let e = err("[scenario]\nname = \"x\"\n[[action]]\nat_s = 1\ndo = \"cut_link\"\n");
+    assert_eq!(e, "s.toml:3:1: missing key `duration_s`");
+}

@@ -13,24 +13,45 @@ use kneexo_firmware::board::Board as _;
 use kneexo_firmware::{CONTROL_PERIOD_US, Controller, HostBoard, run_tick};
 use kneexo_plant_sim::{BD_04A_20L, BD_07A_35L, Params, Plant, PlantError};
 use kneexo_protocol::sensor::SensorCalibration;
-use kneexo_protocol::sim::{SimCommand, SimRefusal, SimReply, SimRequest};
+use kneexo_protocol::sim::{
+    LinkSetup, PlantSetup, SimCommand, SimPump, SimRefusal, SimReply, SimRequest,
+};
 use kneexo_protocol::{Board, Decoder, Feed, Leg, frame};
 
+use crate::link::{IDEAL_LINK, Line};
 use crate::scenario::{PumpModel, SimSettings};
 use crate::transport::{SimulatorChannel, Transport, TransportError};
 
-/// Plant parameters for a scenario's simulator settings.
-pub fn plant_params(sim: &SimSettings) -> Params {
-    let mut p = Params::with_pump(match sim.pump {
-        PumpModel::Bd04a20l => BD_04A_20L,
-        PumpModel::Bd07a35l => BD_07A_35L,
-    });
-    if let Some(seated) = sim.seated_angle_rad {
-        p.human.seated_angle_rad = seated;
+/// The plant a scenario's simulator settings and seed describe, as the simulator channel's
+/// [`SimCommand::Reset`] carries it (angles rounded to µrad, times to µs).
+pub fn plant_setup(sim: &SimSettings, seed: u64) -> PlantSetup {
+    let urad = |rad: f64| (rad * 1e6).round();
+    PlantSetup {
+        pump: match sim.pump {
+            PumpModel::Bd04a20l => SimPump::Bd04a20l,
+            PumpModel::Bd07a35l => SimPump::Bd07a35l,
+        },
+        seated_angle_urad: sim.seated_angle_rad.map(|a| urad(a).max(0.0) as u32),
+        right_leg_delay_us: (sim.right_leg_delay_s * 1e6).round().max(0.0) as u32,
+        right_seated_offset_urad: urad(sim.right_seated_offset_rad) as i32,
+        tremor_urad: urad(sim.tremor_rad).max(0.0) as u32,
+        seed,
     }
-    p.human.right_leg_delay_s = sim.right_leg_delay_s;
-    p.human.right_seated_offset_rad = sim.right_seated_offset_rad;
-    p.human.tremor_rad = sim.tremor_rad;
+}
+
+/// Plant parameters for a plant setup. The in-process simulator, a served one after its
+/// reset and the model checks all build their plant here, so that they agree bit for bit.
+pub fn plant_params(setup: &PlantSetup) -> Params {
+    let mut p = Params::with_pump(match setup.pump {
+        SimPump::Bd04a20l => BD_04A_20L,
+        SimPump::Bd07a35l => BD_07A_35L,
+    });
+    if let Some(seated) = setup.seated_angle_urad {
+        p.human.seated_angle_rad = f64::from(seated) * 1e-6;
+    }
+    p.human.right_leg_delay_s = f64::from(setup.right_leg_delay_us) * 1e-6;
+    p.human.right_seated_offset_rad = f64::from(setup.right_seated_offset_urad) * 1e-6;
+    p.human.tremor_rad = f64::from(setup.tremor_urad) * 1e-6;
     p
 }
 
@@ -40,8 +61,6 @@ pub struct VirtualExo {
     board: HostBoard,
     controller: Controller,
     pending_rx: VecDeque<u8>,
-    tx: Vec<u8>,
-    tx_limit: usize,
 }
 
 impl VirtualExo {
@@ -55,22 +74,46 @@ impl VirtualExo {
             board: HostBoard::new(),
             controller,
             pending_rx: VecDeque::new(),
-            tx: Vec::with_capacity(4096),
-            tx_limit: usize::MAX,
         })
     }
 
-    /// Holds at most `bytes` of device output outside the board, like a UART's FIFO: the
-    /// rest waits in the board's queue and the firmware's transmit ring, which drop and count
-    /// what does not fit, as on the board. Unlimited by default.
-    pub fn limit_tx(&mut self, bytes: usize) {
-        self.tx_limit = bytes;
+    /// On a serial line (`true`): the board buffers nothing and the device's bytes leave
+    /// the core's transmit ring only as [`VirtualExo::transmit_up_to`] takes them, as a
+    /// UART's interrupt moves them to the line, so that the backlog stays where the firmware
+    /// paces its telemetry by it. Off (`false`, the default): every byte comes out in the
+    /// tick that sent it.
+    pub fn pace_tx(&mut self, paced: bool) {
+        self.board.set_tx_capacity(if paced {
+            0
+        } else {
+            kneexo_firmware::host::HOST_TX_LEN
+        });
     }
 
-    /// Moves at most `max` bytes of what the device sent into `out`.
+    /// Moves at most `max` bytes of what the device sent into `out`: the board's queue
+    /// first, then the core's transmit ring.
     pub fn transmit_up_to(&mut self, out: &mut Vec<u8>, max: usize) {
-        let n = max.min(self.tx.len());
-        out.extend(self.tx.drain(..n));
+        let mut buf = [0u8; 256];
+        let mut left = max;
+        while left > 0 {
+            let take = left.min(buf.len());
+            let n = self.board.take_tx(&mut buf[..take]);
+            if n == 0 {
+                break;
+            }
+            out.extend_from_slice(&buf[..n]);
+            left -= n;
+        }
+        while left > 0 {
+            let pending = self.controller.pending_tx();
+            let n = pending.len().min(left);
+            if n == 0 {
+                break;
+            }
+            out.extend_from_slice(&pending[..n]);
+            self.controller.consume_tx(n);
+            left -= n;
+        }
     }
 
     /// Time since boot, µs.
@@ -81,11 +124,6 @@ impl VirtualExo {
     /// Queues bytes from the host; the board takes them as its receive buffer has room.
     pub fn receive(&mut self, bytes: &[u8]) {
         self.pending_rx.extend(bytes);
-    }
-
-    /// Moves what the device sent into `out`.
-    pub fn transmit(&mut self, out: &mut Vec<u8>) {
-        out.append(&mut self.tx);
     }
 
     /// One control tick: the board reads the plant's sensors, the firmware steps, the plant
@@ -104,15 +142,6 @@ impl VirtualExo {
         run_tick(&mut self.board, &mut self.controller);
         self.plant
             .step(CONTROL_PERIOD_US as f64 * 1e-6, self.board.driven())?;
-        let mut buf = [0u8; 256];
-        loop {
-            let room = self.tx_limit.saturating_sub(self.tx.len()).min(buf.len());
-            let n = self.board.take_tx(&mut buf[..room]);
-            if n == 0 {
-                break;
-            }
-            self.tx.extend_from_slice(&buf[..n]);
-        }
         Ok(())
     }
 
@@ -125,6 +154,94 @@ impl VirtualExo {
     pub fn controller(&self) -> &Controller {
         &self.controller
     }
+}
+
+/// The virtual exo on its serial [`Line`], one control period at a time, on the exo's
+/// own clock: what `--target sim` runs as fast as it can and `kneexo sim serve` paces to
+/// wall-clock time. It answers the whole simulator channel: the subject and the plant's
+/// faults (through [`VirtualExo::simulate`]), the power cycle and the link.
+pub struct Rig {
+    exo: VirtualExo,
+    line: Line,
+    last_period_s: f64,
+    at_device: Vec<u8>,
+    from_device: Vec<u8>,
+}
+
+impl Rig {
+    /// A virtual exo at time 0 with `params` and `seed`, on a line with `link`'s settings.
+    pub fn new(params: Params, seed: u64, link: LinkSetup) -> Result<Rig, PlantError> {
+        let line = Line::new(link);
+        let mut exo = VirtualExo::new(params, seed)?;
+        exo.pace_tx(line.paced());
+        Ok(Rig {
+            exo,
+            line,
+            last_period_s: 0.0,
+            at_device: Vec::new(),
+            from_device: Vec::new(),
+        })
+    }
+
+    /// Time of the virtual exo, s since its boot.
+    pub fn now_s(&self) -> f64 {
+        self.exo.time_us() as f64 / 1e6
+    }
+
+    /// The virtual exo.
+    pub fn exo(&self) -> &VirtualExo {
+        &self.exo
+    }
+
+    /// The line.
+    pub fn line(&self) -> &Line {
+        &self.line
+    }
+
+    /// The line, to cut it by hand or forget a departed client's bytes.
+    pub fn line_mut(&mut self) -> &mut Line {
+        &mut self.line
+    }
+
+    /// Bytes the host wrote; they reach the device as the line carries them.
+    pub fn host_wrote(&mut self, bytes: &[u8]) {
+        self.line.host_wrote(bytes);
+    }
+
+    /// Between two ticks, `into_period_s` after the last one began: carries the line on —
+    /// the host's bytes towards the board's receive buffer (the firmware reads them at its
+    /// next tick), the device's next bytes onto the wire — and appends what reached the host
+    /// to `to_host`. A served exo calls this every fraction of a period, so that bytes move
+    /// when the line would move them rather than once a tick; in process the ticks alone
+    /// carry the line.
+    pub fn carry(&mut self, into_period_s: f64, to_host: &mut Vec<u8>) {
+        let period_s = f64::from(CONTROL_PERIOD_US) * 1e-6;
+        let now_s = self.last_period_s + into_period_s.clamp(0.0, period_s * 0.999);
+        self.at_device.clear();
+        self.line.towards_device(now_s, &mut self.at_device);
+        self.exo.receive(&self.at_device);
+        self.from_device.clear();
+        self.exo
+            .transmit_up_to(&mut self.from_device, self.line.device_room(now_s));
+        self.line.towards_host(now_s, &self.from_device, to_host);
+    }
+
+    /// One control period: the host's bytes across the line into the board, one tick of
+    /// firmware and plant, the device's output across the line; what reached the host is
+    /// appended to `to_host`.
+    pub fn period(&mut self, to_host: &mut Vec<u8>) -> Result<(), PlantError> {
+        let now_s = self.now_s();
+        self.last_period_s = now_s;
+        self.at_device.clear();
+        self.line.towards_device(now_s, &mut self.at_device);
+        self.exo.receive(&self.at_device);
+        self.exo.tick()?;
+        self.from_device.clear();
+        self.exo
+            .transmit_up_to(&mut self.from_device, self.line.device_room(now_s));
+        self.line.towards_host(now_s, &self.from_device, to_host);
+        Ok(())
+    }
 
     /// Carries out a simulator-channel request.
     pub fn simulate(&mut self, request: SimRequest) -> SimReply {
@@ -132,25 +249,56 @@ impl VirtualExo {
         let nack = |reason| SimReply::Nack { request_id, reason };
         let ok = SimReply::Ack { request_id };
         match request.command {
-            SimCommand::Cue(cue) => match self.plant.cue(cue) {
+            SimCommand::Reset(setup) => {
+                match Rig::new(plant_params(&setup), setup.seed, self.line.setup()) {
+                    Ok(rig) => {
+                        *self = rig;
+                        ok
+                    }
+                    Err(_) => nack(SimRefusal::InvalidValue),
+                }
+            }
+            SimCommand::SetLink(setup) => {
+                self.line.set(setup);
+                self.exo.pace_tx(self.line.paced());
+                ok
+            }
+            SimCommand::GetLink => SimReply::Link {
+                request_id,
+                setup: self.line.setup(),
+            },
+            SimCommand::GetLinkCounters => {
+                let (to_device, to_host) = self.line.stats();
+                SimReply::LinkCounters {
+                    request_id,
+                    to_device: to_device.damage(),
+                    to_host: to_host.damage(),
+                }
+            }
+            SimCommand::CutLink { duration_ms } => {
+                self.line
+                    .cut_for(self.now_s(), f64::from(duration_ms) * 1e-3);
+                ok
+            }
+            SimCommand::Cue(cue) => match self.exo.plant.cue(cue) {
                 Ok(()) => ok,
                 Err(_) => nack(SimRefusal::InvalidValue),
             },
-            SimCommand::InjectFault(f) => match self.plant.inject(f) {
+            SimCommand::InjectFault(f) => match self.exo.plant.inject(f) {
                 Ok(()) => ok,
                 Err(PlantError::TooManyFaults(_)) => nack(SimRefusal::TooManyFaults),
                 Err(_) => nack(SimRefusal::InvalidValue),
             },
             SimCommand::ClearFaults => {
-                self.plant.clear_faults();
+                self.exo.plant.clear_faults();
                 ok
             }
             SimCommand::Status => SimReply::Status {
                 request_id,
-                sim_time_us: self.time_us(),
+                sim_time_us: self.exo.time_us(),
                 knee_angle_mrad: Leg::BOTH
-                    .map(|l| (self.plant.knee_angle_rad(l) * 1e3).round() as i16),
-                injected_faults: self.plant.faults().active().len().min(u8::MAX as usize) as u8,
+                    .map(|l| (self.exo.plant.knee_angle_rad(l) * 1e3).round() as i16),
+                injected_faults: self.exo.plant.faults().active().len().min(u8::MAX as usize) as u8,
             },
         }
     }
@@ -158,22 +306,24 @@ impl VirtualExo {
 
 /// `--target sim`: the virtual exo on virtual time, as fast as the machine runs it.
 pub struct SimTarget {
-    exo: VirtualExo,
+    rig: Rig,
     next_sim_id: u16,
 }
 
 impl SimTarget {
-    /// A simulator with the scenario's plant settings and seed.
+    /// A simulator with the scenario's plant settings and seed, on an ideal line (a
+    /// scenario's `[link]` section impairs it through the simulator channel).
     pub fn new(sim: &SimSettings, seed: u64) -> Result<SimTarget, PlantError> {
+        let setup = plant_setup(sim, seed);
         Ok(SimTarget {
-            exo: VirtualExo::new(plant_params(sim), seed)?,
+            rig: Rig::new(plant_params(&setup), seed, IDEAL_LINK)?,
             next_sim_id: 1,
         })
     }
 
     /// The virtual exo inside.
     pub fn exo(&self) -> &VirtualExo {
-        &self.exo
+        self.rig.exo()
     }
 }
 
@@ -183,11 +333,11 @@ impl Transport for SimTarget {
     }
 
     fn now_s(&self) -> f64 {
-        self.exo.time_us() as f64 / 1e6
+        self.rig.now_s()
     }
 
     fn send(&mut self, bytes: &[u8]) -> Result<(), TransportError> {
-        self.exo.receive(bytes);
+        self.rig.host_wrote(bytes);
         Ok(())
     }
 
@@ -197,17 +347,20 @@ impl Transport for SimTarget {
         // conversion `now_s` uses, so that waiting until a time read from `now_s` ends.
         let before = rx.len();
         while self.now_s() < until_s && rx.len() == before {
-            self.exo
-                .tick()
+            self.rig
+                .period(rx)
                 .map_err(|e| TransportError::Simulator(e.to_string()))?;
-            self.exo.transmit(rx);
         }
-        self.exo.transmit(rx);
         Ok(())
     }
 
     fn simulator(&mut self) -> Option<&mut dyn SimulatorChannel> {
         Some(self)
+    }
+
+    /// Nothing is ever stale in process: a reset leaves no bytes behind.
+    fn discard_stale_input(&mut self) -> Result<usize, TransportError> {
+        Ok(0)
     }
 }
 
@@ -219,7 +372,7 @@ impl SimulatorChannel for SimTarget {
         };
         self.next_sim_id = self.next_sim_id.wrapping_add(1);
         let request: SimRequest = through_wire(&request)?;
-        let reply = self.exo.simulate(request);
+        let reply = self.rig.simulate(request);
         through_wire(&reply)
     }
 }
