@@ -44,7 +44,7 @@ fn serve(baud: u32) -> (ServeHandle, std::thread::JoinHandle<ServeReport>, Strin
             ..Impairments::default()
         },
         link_seed: 1,
-        spin: Duration::from_micros(200),
+        spin: Duration::from_micros(kneexo_harness::serve::DEFAULT_SPIN_US),
         report_every: None,
         realtime: std::env::var_os("KNEEXO_REALTIME").is_some(),
     })
@@ -404,8 +404,16 @@ fn latency(n: usize, period_ms: u16) {
         met(&idle),
         met(&busy)
     );
+    let with_ahead = samples
+        .iter()
+        .filter(|s| s.seen_s <= s.goal_s + s.ahead_s)
+        .count();
     println!(
-        "  of it on the wire in any case: command + telemetry = {:.2} ms (the telemetry goes ahead of the ack); the rest is the tick and the served loop's 1 ms steps each way, and the pty",
+        "  within 2 periods + the wire time of every frame on the way (the command, the rest of a frame already on the line, the telemetry): {with_ahead} of {n} ({:.0} %)",
+        100.0 * with_ahead as f64 / n.max(1) as f64
+    );
+    println!(
+        "  of it on the wire in any case: command + telemetry = {:.2} ms (the telemetry goes ahead of the ack); the rest is the wait for the tick, the served loop's 250 µs line steps each way, and the pty",
         (cmd_len + tel_len) as f64 * byte * 1e3
     );
     let behind = samples.iter().filter(|s| s.ack_after_seen).count();
@@ -529,6 +537,48 @@ fn throughput(seconds: f64) {
     }
 }
 
+/// How long the machine takes the CPU away from a thread that does nothing but read the
+/// clock, like the kernel's hardware-latency detector: under `SCHED_FIFO` where permitted
+/// (so that no ordinary task preempts it), spinning 800 µs of every millisecond and sleeping
+/// the rest (a FIFO thread spinning all the time is throttled by the kernel, 50 ms a second),
+/// every gap between two clock reads is time the thread did not run. What this loop sees,
+/// no paced loop on this machine can avoid.
+fn stalls(seconds: f64) {
+    let fifo = kneexo_harness::serve::make_realtime();
+    let spin = Duration::from_micros(800);
+    let rest = Duration::from_micros(200);
+    let start = Instant::now();
+    let (mut spun, mut over_100us, mut over_1ms, mut worst) =
+        (Duration::ZERO, 0u64, 0u64, Duration::ZERO);
+    while start.elapsed().as_secs_f64() < seconds {
+        let window = Instant::now();
+        let mut last = window;
+        while last - window < spin {
+            let now = Instant::now();
+            let gap = now - last;
+            if gap >= Duration::from_micros(100) {
+                over_100us += 1;
+            }
+            if gap >= Duration::from_millis(1) {
+                over_1ms += 1;
+            }
+            worst = worst.max(gap);
+            last = now;
+        }
+        spun += last - window;
+        std::thread::sleep(rest);
+    }
+    println!(
+        "clock-reading loop, {seconds} s ({} spinning), {}: gaps ≥ 100 µs {over_100us}, ≥ 1 ms {over_1ms}, longest {} µs",
+        format_args!("{:.1} s", spun.as_secs_f64()),
+        match fifo {
+            Ok(()) => "SCHED_FIFO".to_string(),
+            Err(e) => format!("default scheduling ({e})"),
+        },
+        worst.as_micros()
+    );
+}
+
 fn main() {
     let args: Vec<String> = std::env::args().skip(1).collect();
     let arg = |i: usize| args.get(i).and_then(|a| a.parse::<f64>().ok());
@@ -538,6 +588,9 @@ fn main() {
             arg(2).map_or(10, |p| p as u16),
         ),
         Some("throughput") => throughput(arg(1).unwrap_or(5.0)),
-        _ => eprintln!("usage: serve_bench latency [N] [PERIOD_MS] | throughput [SECONDS]"),
+        Some("stalls") => stalls(arg(1).unwrap_or(60.0)),
+        _ => eprintln!(
+            "usage: serve_bench latency [N] [PERIOD_MS] | throughput [SECONDS] | stalls [SECONDS]"
+        ),
     }
 }

@@ -78,8 +78,10 @@ pub struct ServeArgs {
     /// Seed of the link's damage.
     #[arg(long, default_value_t = 1)]
     pub link_seed: u64,
-    /// The last part of each control period spun instead of slept, µs (0: sleep only).
-    #[arg(long, default_value_t = 200)]
+    /// The last part of each control period spun instead of slept, µs (0: sleep only,
+    /// 1000: spin always). The default keeps the loop on time on a noisy machine at the cost
+    /// of most of a core; lower it to spare the CPU.
+    #[arg(long, default_value_t = crate::serve::DEFAULT_SPIN_US)]
     pub spin_us: u64,
     /// Run the control loop under the real-time FIFO scheduler (needs root or
     /// CAP_SYS_NICE; without it the loop runs on and says so).

@@ -197,6 +197,12 @@ impl Pipe {
         self.stats
     }
 
+    /// Counts bytes that crossed without the pipe's machinery (an ideal line that is up).
+    fn passed(&mut self, n: usize) {
+        self.stats.bytes_in += n as u64;
+        self.stats.bytes_out += n as u64;
+    }
+
     /// Takes new impairments from now on, its damage drawn afresh from `seed`; bytes in
     /// flight and the counters carry on.
     pub fn set_impairments(&mut self, impairments: Impairments, seed: u64) {
@@ -261,6 +267,21 @@ impl Line {
         self.setup.baud > 0
     }
 
+    /// Whether bytes cross at once and unharmed at `now_s`: no baud rate, no damage, no
+    /// delay, not cut. The in-process simulator's default, and its fast path: a tick of
+    /// firmware and plant takes well under a microsecond, so the pipes' per-byte work
+    /// would cost a third of its speed.
+    fn transparent(&self, now_s: f64) -> bool {
+        let s = &self.setup;
+        s.baud == 0
+            && s.flip_ppb == 0
+            && s.drop_ppb == 0
+            && s.dup_ppb == 0
+            && s.delay_us == 0
+            && !self.cut_by_hand
+            && now_s >= self.cut_until_s
+    }
+
     /// New impairments from now on, both ways; bytes in flight and counters carry on.
     pub fn set(&mut self, setup: LinkSetup) {
         let imp = Impairments::from_setup(&setup);
@@ -293,6 +314,11 @@ impl Line {
     /// At `now_s`: puts the host's bytes on the line as it has room, and appends to `out`
     /// the bytes that reached the device.
     pub fn towards_device(&mut self, now_s: f64, out: &mut Vec<u8>) {
+        if self.transparent(now_s) && self.to_device.in_flight.is_empty() {
+            self.to_device.passed(self.from_host.len());
+            out.append(&mut self.from_host);
+            return;
+        }
         let up = !self.cut_by_hand && now_s >= self.cut_until_s;
         self.to_device.set_up(up);
         self.to_host.set_up(up);
@@ -310,6 +336,11 @@ impl Line {
     /// At `now_s`: puts the device's bytes on the line and appends to `out` the bytes that
     /// reached the host.
     pub fn towards_host(&mut self, now_s: f64, bytes: &[u8], out: &mut Vec<u8>) {
+        if self.transparent(now_s) && self.to_host.in_flight.is_empty() {
+            self.to_host.passed(bytes.len());
+            out.extend_from_slice(bytes);
+            return;
+        }
         self.to_host.push(now_s, bytes);
         self.to_host.pop(now_s, out);
     }

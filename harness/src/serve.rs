@@ -32,6 +32,11 @@ use crate::link::{Impairments, LinkStats};
 use crate::pace::{LoopStats, Pacer};
 use crate::sim::Rig;
 
+/// The last part of each control period the loop spins by default, µs: on this 2-core VM a
+/// sleep often wakes hundreds of µs late (a 200 µs spin gave p99 lateness 5.3 ms over 60 s,
+/// 800 µs gave 1 µs; harness/SERVE.md), at the cost of 80 % of a core.
+pub const DEFAULT_SPIN_US: u64 = 800;
+
 /// How often the line is carried on between two ticks: bytes reach the client, and the
 /// client's bytes the line, at most this late, as a UART's would not wait for a tick.
 const IO_STEP: Duration = Duration::from_micros(250);
@@ -306,7 +311,7 @@ impl Endpoint {
 }
 
 /// Puts the calling thread under `SCHED_FIFO` at the middle of its priority range.
-fn make_realtime() -> Result<(), thread_priority::Error> {
+pub fn make_realtime() -> Result<(), thread_priority::Error> {
     use thread_priority::{
         RealtimeThreadSchedulePolicy, ThreadPriority, ThreadPriorityValue, ThreadSchedulePolicy,
     };
