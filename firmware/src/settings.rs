@@ -67,8 +67,8 @@ pub const VELOCITY_FILTER_RANGE_MS: (u16, u16) = (5, 500);
 /// dropped, so period 1 ms means "as fast as the link takes" (≈ 280 frames/s of ≈ 41 bytes
 /// at 115 200 baud). Frames also go out on every state change, whatever the period.
 ///
-/// On the ATmega2560 framing one telemetry frame takes ≈ 1.1 ms of a step (≈ 1.75 ms worst,
-/// firmware/README.md), so there a period below ≈ 4 ms overruns the 1 ms control period on
+/// On the ATmega2560 framing one telemetry frame takes ≈ 1.1 ms of a step (a step that frames
+/// one ≈ 1.75 ms, a phase change's tick with its events ≈ 2.95 ms, firmware/README.md), so there a period below ≈ 4 ms overruns the 1 ms control period on
 /// most ticks (the overrun counter in telemetry shows it); Cortex-M and the host are not
 /// affected.
 pub const MIN_TELEMETRY_PERIOD_MS: u16 = 1;

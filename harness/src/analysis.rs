@@ -84,13 +84,54 @@ pub struct Outcome {
     pub detail: String,
 }
 
-struct Transition {
-    t: f64,
-    time_us: u64,
-    leg: Leg,
-    from: Phase,
-    to: Phase,
-    cause: Option<Cause>,
+/// A phase change of one leg: from its event, or, when the link lost the event, rebuilt from
+/// the telemetry that followed ([`phase_changes`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Transition {
+    /// Host time of arrival, s.
+    pub t: f64,
+    /// Device time, µs (for a rebuilt one: of the first telemetry frame showing it).
+    pub time_us: u64,
+    /// The leg.
+    pub leg: Leg,
+    /// Phase left.
+    pub from: Phase,
+    /// Phase entered.
+    pub to: Phase,
+    /// Why; `None`: seen in the telemetry only.
+    pub cause: Option<Cause>,
+}
+
+/// Every phase change of the recording up to its end, in device-time order: the
+/// `PhaseChanged` events, and the changes the telemetry shows whose events were lost.
+pub fn phase_changes(rec: &Recording) -> Vec<Transition> {
+    let end = if rec.end_s > 0.0 {
+        rec.end_s
+    } else {
+        f64::INFINITY
+    };
+    let transitions: Vec<Transition> = rec
+        .events
+        .iter()
+        .filter(|e| e.t <= end)
+        .filter_map(|e| match e.value.kind {
+            EventKind::PhaseChanged {
+                leg,
+                from,
+                to,
+                cause,
+            } => Some(Transition {
+                t: e.t,
+                time_us: e.value.time_us,
+                leg,
+                from,
+                to,
+                cause: Some(cause),
+            }),
+            _ => None,
+        })
+        .collect();
+    with_lost_transitions(transitions, rec, end)
 }
 
 impl Analysis {
@@ -101,28 +142,7 @@ impl Analysis {
         } else {
             f64::INFINITY
         };
-        let transitions: Vec<Transition> = rec
-            .events
-            .iter()
-            .filter(|e| e.t <= end)
-            .filter_map(|e| match e.value.kind {
-                EventKind::PhaseChanged {
-                    leg,
-                    from,
-                    to,
-                    cause,
-                } => Some(Transition {
-                    t: e.t,
-                    time_us: e.value.time_us,
-                    leg,
-                    from,
-                    to,
-                    cause: Some(cause),
-                }),
-                _ => None,
-            })
-            .collect();
-        let transitions = with_lost_transitions(transitions, rec, end);
+        let transitions = phase_changes(rec);
         let telemetry = rec.telemetry_values();
         let at = |time_us: u64| sample_at(&telemetry, time_us);
         let mut out = Analysis::default();
@@ -805,36 +825,44 @@ fn with_lost_transitions(
     from_events
 }
 
-/// How close a fault flag's first telemetry frame must come to the fault's event, s, to be
-/// taken for the same raise.
-const SAME_RAISE_S: f64 = 0.1;
-
-/// Fault raises up to `end`: every fault event, and every rise of a telemetry fault flag
-/// without an event of that fault within [`SAME_RAISE_S`].
+/// Fault raises up to `end`, each at the host time it was first seen: every fault event (or
+/// the first telemetry frame showing its flag, if that came first), and every rise of a
+/// telemetry fault flag during the timeline without an event of that fault between the frame
+/// before and the one showing it (device time). A flag latched before the timeline began (a fault left from an
+/// earlier session, shown until set-up clears it) is not a raise.
 fn faults_raised(rec: &Recording, end: f64) -> Vec<(f64, Fault)> {
-    let mut out: Vec<(f64, Fault)> = rec
+    let events: Vec<(f64, u64, Fault)> = rec
         .events
         .iter()
         .filter(|e| e.t <= end)
         .filter_map(|e| match e.value.kind {
-            EventKind::FaultRaised { fault } => Some((e.t, fault)),
+            EventKind::FaultRaised { fault } => Some((e.t, e.value.time_us, fault)),
             _ => None,
         })
         .collect();
-    let from_events = out.clone();
-    let mut before = FaultFlags::NONE;
+    let mut out: Vec<(f64, Fault)> = events.iter().map(|&(t, _, f)| (t, f)).collect();
+    let mut before: Option<(u64, FaultFlags)> = None;
     for s in rec.telemetry.iter().filter(|s| s.t <= end) {
+        let now = (s.value.time_us, s.value.faults);
+        let Some((prev_us, prev_flags)) = before.replace(now) else {
+            continue;
+        };
+        if s.t < rec.start_s {
+            continue;
+        }
         for fault in Fault::ALL {
-            if s.value.faults.contains(fault)
-                && !before.contains(fault)
-                && !from_events
-                    .iter()
-                    .any(|(t, f)| *f == fault && (t - s.t).abs() <= SAME_RAISE_S)
+            if !s.value.faults.contains(fault) || prev_flags.contains(fault) {
+                continue;
+            }
+            // The raise is seen at the earlier of its event and its first telemetry frame.
+            match events
+                .iter()
+                .position(|&(_, us, f)| f == fault && us > prev_us && us <= s.value.time_us)
             {
-                out.push((s.t, fault));
+                Some(i) => out[i].0 = out[i].0.min(s.t),
+                None => out.push((s.t, fault)),
             }
         }
-        before = s.value.faults;
     }
     out.sort_by(|a, b| a.0.total_cmp(&b.0));
     out
@@ -948,5 +976,43 @@ mod tests {
                 vec![(Phase::Torque, Some(Cause::RiseDetected))]
             );
         }
+    }
+
+    /// A fault left latched by an earlier session shows in the first frames after the hello
+    /// until set-up clears it: that is not a raise of this session. A raise during the
+    /// timeline whose event arrived late (a slow line) pairs with its event by device time.
+    #[test]
+    fn a_flag_latched_before_the_timeline_is_not_a_raise_and_a_late_event_is_not_a_second() {
+        let none = FaultFlags::NONE;
+        let lost = none.with(Fault::HeartbeatLost);
+        let rec = Recording {
+            telemetry: vec![
+                sample(10_000, Phase::Safe, lost),
+                sample(20_000, Phase::Safe, none),
+                sample(30_000, Phase::Safe, none),
+            ],
+            start_s: 0.025,
+            end_s: 1.0,
+            ..Recording::default()
+        };
+        assert!(Analysis::of(&rec, &model()).faults.is_empty());
+
+        let mut rec = rec;
+        rec.telemetry.push(sample(40_000, Phase::Safe, lost));
+        // The event of that raise (device time 40 ms) arrived 0.5 s later.
+        rec.events.push(Timed {
+            t: 0.54,
+            value: kneexo_protocol::Event {
+                time_us: 40_000,
+                kind: EventKind::FaultRaised {
+                    fault: Fault::HeartbeatLost,
+                },
+            },
+        });
+        assert_eq!(
+            Analysis::of(&rec, &model()).faults,
+            vec![(0.04, Fault::HeartbeatLost)],
+            "one raise, seen first in the telemetry"
+        );
     }
 }

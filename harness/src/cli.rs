@@ -180,3 +180,25 @@ pub enum TraceCommand {
         time_ms: f64,
     },
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_bare_port_listens_on_loopback_and_an_address_is_taken_as_given() {
+        assert_eq!(
+            parse_listen_addr("7070").unwrap(),
+            SocketAddr::from(([127, 0, 0, 1], 7070))
+        );
+        assert_eq!(
+            parse_listen_addr("0.0.0.0:7070").unwrap(),
+            SocketAddr::from(([0, 0, 0, 0], 7070))
+        );
+        let e = parse_listen_addr("localhost").unwrap_err();
+        assert!(
+            e.starts_with("`localhost`: expected ADDR:PORT or PORT"),
+            "{e}"
+        );
+    }
+}

@@ -459,6 +459,36 @@ mod tests {
     }
 
     #[test]
+    fn switching_between_the_transparent_path_and_the_pipes_keeps_order_and_counts() {
+        let mut line = Line::new(IDEAL_LINK);
+        let mut at_device = Vec::new();
+        line.host_wrote(b"ab");
+        line.towards_device(0.0, &mut at_device);
+        assert_eq!(at_device, b"ab", "the ideal line carries at once");
+        // A delay from now on: bytes queue in the pipe…
+        line.set(
+            Impairments {
+                baud: None,
+                delay_s: 0.01,
+                ..Impairments::default()
+            }
+            .to_setup(1),
+        );
+        line.host_wrote(b"cd");
+        line.towards_device(0.001, &mut at_device);
+        // …and back to ideal while they are still in flight: they are not overtaken.
+        line.set(IDEAL_LINK);
+        line.host_wrote(b"ef");
+        line.towards_device(0.002, &mut at_device);
+        assert_eq!(at_device, b"ab");
+        line.towards_device(0.011, &mut at_device);
+        line.towards_device(0.012, &mut at_device);
+        assert_eq!(at_device, b"abcdef");
+        let (to_device, _) = line.stats();
+        assert_eq!((to_device.bytes_in, to_device.bytes_out), (6, 6));
+    }
+
+    #[test]
     fn delayed_bytes_wait_and_a_cut_link_carries_nothing() {
         let mut p = Pipe::new(
             Impairments {

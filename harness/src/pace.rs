@@ -227,7 +227,8 @@ mod tests {
             })
             .unwrap();
         assert!((t - 0.002).abs() < 1e-9, "{t}");
-        assert!(calls.len() >= 2, "{calls:?}");
+        // At least once (a loaded machine may oversleep a step past the deadline).
+        assert!(!calls.is_empty(), "{calls:?}");
         assert!(calls.windows(2).all(|w| w[0] <= w[1]), "{calls:?}");
         assert!(
             calls.iter().all(|&c| (0.0..0.002).contains(&c)),

@@ -33,8 +33,9 @@ use crate::pace::{LoopStats, Pacer};
 use crate::sim::Rig;
 
 /// The last part of each control period the loop spins by default, µs: on this 2-core VM a
-/// sleep often wakes hundreds of µs late (a 200 µs spin gave p99 lateness 5.3 ms over 60 s,
-/// 800 µs gave 1 µs; harness/SERVE.md), at the cost of 80 % of a core.
+/// sleep often wakes hundreds of µs late (over 60 s a 200 µs spin gave p99 lateness 5.3 ms,
+/// 800 µs gave 1 µs in a quiet minute and 1.3–2.2 ms in busy ones; harness/SERVE.md), at the
+/// cost of 80 % of a core.
 pub const DEFAULT_SPIN_US: u64 = 800;
 
 /// How often the line is carried on between two ticks: bytes reach the client, and the

@@ -6,8 +6,8 @@
 
 use serde::Serialize;
 
+use kneexo_protocol::Leg;
 use kneexo_protocol::units::bar_gauge_from_pa;
-use kneexo_protocol::{EventKind, Leg};
 
 use crate::runner::RunResult;
 use crate::scenario::{fault_name, phase_name};
@@ -62,16 +62,10 @@ pub fn of(result: &RunResult) -> RunSnapshot {
     let rec = &result.recording;
     let start = rec.start_s;
     let legs = Leg::BOTH.map(|leg| {
-        let events: Vec<_> = rec
-            .events
-            .iter()
-            .filter(|e| e.t <= rec.end_s)
-            .filter_map(|e| match e.value.kind {
-                EventKind::PhaseChanged {
-                    leg: l, to, cause, ..
-                } if l == leg => Some((e.t, to, cause)),
-                _ => None,
-            })
+        let events: Vec<_> = crate::analysis::phase_changes(rec)
+            .into_iter()
+            .filter(|t| t.leg == leg)
+            .map(|t| (t.t, t.to, t.cause))
             .collect();
         result.analysis.legs[leg.index()]
             .iter()
@@ -85,8 +79,12 @@ pub fn of(result: &RunResult) -> RunSnapshot {
                     .iter()
                     .filter(|(t, _, _)| *t >= r.rise_s && *t < next_rise)
                     .map(|(t, p, c)| {
+                        let cause = match c {
+                            Some(c) => format!("{c:?}"),
+                            None => "telemetry only".to_string(),
+                        };
                         format!(
-                            "{} ({c:?}) +{}",
+                            "{} ({cause}) +{}",
                             phase_name(*p),
                             q(t - r.rise_s, TIME_STEP_S)
                         )

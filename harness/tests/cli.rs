@@ -258,6 +258,64 @@ fn a_link_scenario_on_hardware_exits_2_naming_the_link_section() {
     );
 }
 
+/// `kneexo sim serve` as a user runs it: it prints the two endpoints, a scenario run against
+/// them from another process passes, and Ctrl-C (SIGINT) stops it with its report and exit 0.
+#[test]
+fn sim_serve_prints_its_endpoints_serves_a_run_and_reports_at_ctrl_c() {
+    use std::io::BufRead;
+    let d = TempDir::new("serve");
+    let mut server = Command::new(env!("CARGO_BIN_EXE_kneexo"))
+        .args([
+            "sim",
+            "serve",
+            "--pty",
+            "--report-s",
+            "0",
+            "--spin-us",
+            "200",
+        ])
+        .current_dir(&d.0)
+        .env_remove("RUST_LOG")
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .expect("start the server");
+    let mut out = std::io::BufReader::new(server.stdout.take().unwrap());
+    let mut endpoint = |prefix: &str| {
+        let mut line = String::new();
+        while out.read_line(&mut line).expect("server output") > 0 {
+            if let Some(rest) = line.trim().strip_prefix(prefix) {
+                return rest.trim().to_string();
+            }
+            line.clear();
+        }
+        panic!("the server never printed `{prefix}`");
+    };
+    let device = endpoint("device link:");
+    let control = endpoint("control channel:");
+    assert!(device.starts_with("serial:/dev/"), "{device}");
+    let s = d.write("quiet.toml", QUIET);
+    let o = kneexo(
+        &d.0,
+        args!["run", s, "--target", device, "--sim-control", control],
+    );
+    nix::sys::signal::kill(
+        nix::unistd::Pid::from_raw(server.id() as i32),
+        nix::sys::signal::Signal::SIGINT,
+    )
+    .expect("Ctrl-C");
+    let status = server.wait().expect("the server stops");
+    let mut report = String::new();
+    std::io::Read::read_to_string(&mut out, &mut report).unwrap();
+    assert_eq!(code(&o), 0, "{}", said(&o));
+    assert!(text(&o.stdout).contains("verdict: PASS"), "{}", said(&o));
+    assert!(status.success(), "{status:?}\n{report}");
+    assert!(
+        report.contains("loop: ") && report.contains("1 clients"),
+        "{report}"
+    );
+}
+
 /// The keys of a JSON object, sorted.
 fn keys(v: &serde_json::Value) -> Vec<String> {
     let mut k: Vec<String> = v

@@ -346,9 +346,10 @@ fn the_servers_own_impairments_apply_when_the_scenario_names_none() {
     assert!(damage[1].flipped_bits > 0, "{damage:?}");
 }
 
-/// A pump killed by one scenario, then a scenario that needs a working pump and a fresh
-/// plant at atmospheric pressure, with another pump than the server's: the second passes
-/// only if the harness power-cycled the served exo into its plant.
+/// A pump killed by one scenario over a damaged link, then a scenario that needs a working
+/// pump and a fresh plant at atmospheric pressure, with another pump than the server's, and
+/// a clean link: the second passes only if the harness power-cycled the served exo into its
+/// plant and the reset gave the line back the server's settings.
 #[test]
 fn a_suite_against_one_served_exo_power_cycles_it_into_each_scenarios_plant() {
     let dir = scratch("suite");
@@ -368,6 +369,8 @@ sit_s = 2.0
 at_s = 0.0
 do = "pump_weak"
 flow_percent = 0
+[link]
+flip_rate = 1e-3
 [[expect]]
 kind = "pressure"
 label = "nothing rises with a dead pump"
@@ -375,10 +378,16 @@ from_s = 0.5
 to_s = 2.0
 min_bar_gauge = -0.1
 max_bar_gauge = 0.1
+[[expect]]
+kind = "link_damage"
+label = "this scenario's link flips bits"
+min_rejected = 1
 "#,
     )
     .unwrap();
-    let short = SHORT.replace("serve-short", "suite-short");
+    // The next scenario names no link: the server's own, undamaged, must be back.
+    let short =
+        SHORT.replace("serve-short", "suite-short") + "\n[[expect]]\nkind = \"no_link_errors\"\n";
     std::fs::write(dir.join("2-short.toml"), short).unwrap();
     let served = Served::start(Listen::Pty, Impairments::default());
     let entries = run_suite(
@@ -416,12 +425,15 @@ max_bar_gauge = 0.1
     }
 }
 
-/// The shipped link scenarios over a real pty give the in-process verdicts.
+/// Shipped link scenarios over a real pty give the in-process verdicts: seeded damage and a
+/// slow line, both set through the control channel. (`cut.toml` bounds a reaction time on
+/// the host's clock, which a stall of this shared machine can stretch; the cut link over a
+/// pty is `a_link_dead_beyond_the_watchdog_timeout_…` below, without timing.)
 #[test]
 fn shipped_link_scenarios_over_a_pty_give_the_in_process_verdicts() {
     let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../scenarios/link");
     let served = Served::start(Listen::Pty, Impairments::default());
-    for name in ["cut", "bit-flips"] {
+    for name in ["bit-flips", "slow-line"] {
         same_verdicts(
             &served,
             &dir.join(format!("{name}.toml")),

@@ -191,7 +191,8 @@ pub enum SimCommand {
     Status,
     /// Power-cycle the virtual exo: a new plant from this setup, the firmware rebooted (its
     /// session closed, its faults and counters cleared), the link's queues and counters
-    /// emptied. The link keeps its [`LinkSetup`].
+    /// emptied, and the link back to the settings the simulator started with (a
+    /// [`SimCommand::SetLink`] lasts until the next reset).
     Reset(PlantSetup),
     /// Impair the virtual serial link from now on (both directions; counters carry on).
     SetLink(LinkSetup),

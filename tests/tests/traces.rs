@@ -5,9 +5,9 @@ mod common;
 
 use kneexo_harness::trace::{Record, Trace};
 
-#[test]
-fn the_same_scenario_and_seed_write_byte_identical_traces() {
-    let scenario = common::scenarios_dir().join("refill-bd07a.toml");
+/// Runs `scenario` twice and asserts the traces are byte-identical.
+fn twice_the_same(scenario: &str) {
+    let scenario = common::scenarios_dir().join(scenario);
     let (a, b) = (
         common::TempFile::new("a.jsonl"),
         common::TempFile::new("b.jsonl"),
@@ -22,12 +22,25 @@ fn the_same_scenario_and_seed_write_byte_identical_traces() {
             .zip(tb.split(|&c| c == b'\n'))
             .position(|(x, y)| x != y);
         panic!(
-            "traces differ ({} vs {} bytes), first at line {:?}",
+            "{}: traces differ ({} vs {} bytes), first at line {:?}",
+            scenario.display(),
             ta.len(),
             tb.len(),
             line.map(|l| l + 1)
         );
     }
+}
+
+#[test]
+fn the_same_scenario_and_seed_write_byte_identical_traces() {
+    twice_the_same("refill-bd07a.toml");
+}
+
+/// The seeded damage of a `[link]` and the paced line replay bit for bit too.
+#[test]
+fn a_damaged_link_replays_byte_for_byte() {
+    twice_the_same("link/bit-flips.toml");
+    twice_the_same("link/slow-line.toml");
 }
 
 #[test]

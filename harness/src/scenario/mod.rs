@@ -936,6 +936,20 @@ impl Resolver<'_> {
                     }
                     Ok((lo_v, hi_v))
                 };
+                let given = [
+                    &r.min_rejected,
+                    &r.max_rejected,
+                    &r.min_lost,
+                    &r.max_lost,
+                    &r.min_device_rejected,
+                    &r.max_device_rejected,
+                ];
+                if given.iter().all(|v| v.is_none()) {
+                    return Err(self.error(
+                        e.span(),
+                        "expectation `link_damage` needs at least one bound (min_rejected, max_rejected, min_lost, max_lost, min_device_rejected, max_device_rejected)",
+                    ));
+                }
                 (
                     Check::LinkDamage {
                         rejected: range(&r.min_rejected, &r.max_rejected, "rejected")?,

@@ -216,4 +216,9 @@ fn bad_link_settings_point_at_the_value() {
     );
     let e = err("[scenario]\nname = \"x\"\n[[action]]\nat_s = 1\ndo = \"cut_link\"\n");
     assert_eq!(e, "s.toml:3:1: missing key `duration_s`");
+    let e = err("[scenario]\nname = \"x\"\n[[expect]]\nkind = \"link_damage\"\n");
+    assert!(
+        e.starts_with("s.toml:3:1: expectation `link_damage` needs at least one bound"),
+        "{e}"
+    );
 }

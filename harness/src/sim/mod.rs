@@ -163,6 +163,8 @@ impl VirtualExo {
 pub struct Rig {
     exo: VirtualExo,
     line: Line,
+    /// The line it started with, which a reset restores.
+    base_link: LinkSetup,
     last_period_s: f64,
     at_device: Vec<u8>,
     from_device: Vec<u8>,
@@ -177,6 +179,7 @@ impl Rig {
         Ok(Rig {
             exo,
             line,
+            base_link: link,
             last_period_s: 0.0,
             at_device: Vec::new(),
             from_device: Vec::new(),
@@ -250,7 +253,7 @@ impl Rig {
         let ok = SimReply::Ack { request_id };
         match request.command {
             SimCommand::Reset(setup) => {
-                match Rig::new(plant_params(&setup), setup.seed, self.line.setup()) {
+                match Rig::new(plant_params(&setup), setup.seed, self.base_link) {
                     Ok(rig) => {
                         *self = rig;
                         ok
