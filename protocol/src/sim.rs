@@ -116,9 +116,9 @@ pub enum PlantFault {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize, Schema)]
 #[cfg_attr(feature = "proptest", derive(proptest_derive::Arbitrary))]
 pub enum SimPump {
-    /// BD-04A-20L.
+    /// BodenFlo BD-04A-20L, the paper's pump: 3.32 bar max, k = 1.8302 s.
     Bd04a20l,
-    /// BD-07A-35L.
+    /// BodenFlo BD-07A-35L: 6.5 bar max, k = 2.0713 s.
     Bd07a35l,
 }
 

@@ -12,7 +12,7 @@ use std::fmt;
 use std::ops::Range;
 use std::path::Path;
 
-use kneexo_protocol::sim::{Chamber, LinkSetup, Motion, PlantFault};
+use kneexo_protocol::sim::{Chamber, LinkSetup, Motion, PlantFault, SimPump};
 use kneexo_protocol::types::{Fault, Mode, Phase, Sensor, Valve, ValvePosition};
 use kneexo_protocol::{Config, NackReason, units};
 use toml::Spanned;
@@ -60,22 +60,11 @@ pub enum LoadError {
     Invalid(#[from] ScenarioError),
 }
 
-/// The simulator's pump models (paper, Fig. 4).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
-pub enum PumpModel {
-    /// BodenFlo BD-04A-20L, the paper's pump: 3.32 bar max, k = 1.8302 s.
-    #[serde(rename = "BD-04A-20L")]
-    Bd04a20l,
-    /// BodenFlo BD-07A-35L: 6.5 bar max, k = 2.0713 s.
-    #[serde(rename = "BD-07A-35L")]
-    Bd07a35l,
-}
-
 /// Settings that only the simulated plant uses; a hardware run ignores them.
 #[derive(Debug, Clone, PartialEq, serde::Serialize)]
 pub struct SimSettings {
-    /// Pump model.
-    pub pump: PumpModel,
+    /// Pump model (paper, Fig. 4).
+    pub pump: SimPump,
     /// Seated knee angle of the simulated subject, rad; `None`: the calibration's.
     pub seated_angle_rad: Option<f64>,
     /// The right leg starts each movement this much later, s.
@@ -558,10 +547,10 @@ impl Resolver<'_> {
 
     fn sim(&self, s: &raw::Sim) -> Result<SimSettings, ScenarioError> {
         let pump = match &s.pump {
-            None => PumpModel::Bd04a20l,
+            None => SimPump::Bd04a20l,
             Some(p) => match p.get_ref().as_str() {
-                "BD-04A-20L" => PumpModel::Bd04a20l,
-                "BD-07A-35L" => PumpModel::Bd07a35l,
+                "BD-04A-20L" => SimPump::Bd04a20l,
+                "BD-07A-35L" => SimPump::Bd07a35l,
                 other => {
                     return Err(self.error(
                         p.span(),

@@ -60,7 +60,7 @@ fn a_good_file_resolves_into_si_units_and_a_timeline() {
         s.config.thresholds.standing_angle_mrad, 262,
         "unset keys keep the defaults"
     );
-    assert_eq!(s.sim.pump, PumpModel::Bd07a35l);
+    assert_eq!(s.sim.pump, SimPump::Bd07a35l);
     assert_eq!(s.motion.len(), 9);
     assert_eq!(s.repetitions(), 2);
     assert_eq!(s.motion_end_s(), 5.0 + 2.0 * 11.0);

@@ -19,7 +19,7 @@ use kneexo_protocol::sim::{
 use kneexo_protocol::{Board, Decoder, Feed, Leg, frame};
 
 use crate::link::{IDEAL_LINK, Line};
-use crate::scenario::{PumpModel, SimSettings};
+use crate::scenario::SimSettings;
 use crate::transport::{SimulatorChannel, Transport, TransportError};
 
 /// The plant a scenario's simulator settings and seed describe, as the simulator channel's
@@ -27,10 +27,7 @@ use crate::transport::{SimulatorChannel, Transport, TransportError};
 pub fn plant_setup(sim: &SimSettings, seed: u64) -> PlantSetup {
     let urad = |rad: f64| (rad * 1e6).round();
     PlantSetup {
-        pump: match sim.pump {
-            PumpModel::Bd04a20l => SimPump::Bd04a20l,
-            PumpModel::Bd07a35l => SimPump::Bd07a35l,
-        },
+        pump: sim.pump,
         seated_angle_urad: sim.seated_angle_rad.map(|a| urad(a).max(0.0) as u32),
         right_leg_delay_us: (sim.right_leg_delay_s * 1e6).round().max(0.0) as u32,
         right_seated_offset_urad: urad(sim.right_seated_offset_rad) as i32,
@@ -220,13 +217,8 @@ impl Rig {
     pub fn carry(&mut self, into_period_s: f64, to_host: &mut Vec<u8>) {
         let period_s = f64::from(CONTROL_PERIOD_US) * 1e-6;
         let now_s = self.last_period_s + into_period_s.clamp(0.0, period_s * 0.999);
-        self.at_device.clear();
-        self.line.towards_device(now_s, &mut self.at_device);
-        self.exo.receive(&self.at_device);
-        self.from_device.clear();
-        self.exo
-            .transmit_up_to(&mut self.from_device, self.line.device_room(now_s));
-        self.line.towards_host(now_s, &self.from_device, to_host);
+        self.towards_device(now_s);
+        self.towards_host(now_s, to_host);
     }
 
     /// One control period: the host's bytes across the line into the board, one tick of
@@ -235,15 +227,26 @@ impl Rig {
     pub fn period(&mut self, to_host: &mut Vec<u8>) -> Result<(), PlantError> {
         let now_s = self.now_s();
         self.last_period_s = now_s;
+        self.towards_device(now_s);
+        self.exo.tick()?;
+        self.towards_host(now_s, to_host);
+        Ok(())
+    }
+
+    /// What reached the device by `now_s` into the board's receive buffer.
+    fn towards_device(&mut self, now_s: f64) {
         self.at_device.clear();
         self.line.towards_device(now_s, &mut self.at_device);
         self.exo.receive(&self.at_device);
-        self.exo.tick()?;
+    }
+
+    /// The device's bytes onto the line as it has room at `now_s`; what reached the host
+    /// appended to `to_host`.
+    fn towards_host(&mut self, now_s: f64, to_host: &mut Vec<u8>) {
         self.from_device.clear();
         self.exo
             .transmit_up_to(&mut self.from_device, self.line.device_room(now_s));
         self.line.towards_host(now_s, &self.from_device, to_host);
-        Ok(())
     }
 
     /// Carries out a simulator-channel request.
