@@ -14,7 +14,7 @@
 //! and telemetry are queued only if the held answers still fit behind them (each counted at
 //! its longest frame, [`Answer::max_frame_len`]), so holding never loses an answer. An
 //! answer that cannot be held (the hold is full, or the ring too full to reserve its room)
-//! is framed at once, after the answers held before it, as before holding existed: answers
+//! is framed at once, after the answers held before it: answers
 //! keep their request order in every case, and none is lost or sent twice.
 //!
 //! Telemetry is paced by the link and never dropped: a frame is queued only while less than
@@ -625,14 +625,30 @@ mod tests {
         let mut outbox = Outbox::new();
         outbox.set_open(true);
         let ack = Answer::Ack { request_id: 1 };
+        let mut seq = 0u16;
         while outbox.len() + ack.max_frame_len() <= TX_BUFFER_LEN {
             outbox.event(0, EventKind::ArmChanged { armed: true });
+            seq += 1;
         }
         let before = outbox.len();
         outbox.answer(ack);
         assert_eq!(outbox.held_answers(), 0);
-        // Framed now: it fits (its longest frame did not), or is dropped and counted.
-        assert!(outbox.len() > before || outbox.dropped() == 1);
+        // Framed now, at its real length with the next seq: queued if that fits the ring
+        // (its longest frame did not), dropped and counted if not.
+        let mut wire = [0u8; MAX_FRAME_LEN];
+        let real = frame::encode(
+            &DeviceToHost {
+                seq,
+                message: DeviceMessage::Ack { request_id: 1 },
+            },
+            &mut wire,
+        )
+        .unwrap();
+        if before + real <= TX_BUFFER_LEN {
+            assert_eq!((outbox.len(), outbox.dropped()), (before + real, 0));
+        } else {
+            assert_eq!((outbox.len(), outbox.dropped()), (before, 1));
+        }
     }
 
     #[test]

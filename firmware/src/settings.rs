@@ -15,7 +15,7 @@
 //! | air return | 500 ms | cylinder air flows back through one MHE2 in ~0.1 s; margin |
 //! | velocity filter | 30 ms | first-order low-pass on the 1 kHz difference quotient |
 //! | heartbeat timeout | 250 ms | `handshake::DEFAULT_HEARTBEAT_TIMEOUT_MS` |
-//! | telemetry period | 10 ms | the wire specification's default; 0 = off, 1 ms = as fast as the link takes (see [`MIN_TELEMETRY_PERIOD_MS`]) |
+//! | telemetry period | 10 ms | the wire specification's default; 0 = off, 1 ms = as fast as the link takes (see [`Settings::telemetry_period_us`]) |
 
 use kneexo_protocol::handshake::{
     DEFAULT_HEARTBEAT_TIMEOUT_MS, MAX_HEARTBEAT_TIMEOUT_MS, MIN_HEARTBEAT_TIMEOUT_MS,
@@ -61,17 +61,6 @@ pub const DWELL_RANGE_MS: (u16, u16) = (10, 2_000);
 pub const AIR_RETURN_RANGE_MS: (u16, u16) = (50, 5_000);
 /// Range of the velocity-filter time constant, ms.
 pub const VELOCITY_FILTER_RANGE_MS: (u16, u16) = (5, 500);
-/// Shortest telemetry period other than 0 (off), ms: one frame per control tick. A shorter
-/// period than the link can carry is harmless: telemetry is paced by the transmit ring
-/// (`crate::outbox`), a frame the link has no room for waits for the next tick and none is
-/// dropped, so period 1 ms means "as fast as the link takes" (≈ 280 frames/s of ≈ 41 bytes
-/// at 115 200 baud). Frames also go out on every state change, whatever the period.
-///
-/// On the ATmega2560 framing one telemetry frame takes ≈ 1.1 ms of a step (a step that frames
-/// one ≈ 1.75 ms, a phase change's tick with its events ≈ 2.95 ms, firmware/README.md), so there a period below ≈ 4 ms overruns the 1 ms control period on
-/// most ticks (the overrun counter in telemetry shows it); Cortex-M and the host are not
-/// affected.
-pub const MIN_TELEMETRY_PERIOD_MS: u16 = 1;
 
 /// Fractional bits of the fixed-point knee velocity (encoder counts per control period).
 pub const VELOCITY_FRAC_BITS: u32 = 12;
@@ -104,7 +93,18 @@ pub struct Settings {
     pub velocity_alpha: i32,
     /// Heartbeat timeout, µs.
     pub heartbeat_timeout_us: u64,
-    /// Telemetry period, µs; 0 = off.
+    /// Telemetry period, µs; 0: off. Every period is valid, the shortest, 1 ms, being one
+    /// frame per control tick: a period shorter than the link can carry is harmless, since
+    /// telemetry is paced by the transmit ring (`crate::outbox`) — a frame the link has no room
+    /// for waits for a later tick and none is dropped — so 1 ms means "as fast as the link
+    /// takes" (≈ 330 frames/s at 115 200 baud). Frames also go out on every state change,
+    /// whatever the period.
+    ///
+    /// On the ATmega2560 framing one telemetry frame takes ≈ 1.1 ms of a step (a step that
+    /// frames one ≈ 1.75 ms, a phase change's tick with its events ≈ 2.95 ms,
+    /// firmware/README.md), so there a period below ≈ 4 ms overruns the 1 ms control period
+    /// on most ticks (the overrun counter in telemetry shows it); Cortex-M and the host are
+    /// not affected.
     pub telemetry_period_us: u64,
 }
 
@@ -133,9 +133,7 @@ impl Settings {
             && in_range(t.dwell_ms, DWELL_RANGE_MS)
             && in_range(t.air_return_ms, AIR_RETURN_RANGE_MS)
             && in_range(t.velocity_filter_ms, VELOCITY_FILTER_RANGE_MS)
-            && config.heartbeat_timeout_ms >= MIN_HEARTBEAT_TIMEOUT_MS
-            && (config.telemetry_period_ms == 0
-                || config.telemetry_period_ms >= MIN_TELEMETRY_PERIOD_MS);
+            && config.heartbeat_timeout_ms >= MIN_HEARTBEAT_TIMEOUT_MS;
         if valid {
             Ok(Settings::convert(config))
         } else {

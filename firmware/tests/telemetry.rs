@@ -275,17 +275,10 @@ impl Host {
     }
 
     fn answer(&self, id: u16) -> Option<(u64, DeviceMessage)> {
-        self.inbox.iter().find_map(|&(t, m)| match m.message {
-            DeviceMessage::Ack { request_id }
-            | DeviceMessage::Nack { request_id, .. }
-            | DeviceMessage::Pong { request_id, .. }
-                if request_id == id =>
-            {
-                Some((t, m.message))
-            }
-            DeviceMessage::HelloReply(r) if r.request_id == id => Some((t, m.message)),
-            _ => None,
-        })
+        self.inbox
+            .iter()
+            .find(|(_, m)| m.message.request_id() == Some(id))
+            .map(|&(t, m)| (t, m.message))
     }
 
     /// Sends `command` and ticks until it is acknowledged (within `max_ms`).
@@ -559,8 +552,10 @@ fn answers_go_out_in_their_tick_with_or_without_telemetry_in_it() {
         }
         assert!(gapless(&got));
     }
-    assert!(
-        with >= 9 && without >= 19,
+    // A 3 ms period over 30 ticks with nothing changing: every third tick.
+    assert_eq!(
+        (with, without),
+        (10, 20),
         "{with} with telemetry, {without} without"
     );
 }

@@ -136,17 +136,13 @@ impl Raw {
     fn send(&mut self, command: Command) -> (u16, usize) {
         let request_id = self.next_id;
         self.next_id = self.next_id.wrapping_add(1).max(1);
-        let mut wire = [0u8; frame::MAX_FRAME_LEN];
-        let n = frame::encode(
-            &HostToDevice {
-                request_id,
-                command,
-            },
-            &mut wire,
-        )
+        let wire = frame::Frame::new(&HostToDevice {
+            request_id,
+            command,
+        })
         .expect("fits");
-        self.link.send(&wire[..n]).expect("send");
-        (request_id, n)
+        self.link.send(wire.as_bytes()).expect("send");
+        (request_id, wire.as_bytes().len())
     }
 
     /// Reads what arrives until `until_s`, or until an arrival satisfies `done`; returns the
@@ -249,13 +245,7 @@ impl Raw {
 
 /// Whether `m` answers request `id`.
 fn answers(m: &DeviceMessage, id: u16) -> bool {
-    match *m {
-        DeviceMessage::Ack { request_id }
-        | DeviceMessage::Nack { request_id, .. }
-        | DeviceMessage::Pong { request_id, .. } => request_id == id,
-        DeviceMessage::HelloReply(h) => h.request_id == id,
-        _ => false,
-    }
+    m.request_id() == Some(id)
 }
 
 /// One valve command's figures.

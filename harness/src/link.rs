@@ -42,6 +42,50 @@ impl Default for Impairments {
     }
 }
 
+/// Slowest and fastest line rates a link may be given, baud (0: unlimited).
+pub const MIN_BAUD: u32 = 300;
+/// See [`MIN_BAUD`].
+pub const MAX_BAUD: u32 = 4_000_000;
+/// Largest probability of damage a link may be given: beyond one damaged bit or byte in ten
+/// nothing gets through, and a typo (`1e-1` for `1e-4`) should be an error.
+pub const MAX_LINK_RATE: f64 = 0.1;
+/// Longest extra delay a link may be given, ms.
+pub const MAX_DELAY_MS: f64 = 1_000.0;
+
+impl Impairments {
+    /// Refuses settings outside the ranges above, naming the option (`names`: baud, flip,
+    /// drop, dup, delay, as the caller's user writes them).
+    pub fn check(&self, names: [&str; 5]) -> Result<(), String> {
+        if let Some(b) = self.baud
+            && !(MIN_BAUD..=MAX_BAUD).contains(&b)
+        {
+            return Err(format!(
+                "{} must be 0 (unlimited) or {MIN_BAUD} … {MAX_BAUD}, got {b}",
+                names[0]
+            ));
+        }
+        for (name, p) in [
+            (names[1], self.flip_rate),
+            (names[2], self.drop_rate),
+            (names[3], self.dup_rate),
+        ] {
+            if !(0.0..=MAX_LINK_RATE).contains(&p) {
+                return Err(format!(
+                    "{name} must be 0 … {MAX_LINK_RATE} (a probability), got {p}"
+                ));
+            }
+        }
+        let delay_ms = self.delay_s * 1e3;
+        if !(0.0..=MAX_DELAY_MS).contains(&delay_ms) {
+            return Err(format!(
+                "{} must be 0 … {MAX_DELAY_MS} ms, got {delay_ms}",
+                names[4]
+            ));
+        }
+        Ok(())
+    }
+}
+
 /// Parts per billion in a probability.
 const PPB: f64 = 1e9;
 

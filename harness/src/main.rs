@@ -250,18 +250,28 @@ fn serve(args: &ServeArgs, interrupt: &Interrupt) -> anyhow::Result<u8> {
         (None, Some(addr)) => Listen::Tcp(addr),
         (None, None) => Listen::Pty,
     };
+    let impairments = Impairments {
+        baud: (args.baud > 0).then_some(args.baud),
+        flip_rate: args.flip_rate,
+        drop_rate: args.drop_rate,
+        dup_rate: args.dup_rate,
+        delay_s: args.delay_ms / 1e3,
+    };
+    impairments
+        .check([
+            "--baud",
+            "--flip-rate",
+            "--drop-rate",
+            "--dup-rate",
+            "--delay-ms",
+        ])
+        .map_err(anyhow::Error::msg)?;
     let options = ServeOptions {
         params,
         seed: args.seed.or(scenario_seed).unwrap_or(1),
         device,
         control,
-        impairments: Impairments {
-            baud: (args.baud > 0).then_some(args.baud),
-            flip_rate: args.flip_rate,
-            drop_rate: args.drop_rate,
-            dup_rate: args.dup_rate,
-            delay_s: args.delay_ms / 1e3,
-        },
+        impairments,
         link_seed: args.link_seed,
         spin: std::time::Duration::from_micros(args.spin_us),
         report_every: (args.report_s > 0.0)

@@ -174,17 +174,13 @@ impl SimulatorChannel for RemoteSimulator {
     fn request(&mut self, command: SimCommand) -> Result<SimReply, TransportError> {
         let request_id = self.next_id;
         self.next_id = self.next_id.wrapping_add(1);
-        let mut wire = [0u8; frame::MAX_FRAME_LEN];
-        let n = frame::encode(
-            &SimRequest {
-                request_id,
-                command,
-            },
-            &mut wire,
-        )
+        let wire = frame::Frame::new(&SimRequest {
+            request_id,
+            command,
+        })
         .map_err(|e| TransportError::Simulator(e.to_string()))?;
         self.stream
-            .write_all(&wire[..n])
+            .write_all(wire.as_bytes())
             .and_then(|()| self.stream.flush())
             .map_err(|source| TransportError::Io {
                 target: self.name.clone(),

@@ -553,10 +553,8 @@ impl Server {
                     }
                     self.report.control_requests += 1;
                     tracing::debug!(?message, ?reply, "control request");
-                    let mut wire = [0u8; frame::MAX_FRAME_LEN];
-                    let n =
-                        frame::encode(&reply, &mut wire).expect("simulator replies fit a frame");
-                    replies.extend_from_slice(&wire[..n]);
+                    let wire = frame::Frame::new(&reply).expect("simulator replies fit a frame");
+                    replies.extend_from_slice(wire.as_bytes());
                     input = rest;
                 }
             }

@@ -365,13 +365,9 @@ impl<'a> Session<'a> {
             .into_iter()
             .flatten()
             .fold(f64::INFINITY, f64::min);
-            // On a real link wake at least every 0.25 s for the operator's countdown.
-            let next_event = if operator {
-                next_event.min(now + 0.25)
-            } else {
-                next_event
-            };
-            self.pump(next_event.max(now))?;
+            // Wake at least every WAKE_S: the trace's flush bound and the operator's countdown
+            // hold even while the host is silent and the link quiet.
+            self.pump(next_event.min(now + WAKE_S).max(now))?;
             self.heartbeat_if_due()?;
         }
     }
@@ -531,15 +527,14 @@ impl<'a> Session<'a> {
             request_id,
             command,
         };
-        let mut wire = [0u8; frame::MAX_FRAME_LEN];
-        let n = frame::encode(&message, &mut wire).expect("host messages fit a frame");
+        let wire = frame::Frame::new(&message).expect("host messages fit a frame");
         let t = self.transport.now_s();
-        self.transport.send(&wire[..n])?;
+        self.transport.send(wire.as_bytes())?;
         self.last_sent_s = t;
         self.trace.write(&Record::Frame {
             t,
             dir: Direction::Tx,
-            hex: trace::hex(&wire[..n]),
+            hex: trace::hex(wire.as_bytes()),
         })?;
         self.trace.write(&Record::Sent { t, message })?;
         Ok(request_id)
@@ -614,11 +609,10 @@ impl<'a> Session<'a> {
         match message.message {
             DeviceMessage::Telemetry(value) => self.recording.telemetry.push(Timed { t, value }),
             DeviceMessage::Event(value) => self.recording.events.push(Timed { t, value }),
-            DeviceMessage::HelloReply(h) => self.answers.push((h.request_id, message.message)),
-            DeviceMessage::Ack { request_id }
-            | DeviceMessage::Nack { request_id, .. }
-            | DeviceMessage::Pong { request_id, .. } => {
-                self.answers.push((request_id, message.message))
+            answer => {
+                if let Some(request_id) = answer.request_id() {
+                    self.answers.push((request_id, answer));
+                }
             }
         }
         Ok(())

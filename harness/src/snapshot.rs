@@ -61,9 +61,10 @@ pub struct RunSnapshot {
 pub fn of(result: &RunResult) -> RunSnapshot {
     let rec = &result.recording;
     let start = rec.start_s;
+    let changes = crate::analysis::phase_changes(rec);
     let legs = Leg::BOTH.map(|leg| {
-        let events: Vec<_> = crate::analysis::phase_changes(rec)
-            .into_iter()
+        let events: Vec<_> = changes
+            .iter()
             .filter(|t| t.leg == leg)
             .map(|t| (t.t, t.to, t.cause))
             .collect();

@@ -91,16 +91,16 @@ pub fn run_suite(
         if interrupt.raised() {
             break;
         }
-        let stem = path
-            .file_stem()
-            .map(|s| s.to_string_lossy().to_string())
-            .unwrap_or_default();
-        bar.set_message(stem.clone());
+        // The trace keeps the scenario's place below `dir`, so that `a/x.toml` and
+        // `b/x.toml` do not write the same file.
+        let relative = path.strip_prefix(dir).unwrap_or(&path).with_extension("");
+        bar.set_message(relative.display().to_string());
         let started = Instant::now();
-        let trace = match target {
-            TargetSpec::Sim => traces.join(format!("{stem}.sim.jsonl")),
-            _ => traces.join(format!("{stem}.jsonl")),
+        let ext = match target {
+            TargetSpec::Sim => "sim.jsonl",
+            _ => "jsonl",
         };
+        let trace = traces.join(format!("{}.{ext}", relative.display()));
         let result = run_scenario_with(
             &path,
             &RunOptions {

@@ -316,6 +316,19 @@ fn sim_serve_prints_its_endpoints_serves_a_run_and_reports_at_ctrl_c() {
     );
 }
 
+/// A link impairment out of range is refused before anything is served.
+#[test]
+fn sim_serve_refuses_an_impairment_out_of_range() {
+    let d = TempDir::new("serve-bad");
+    let o = kneexo(&d.0, args!["sim", "serve", "--flip-rate", "5"]);
+    assert_eq!(code(&o), 2, "{}", said(&o));
+    assert!(
+        text(&o.stderr).contains("--flip-rate must be 0 … 0.1 (a probability), got 5"),
+        "{}",
+        said(&o)
+    );
+}
+
 /// The keys of a JSON object, sorted.
 fn keys(v: &serde_json::Value) -> Vec<String> {
     let mut k: Vec<String> = v

@@ -318,18 +318,6 @@ impl Fitted {
         params.joint.included_angle_at_extension_rad = self.included_angle_at_extension_rad;
         params.human.seated_angle_rad = self.seated_angle_rad;
     }
-
-    /// The fitted values of a parameter set.
-    pub fn of(params: &Params) -> Fitted {
-        Fitted {
-            braid_angle_rad: params.pam.braid_angle_rad,
-            dead_volume_m3: params.cylinder.dead_volume_m3,
-            thigh_mount_m: params.joint.thigh_mount_m,
-            shank_mount_m: params.joint.shank_mount_m,
-            included_angle_at_extension_rad: params.joint.included_angle_at_extension_rad,
-            seated_angle_rad: params.human.seated_angle_rad,
-        }
-    }
 }
 
 impl Params {

@@ -7,7 +7,7 @@
 //! Sensor faults act on the counts, in the order they were injected:
 //! offset adds counts (encoder counts wrap at 4096, ADC counts clamp to 0..1023), noisy adds
 //! Gaussian counts, stuck repeats the previous sample's value, disconnected reads 0 on an ADC
-//! and [`ANGLE_NO_ANSWER`] on an encoder.
+//! and [`READ_FAILED`] on an encoder.
 
 use kneexo_protocol::plant::SensorSample;
 use kneexo_protocol::sensor::{ADC_MAX, AS5600_COUNTS_PER_REV};
@@ -18,8 +18,7 @@ use crate::faults::Faults;
 use crate::params::SensorParams;
 use crate::rng::Rng;
 
-/// What an encoder that does not answer reads: the protocol's read-failure value.
-pub use kneexo_protocol::plant::READ_FAILED as ANGLE_NO_ANSWER;
+use kneexo_protocol::plant::READ_FAILED;
 
 /// The true values the sensors measure.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -125,7 +124,7 @@ fn apply(sensor: Sensor, raw: u16, last: u16, faults: &Faults, rng: &mut Rng) ->
             PlantFault::SensorStuck { .. } => last,
             PlantFault::SensorDisconnected { .. } => {
                 if encoder {
-                    ANGLE_NO_ANSWER
+                    READ_FAILED
                 } else {
                     0
                 }
@@ -218,7 +217,7 @@ mod tests {
             s.angle_counts[0]
         );
         assert_eq!(s.pressure_adc, 0);
-        assert_eq!(s.angle_counts[1], ANGLE_NO_ANSWER);
+        assert_eq!(s.angle_counts[1], READ_FAILED);
         assert_eq!(s.force_adc[1], 777);
     }
 }

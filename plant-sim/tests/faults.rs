@@ -4,7 +4,7 @@
 use kneexo_plant_sim::Plant;
 use kneexo_plant_sim::params::Params;
 use kneexo_plant_sim::report::simulated_refill_s;
-use kneexo_plant_sim::sensors::ANGLE_NO_ANSWER;
+use kneexo_protocol::plant::READ_FAILED;
 use kneexo_protocol::sim::{Chamber, Legs, PlantFault};
 use kneexo_protocol::types::{Actuators, Leg, LegValves, Sensor, Valve, ValvePosition};
 use kneexo_protocol::units::{ATMOSPHERE_PA, pa_from_bar_gauge};
@@ -156,7 +156,7 @@ fn sensor_faults_show_in_the_samples() {
         (s.force_adc[0] as i32 - clean.force_adc[0] as i32 - 100).abs() <= 3,
         "offset"
     );
-    assert_eq!(s.angle_counts[1], ANGLE_NO_ANSWER);
+    assert_eq!(s.angle_counts[1], READ_FAILED);
     let spread = (0..50)
         .map(|_| plant.sensors().angle_counts[0])
         .collect::<Vec<_>>();

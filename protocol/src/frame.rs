@@ -29,9 +29,9 @@ pub const DELIMITER: u8 = 0x00;
 
 /// Lookup strategy of the CRC. On AVR a table would live in SRAM (no program-memory reads),
 /// so the bitwise variant is used there: 0.69 ms per 41-byte telemetry frame at 16 MHz. The
-/// 256-entry table was measured too (`bash firmware/ci.sh` with `Table<1>`): the core's static
-/// RAM grows from 762 B to 1 810 B of its 2 KB budget and the worst telemetry-framing step
-/// falls only from 1 754 µs to 1 274 µs, still over the 1 ms period — the overrun is fixed by
+/// 256-entry table was measured too (`bash firmware/ci.sh` with `Table<1>`, when the core used
+/// 762 B): the core's static RAM grew to 1 810 B of its 2 KB budget and the worst step that
+/// framed one telemetry frame fell only from 1 754 µs to 1 274 µs, still over the 1 ms period — the overrun is fixed by
 /// framing outside the control step (the board crate), not by the table. Elsewhere the
 /// sliced 16-table variant.
 #[cfg(target_arch = "avr")]

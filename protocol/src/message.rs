@@ -141,6 +141,20 @@ pub enum DeviceMessage {
     },
 }
 
+impl DeviceMessage {
+    /// The request this answers (hello reply, ack, nack, pong); `None` for telemetry and
+    /// events.
+    pub fn request_id(&self) -> Option<u16> {
+        match *self {
+            DeviceMessage::HelloReply(h) => Some(h.request_id),
+            DeviceMessage::Ack { request_id }
+            | DeviceMessage::Nack { request_id, .. }
+            | DeviceMessage::Pong { request_id, .. } => Some(request_id),
+            DeviceMessage::Telemetry(_) | DeviceMessage::Event(_) => None,
+        }
+    }
+}
+
 /// A firmware's semantic version.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize, Schema)]
 #[cfg_attr(feature = "proptest", derive(proptest_derive::Arbitrary))]

@@ -201,13 +201,10 @@ impl Rig {
     }
 
     pub fn answer(&self, id: u16) -> Option<DeviceMessage> {
-        self.inbox.iter().map(|m| m.message).find(|m| match *m {
-            DeviceMessage::Ack { request_id }
-            | DeviceMessage::Nack { request_id, .. }
-            | DeviceMessage::Pong { request_id, .. } => request_id == id,
-            DeviceMessage::HelloReply(r) => r.request_id == id,
-            _ => false,
-        })
+        self.inbox
+            .iter()
+            .map(|m| m.message)
+            .find(|m| m.request_id() == Some(id))
     }
 
     /// Sends a request that must be acked.

@@ -374,12 +374,7 @@ struct Resolver<'a> {
     file: &'a str,
 }
 
-/// Slowest and fastest line rates a `[link]` may name, baud.
-const MIN_BAUD: u32 = 300;
-const MAX_BAUD: u32 = 4_000_000;
-/// Largest probability a `[link]` may name: beyond one damaged bit or byte in ten nothing
-/// gets through, and a typo (`1e-1` for `1e-4`) should be an error.
-const MAX_LINK_RATE: f64 = 0.1;
+use crate::link::{MAX_BAUD, MAX_DELAY_MS, MAX_LINK_RATE, MIN_BAUD};
 
 /// Deepest nesting of repeat blocks.
 const MAX_REPEAT_DEPTH: usize = 4;
@@ -473,7 +468,9 @@ impl Resolver<'_> {
         };
         let delay_s = match &r.delay_ms {
             None => 0.0,
-            Some(v) => self.finite_in(v, 0.0, 1_000.0, "link.delay_ms", "milliseconds")? * 1e-3,
+            Some(v) => {
+                self.finite_in(v, 0.0, MAX_DELAY_MS, "link.delay_ms", "milliseconds")? * 1e-3
+            }
         };
         let impairments = crate::link::Impairments {
             baud: (baud > 0).then_some(baud),

@@ -388,9 +388,8 @@ fn through_wire<T>(msg: &T) -> Result<T, TransportError>
 where
     T: serde::Serialize + serde::de::DeserializeOwned,
 {
-    let mut wire = [0u8; frame::MAX_FRAME_LEN];
-    let n = frame::encode(msg, &mut wire).map_err(|e| TransportError::Simulator(e.to_string()))?;
-    match Decoder::<T>::new().feed(&wire[..n]) {
+    let wire = frame::Frame::new(msg).map_err(|e| TransportError::Simulator(e.to_string()))?;
+    match Decoder::<T>::new().feed(wire.as_bytes()) {
         Feed::Message { message, .. } => Ok(message),
         Feed::Error { error, .. } => Err(TransportError::Simulator(error.to_string())),
         Feed::Consumed => Err(TransportError::Simulator("frame did not end".into())),

@@ -15,23 +15,10 @@ pub fn scenarios_dir() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("../scenarios")
 }
 
-/// Every `*.toml` under `scenarios/`, subfolders included, sorted.
+/// Every `*.toml` under `scenarios/`, subfolders included, sorted (as `kneexo suite` finds
+/// them).
 pub fn shipped_scenarios() -> Vec<PathBuf> {
-    fn walk(dir: &Path, out: &mut Vec<PathBuf>) {
-        let entries = std::fs::read_dir(dir).unwrap_or_else(|e| panic!("{}: {e}", dir.display()));
-        for entry in entries {
-            let path = entry.expect("a directory entry").path();
-            if path.is_dir() {
-                walk(&path, out);
-            } else if path.extension().is_some_and(|e| e == "toml") {
-                out.push(path);
-            }
-        }
-    }
-    let mut out = Vec::new();
-    walk(&scenarios_dir(), &mut out);
-    out.sort();
-    out
+    kneexo_harness::suite::scenarios_in(&scenarios_dir()).expect("the shipped scenarios")
 }
 
 /// A shipped scenario's path under `scenarios/`, with `/` separators.
