@@ -91,8 +91,9 @@ struct Arrival {
     message: DeviceToHost,
 }
 
-/// A bare client: every device frame stamped as it arrives (the session polls its answers
-/// every 5 ms, which would hide the figures), with the session's loss accounting.
+/// A bare client: every device frame stamped as it arrives and kept with its length on the
+/// wire, which the latency figures need and the session does not record, with the session's
+/// loss accounting.
 struct Raw {
     link: SerialTransport,
     start: Instant,
