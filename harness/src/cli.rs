@@ -29,9 +29,32 @@ pub enum Command {
     Trace(TraceCommand),
     /// List serial ports, with USB vendor and product ids.
     Ports,
+    /// Write the board firmware onto the exo's Arduino Mega 2560 with avrdude, then confirm
+    /// the handshake (schema id, firmware version, reset cause).
+    Flash(FlashArgs),
     /// The virtual exo outside the harness.
     #[command(subcommand)]
     Sim(SimSubcommand),
+}
+
+/// Arguments of `kneexo flash`.
+#[derive(Debug, Args)]
+pub struct FlashArgs {
+    /// The board's serial port (default: the one attached Arduino Mega 2560, by USB id).
+    #[arg(long)]
+    pub port: Option<String>,
+    /// The Intel HEX to write (default: what `firmware/boards/mega2560/build.sh` produces).
+    #[arg(long)]
+    pub hex: Option<PathBuf>,
+    /// The avrdude program.
+    #[arg(long, default_value = "avrdude")]
+    pub avrdude: String,
+    /// Write nothing; only confirm the handshake with the firmware already on the board.
+    #[arg(long)]
+    pub confirm_only: bool,
+    /// The confirmation's trace (default: kneexo-traces/flash.UNIXTIME.jsonl).
+    #[arg(long)]
+    pub trace: Option<PathBuf>,
 }
 
 /// `kneexo sim …`.

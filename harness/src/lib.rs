@@ -19,12 +19,14 @@
 //! - [`serve`]: `kneexo sim serve`, the virtual exo on wall-clock time behind a pty or TCP
 //!   port, paced by [`pace`], its link impaired by [`link`]; [`remote`]: the TCP target and
 //!   the served simulator's control channel.
-//! - [`cli`]: the `kneexo` command line; [`ports`]: serial port listing.
+//! - [`cli`]: the `kneexo` command line; [`ports`]: serial port listing; [`flash`]: writing
+//!   the board firmware with avrdude and confirming its handshake.
 #![deny(unsafe_code)]
 #![warn(missing_docs)]
 
 pub mod analysis;
 pub mod cli;
+pub mod flash;
 pub mod link;
 pub mod pace;
 pub mod ports;

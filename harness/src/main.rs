@@ -8,7 +8,7 @@ use std::process::ExitCode;
 use anyhow::Context;
 use clap::Parser;
 use kneexo_harness::cli::{
-    Cli, Command, ModelArgs, RunArgs, ServeArgs, SimSubcommand, SuiteArgs, TraceCommand,
+    Cli, Command, FlashArgs, ModelArgs, RunArgs, ServeArgs, SimSubcommand, SuiteArgs, TraceCommand,
 };
 use kneexo_harness::link::Impairments;
 use kneexo_harness::runner::{RunOptions, run_scenario_with};
@@ -114,6 +114,7 @@ fn run(cli: Cli, interrupt: &Interrupt) -> anyhow::Result<u8> {
             Ok(if d.same() { EXIT_PASSED } else { EXIT_FAILED })
         }
         Command::Sim(SimSubcommand::Serve(args)) => serve(&args, interrupt),
+        Command::Flash(args) => flash(&args, interrupt.clone()),
         Command::Ports => {
             let list = ports::list().context("cannot list serial ports")?;
             if list.is_empty() {
@@ -125,6 +126,43 @@ fn run(cli: Cli, interrupt: &Interrupt) -> anyhow::Result<u8> {
             Ok(EXIT_PASSED)
         }
     }
+}
+
+fn flash(args: &FlashArgs, interrupt: Interrupt) -> anyhow::Result<u8> {
+    let unix_s = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.as_secs())
+        .unwrap_or(0);
+    let options = kneexo_harness::flash::FlashOptions {
+        port: args.port.clone(),
+        hex: args
+            .hex
+            .clone()
+            .unwrap_or_else(|| std::path::PathBuf::from(kneexo_harness::flash::DEFAULT_HEX)),
+        avrdude: args.avrdude.clone(),
+        confirm_only: args.confirm_only,
+        trace: args.trace.clone().unwrap_or_else(|| {
+            std::path::PathBuf::from(format!("kneexo-traces/flash.{unix_s}.jsonl"))
+        }),
+    };
+    let done = kneexo_harness::flash::flash(&options, interrupt)?;
+    if let Some(command) = &done.command {
+        outln!("flashed: {command}");
+    }
+    let h = done.hello;
+    outln!(
+        "{}: firmware {}.{}.{} on {:?}, protocol {}, schema id {:#010x} (matches this harness), control rate {} Hz",
+        done.port,
+        h.firmware_version.major,
+        h.firmware_version.minor,
+        h.firmware_version.patch,
+        h.board,
+        h.protocol_version,
+        h.schema_id,
+        h.control_rate_hz
+    );
+    outln!("trace: {}", done.trace.display());
+    Ok(EXIT_PASSED)
 }
 
 fn run_one(args: &RunArgs, interrupt: &Interrupt) -> anyhow::Result<u8> {

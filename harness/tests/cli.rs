@@ -570,3 +570,85 @@ fn suite_with_a_failing_and_a_broken_scenario_exits_2_and_reports_both_in_junit(
     assert!(xml.contains("<failure"), "{xml}");
     assert!(xml.contains("<error"), "{xml}");
 }
+
+/// `kneexo flash` as a user runs it, with a stand-in for avrdude that records its arguments
+/// and a served virtual exo in place of the board: it runs avrdude with the Mega 2560's
+/// bootloader arguments, then confirms the handshake over the same port and prints the
+/// firmware's identity; a failing avrdude exits 2 and no handshake is tried.
+#[test]
+fn flash_runs_avrdude_with_the_bootloader_arguments_then_confirms_the_handshake() {
+    use std::io::BufRead;
+    use std::os::unix::fs::PermissionsExt;
+    let d = TempDir::new("flash");
+    let hex = d.write("fw.hex", ":00000001FF\n");
+    let args_file = d.path("avrdude-args");
+    let fake = d.write(
+        "avrdude",
+        &format!("#!/bin/sh\necho \"$@\" > '{}'\n", args_file.display()),
+    );
+    std::fs::set_permissions(&fake, std::fs::Permissions::from_mode(0o755)).unwrap();
+    let failing = d.write("avrdude-fails", "#!/bin/sh\nexit 3\n");
+    std::fs::set_permissions(&failing, std::fs::Permissions::from_mode(0o755)).unwrap();
+
+    let mut server = Command::new(env!("CARGO_BIN_EXE_kneexo"))
+        .args([
+            "sim",
+            "serve",
+            "--pty",
+            "--report-s",
+            "0",
+            "--spin-us",
+            "200",
+        ])
+        .current_dir(&d.0)
+        .env_remove("RUST_LOG")
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .expect("start the server");
+    let mut out = std::io::BufReader::new(server.stdout.take().unwrap());
+    let mut line = String::new();
+    let port = loop {
+        line.clear();
+        assert!(
+            out.read_line(&mut line).expect("server output") > 0,
+            "no endpoint"
+        );
+        if let Some(rest) = line.trim().strip_prefix("device link:") {
+            break rest.trim().trim_start_matches("serial:").to_string();
+        }
+    };
+    let o = kneexo(
+        &d.0,
+        args!["flash", "--port", port, "--hex", hex, "--avrdude", fake],
+    );
+    let bad = kneexo(
+        &d.0,
+        args!["flash", "--port", port, "--hex", hex, "--avrdude", failing],
+    );
+    nix::sys::signal::kill(
+        nix::unistd::Pid::from_raw(server.id() as i32),
+        nix::sys::signal::Signal::SIGINT,
+    )
+    .expect("Ctrl-C");
+    server.wait().expect("the server stops");
+
+    assert_eq!(code(&o), 0, "{}", said(&o));
+    let recorded = std::fs::read_to_string(&args_file).expect("avrdude ran");
+    assert_eq!(
+        recorded.trim(),
+        format!(
+            "-p atmega2560 -c wiring -P {port} -b 115200 -D -U flash:w:{}:i",
+            hex.display()
+        )
+    );
+    let stdout = text(&o.stdout);
+    assert!(
+        stdout.contains(&format!("schema id {:#010x}", kneexo_protocol::SCHEMA_ID)),
+        "{stdout}"
+    );
+    assert!(stdout.contains("control rate 1000 Hz"), "{stdout}");
+    assert_eq!(code(&bad), 2, "{}", said(&bad));
+    assert!(text(&bad.stderr).contains("failed with"), "{}", said(&bad));
+    assert!(!text(&bad.stdout).contains("schema id"), "{}", said(&bad));
+}
