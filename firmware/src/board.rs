@@ -63,7 +63,14 @@ pub fn run_tick<B: Board>(board: &mut B, controller: &mut Controller) {
     let sample = board.read_sensors();
     let actuators = controller.step(start_us, &sample);
     board.drive(actuators);
+    transmit_pending(board, controller);
 
+    let elapsed = board.now_us().saturating_sub(start_us);
+    controller.record_step_time(elapsed.min(u32::MAX as u64) as u32);
+}
+
+/// Hands the transmit ring's bytes to the board until it takes no more or none are left.
+pub fn transmit_pending<B: Board>(board: &mut B, controller: &mut Controller) {
     loop {
         let pending = controller.pending_tx();
         if pending.is_empty() {
@@ -75,12 +82,11 @@ pub fn run_tick<B: Board>(board: &mut B, controller: &mut Controller) {
         }
         controller.consume_tx(sent);
     }
-
-    let elapsed = board.now_us().saturating_sub(start_us);
-    controller.record_step_time(elapsed.min(u32::MAX as u64) as u32);
 }
 
-/// The firmware's main loop.
+/// The firmware's main loop, framing in the step. A board with deferred framing
+/// ([`Controller::set_deferred_framing`]) runs its own: the tick on the timer, and between
+/// ticks [`Controller::frame_pending`] and [`transmit_pending`].
 pub fn run<B: Board>(board: &mut B, controller: &mut Controller) -> ! {
     controller.prepare();
     loop {

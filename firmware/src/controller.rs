@@ -4,7 +4,10 @@
 //! one [`Controller::step`] with the tick's time and sensor sample, drives the returned
 //! actuator word, sends [`Controller::pending_tx`] and reports the tick's execution time
 //! ([`Controller::record_step_time`]). The answers to the tick's requests are framed at the
-//! end of `step`, after its events and its telemetry frame. `step` runs, in order: measurement, the supervisor
+//! end of `step`, after its events and its telemetry frame. Under deferred framing
+//! ([`Controller::set_deferred_framing`]) the tick only queues its messages, in the same
+//! order and with the same `seq`, and the board frames them between ticks
+//! ([`Controller::frame_pending`]). `step` runs, in order: measurement, the supervisor
 //! (sensor rules, then the watchdog), latching of what it found, knee estimation, the
 //! mode's control law, and the final gate — while a fault is latched or the device is
 //! disarmed the output is `Actuators::SAFE`, whatever the control law asked for.
@@ -140,8 +143,9 @@ impl Controller {
     }
 
     /// Feeds bytes received from the host at `now_us`; every complete request is carried
-    /// out at once. Its answer is framed at the end of the tick's [`Controller::step`], after
-    /// the tick's events and telemetry frame (in request order; see [`crate::outbox`]).
+    /// out at once. Its answer is framed (or, deferred, queued) at the end of the tick's
+    /// [`Controller::step`], after the tick's events and telemetry frame (in request order;
+    /// see [`crate::outbox`]).
     pub fn handle_rx(&mut self, now_us: u64, bytes: &[u8]) {
         let mut input = bytes;
         while let Some((request, rest)) = self.endpoint.receive(input) {
@@ -214,6 +218,28 @@ impl Controller {
         self.telemetry(now_us, &derived.scaling);
         self.outbox.end_tick();
         output
+    }
+
+    /// Deferred framing (off by default; see [`crate::outbox`]): `handle_rx` and `step` only
+    /// queue their messages, numbered and with their room reserved, and the board frames
+    /// them into the transmit ring with [`Controller::frame_pending`] between ticks. Off,
+    /// the step frames them itself (and what is still queued is framed now).
+    pub fn set_deferred_framing(&mut self, on: bool) {
+        self.outbox.set_deferred_framing(on);
+    }
+
+    /// Frames the oldest queued message into the transmit ring; returns false when nothing
+    /// was queued. Under deferred framing the board calls it from its main loop between
+    /// ticks (≈ 1.1 ms for a telemetry frame on the ATmega2560) and sends
+    /// [`Controller::pending_tx`] as usual; framing everything before the next tick gives
+    /// the byte stream of framing in the step.
+    pub fn frame_pending(&mut self) -> bool {
+        self.outbox.frame_pending()
+    }
+
+    /// Messages queued for [`Controller::frame_pending`].
+    pub fn queued_messages(&self) -> usize {
+        self.outbox.queued()
     }
 
     /// Reports the execution time of the last tick, measured with the board's clock.

@@ -25,6 +25,10 @@
 //!    (it queues the tick's telemetry frame, then frames the answers to the tick's requests);
 //! 3. drive the actuators; send [`Controller::pending_tx`], then [`Controller::consume_tx`];
 //! 4. [`Controller::record_step_time`] with the tick's execution time from the board's clock.
+//!
+//! With deferred framing ([`Controller::set_deferred_framing`]) step 2 only queues the
+//! tick's messages; between ticks the board calls [`Controller::frame_pending`] until it
+//! returns false (or its time is up) and sends the ring ([`board::transmit_pending`]).
 #![cfg_attr(not(any(test, feature = "std")), no_std)]
 #![deny(unsafe_code)]
 #![warn(missing_docs)]
@@ -43,7 +47,7 @@ pub mod settings;
 pub mod supervisor;
 pub mod timing;
 
-pub use board::{Board, run, run_tick};
+pub use board::{Board, run, run_tick, transmit_pending};
 pub use controller::Controller;
 pub use host::HostBoard;
 pub use settings::{DEFAULT_CONFIG, Settings};

@@ -27,12 +27,30 @@
 //!
 //! For the pacing to see the link, the board's `transmit` should take only what its UART can
 //! send soon (a FIFO's worth, one DMA transfer at a time), leaving the backlog here.
+//!
+//! **Deferred framing** ([`Outbox::set_deferred_framing`], off by default): framing costs
+//! ≈ 1.1 ms a telemetry frame on the ATmega2560, more than the 1 ms control period, so a
+//! board may have the step only *queue* its messages, as values, in a fixed queue of
+//! [`QUEUE_LEN`] entries, and frame them one at a time from its main loop between ticks
+//! ([`Outbox::frame_pending`]). Every rule above keeps its meaning: a message takes its
+//! `seq` when it is queued, in the same order and at the same moment it would have been
+//! framed; room is reserved for it at its frame length, so that framing it later never
+//! fails, and every room and backlog check counts the ring's bytes plus the queued
+//! messages' reserved lengths. The reserved length is exact for events and answers (their
+//! `seq` is known when they are queued; [`queued_frame_len`]) and the longest telemetry
+//! frame, [`MAX_TELEMETRY_FRAME_LEN`] = 74 bytes, for a telemetry frame (an exact count
+//! would walk all its fields; the frame's 35–48 real bytes replace the bound once it is
+//! framed). So when the board frames everything queued before the next tick, every
+//! decision, and the byte stream, is the one of framing in the step. A message queued while
+//! the queue is full, or a telemetry frame queued while the one before it still waits
+//! (its value has one slot), first frames the oldest queued messages at once: nothing is
+//! lost or reordered.
 
 use kneexo_protocol::frame::{self, CRC_LEN, MAX_FRAME_LEN};
 use kneexo_protocol::handshake::Identity;
 use kneexo_protocol::{
-    Board as BoardKind, DeviceMessage, DeviceToHost, Event, EventKind, HelloReply, NackReason,
-    Telemetry,
+    Actuators, Board as BoardKind, DeviceMessage, DeviceToHost, Event, EventKind, FaultFlags,
+    HelloReply, LegTelemetry, LinkCounters, Mode, NackReason, Phase, Telemetry,
 };
 
 use crate::board::MAX_RX_PER_TICK;
@@ -85,10 +103,37 @@ const fn varint_len(mut value: u32) -> usize {
     n
 }
 
+/// Postcard's length of an unsigned 64-bit integer.
+const fn varint_len_u64(mut value: u64) -> usize {
+    let mut n = 1;
+    while value >= 0x80 {
+        value >>= 7;
+        n += 1;
+    }
+    n
+}
+
 /// Longest `seq` (a `u16` varint): it is known only when the answer is framed.
 const SEQ: usize = 3;
 /// A variant index (or a `bool`, a `u8`).
 const TAG: usize = 1;
+/// Longest varints of a `u16` (or zigzagged `i16`), `u32` and `u64`.
+const U16: usize = 3;
+const U32: usize = 5;
+const U64: usize = 10;
+
+/// Longest telemetry frame, bytes: every field at its longest varint — `seq`, the message's
+/// variant, `time_us`, per leg three `i16` and the phase, the pressure, the actuator byte,
+/// mode, armed, the fault word, `worst_step_us`, `overruns` and the three link counters
+/// (checked in the tests against an encoded frame).
+pub const MAX_TELEMETRY_FRAME_LEN: usize =
+    frame_len(SEQ + TAG + U64 + 2 * (3 * U16 + TAG) + U32 + 1 + TAG + TAG + U16 + U16 + 4 * U32);
+
+/// Entries of the deferred-framing queue: a tick queues its events, its telemetry frame and
+/// its answers (a phase transition: two events, the pump's, the frame; a command: an event
+/// or two, the frame, its answer). Each entry is 16 bytes on the ATmega2560, the queue
+/// with its telemetry slot 187 bytes.
+pub const QUEUE_LEN: usize = 8;
 /// What a hello reply carries besides its request id: protocol version, schema id,
 /// accepted, the three version bytes, board, control rate.
 const HELLO_FIXED: usize = varint_len(Identity::LOCAL.protocol_version as u32)
@@ -158,14 +203,67 @@ impl Answer {
     /// Longest frame of this answer, whatever its `seq`, bytes: the room reserved for it
     /// while it is held (exact for a `seq` of 16 384 or more, else up to 2 bytes over).
     pub const fn max_frame_len(self) -> usize {
+        frame_len(SEQ + self.payload_len_without_seq())
+    }
+
+    /// Its frame's length with this `seq`, bytes (exact).
+    pub const fn frame_len(self, seq: u16) -> usize {
+        frame_len(varint_len(seq as u32) + self.payload_len_without_seq())
+    }
+
+    const fn payload_len_without_seq(self) -> usize {
         let (request_id, rest) = match self {
             Answer::HelloReply { request_id, .. } => (request_id, HELLO_FIXED),
             Answer::Ack { request_id } => (request_id, 0),
             Answer::Nack { request_id, .. } => (request_id, TAG),
             Answer::Pong { request_id, nonce } => (request_id, varint_len(nonce)),
         };
-        frame_len(SEQ + TAG + varint_len(request_id as u32) + rest)
+        TAG + varint_len(request_id as u32) + rest
     }
+}
+
+/// A device message as the outbox queues it: only what differs between messages. A
+/// telemetry frame's value waits in the outbox's one telemetry slot.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Queued {
+    /// [`DeviceMessage::Event`].
+    Event(Event),
+    /// An answer.
+    Answer(Answer),
+    /// [`DeviceMessage::Telemetry`], the value in the slot.
+    Telemetry,
+}
+
+/// The length reserved for a queued message with this `seq`, bytes: its exact frame length
+/// for an event or an answer, [`MAX_TELEMETRY_FRAME_LEN`] for a telemetry frame.
+pub fn queued_frame_len(seq: u16, message: &Queued) -> usize {
+    match message {
+        Queued::Event(event) => {
+            let kind = match event.kind {
+                EventKind::PhaseChanged { .. } => 4,
+                EventKind::ModeChanged { .. } => 2,
+                EventKind::ArmChanged { .. }
+                | EventKind::FaultRaised { .. }
+                | EventKind::FaultCleared { .. } => 1,
+                EventKind::WatchdogExpired { silent_ms } => varint_len(silent_ms),
+                EventKind::PumpChanged {
+                    pump_on_total_ms, ..
+                } => TAG + varint_len(pump_on_total_ms),
+            };
+            frame_len(varint_len(seq as u32) + TAG + varint_len_u64(event.time_us) + TAG + kind)
+        }
+        Queued::Answer(answer) => answer.frame_len(seq),
+        Queued::Telemetry => MAX_TELEMETRY_FRAME_LEN,
+    }
+}
+
+/// A message waiting to be framed.
+#[derive(Debug, Clone, Copy)]
+struct Entry {
+    seq: u16,
+    /// Room reserved in the ring, [`queued_frame_len`].
+    reserved: u8,
+    message: Queued,
 }
 
 /// The transmit ring and the sequence counter.
@@ -185,8 +283,22 @@ pub struct Outbox {
     held: [Answer; MAX_HELD_ANSWERS],
     held_len: usize,
     /// Room reserved for them: the sum of their [`Answer::max_frame_len`]. Invariant:
-    /// `len + held_bytes <= TX_BUFFER_LEN`.
+    /// `len + queued_bytes + held_bytes <= TX_BUFFER_LEN`.
     held_bytes: usize,
+    /// Messages are queued as values and framed by [`Outbox::frame_pending`].
+    defer: bool,
+    /// Messages waiting to be framed, oldest at `queue_head`, `queue_len` of them.
+    queue: [Entry; QUEUE_LEN],
+    queue_head: usize,
+    queue_len: usize,
+    /// Room reserved for them: the sum of their `reserved`.
+    queued_bytes: usize,
+    /// How many of the newest queued messages were queued since [`Outbox::end_tick`].
+    queued_this_tick: usize,
+    /// The value of the telemetry frame last queued or framed; a [`Queued::Telemetry`] in
+    /// the queue refers to it (`telemetry_queued`).
+    telemetry: Telemetry,
+    telemetry_queued: bool,
 }
 
 impl Default for Outbox {
@@ -211,7 +323,85 @@ impl Outbox {
             held: [Answer::Ack { request_id: 0 }; MAX_HELD_ANSWERS],
             held_len: 0,
             held_bytes: 0,
+            defer: false,
+            queue: [Entry {
+                seq: 0,
+                reserved: 0,
+                message: Queued::Telemetry,
+            }; QUEUE_LEN],
+            queue_head: 0,
+            queue_len: 0,
+            queued_bytes: 0,
+            queued_this_tick: 0,
+            telemetry: Telemetry {
+                time_us: 0,
+                legs: [LegTelemetry {
+                    knee_angle_mrad: 0,
+                    knee_velocity_mrad_s: 0,
+                    cylinder_force_dn: 0,
+                    phase: Phase::Safe,
+                }; 2],
+                manifold_pressure_pa: 0,
+                actuators: Actuators::SAFE,
+                mode: Mode::Unassisted,
+                armed: false,
+                faults: FaultFlags::NONE,
+                worst_step_us: 0,
+                overruns: 0,
+                link: LinkCounters {
+                    rx_frames: 0,
+                    rx_errors: 0,
+                    tx_dropped: 0,
+                },
+            },
+            telemetry_queued: false,
         }
+    }
+
+    /// Switches deferred framing on or off (see the module notes). Switched off, what is
+    /// still queued is framed now.
+    pub fn set_deferred_framing(&mut self, on: bool) {
+        if !on {
+            while self.frame_pending() {}
+        }
+        self.defer = on;
+    }
+
+    /// Frames the oldest queued message into the ring (its room was reserved); returns
+    /// false when nothing was queued.
+    pub fn frame_pending(&mut self) -> bool {
+        if self.queue_len == 0 {
+            return false;
+        }
+        let entry = self.queue[self.queue_head];
+        let of_this_tick = self.queue_len <= self.queued_this_tick;
+        self.queue_head = (self.queue_head + 1) % QUEUE_LEN;
+        self.queue_len -= 1;
+        self.queued_bytes -= entry.reserved as usize;
+        let message = match entry.message {
+            Queued::Event(event) => DeviceMessage::Event(event),
+            Queued::Answer(answer) => answer.message(),
+            Queued::Telemetry => {
+                self.telemetry_queued = false;
+                DeviceMessage::Telemetry(self.telemetry)
+            }
+        };
+        // Its room was reserved at its frame's length, so it fits; were it ever not to,
+        // it would be counted as dropped and its `seq` would show the gap.
+        let n = self.write(entry.seq, message, 0).unwrap_or_else(|| {
+            self.dropped = self.dropped.saturating_add(1);
+            0
+        });
+        if of_this_tick {
+            self.queued_this_tick -= 1;
+            self.this_tick = self.this_tick - entry.reserved as usize + n;
+        }
+        true
+    }
+
+    /// Messages queued and not yet framed (deferred framing).
+    pub fn queued(&self) -> usize {
+        self.queue_len
     }
 
     /// Opens or closes the stream of events and telemetry.
@@ -231,13 +421,14 @@ impl Outbox {
     /// not fit.
     pub fn answer(&mut self, answer: Answer) {
         let room = answer.max_frame_len();
-        if self.held_len < MAX_HELD_ANSWERS && self.len + self.held_bytes + room <= TX_BUFFER_LEN {
+        if self.held_len < MAX_HELD_ANSWERS && self.used() + self.held_bytes + room <= TX_BUFFER_LEN
+        {
             self.held[self.held_len] = answer;
             self.held_len += 1;
             self.held_bytes += room;
         } else {
             self.frame_held_answers();
-            self.push_or_drop(answer.message());
+            self.push_or_drop(Queued::Answer(answer));
         }
     }
 
@@ -251,7 +442,7 @@ impl Outbox {
     pub fn event(&mut self, now_us: u64, kind: EventKind) {
         if self.open {
             self.event_noted = true;
-            self.push_or_drop(DeviceMessage::Event(Event {
+            self.push_or_drop(Queued::Event(Event {
                 time_us: now_us,
                 kind,
             }));
@@ -265,13 +456,19 @@ impl Outbox {
     pub fn telemetry_ready(&self) -> bool {
         self.open
             && self.backlog() < TELEMETRY_BACKLOG
-            && self.len + self.held_bytes + MAX_FRAME_LEN + EVENT_RESERVE <= TX_BUFFER_LEN
+            && self.used() + self.held_bytes + MAX_FRAME_LEN + EVENT_RESERVE <= TX_BUFFER_LEN
     }
 
     /// Bytes queued before this tick that still wait (the ring is drained from its head,
-    /// so this tick's bytes are the last to go).
+    /// so this tick's bytes are the last to go), a message not yet framed at its reserved
+    /// length.
     pub fn backlog(&self) -> usize {
-        self.len.saturating_sub(self.this_tick)
+        self.used().saturating_sub(self.this_tick)
+    }
+
+    /// Bytes in the ring and reserved for queued messages.
+    fn used(&self) -> usize {
+        self.len + self.queued_bytes
     }
 
     /// Ends a control tick: frames the held answers (after everything else the tick queued,
@@ -282,6 +479,7 @@ impl Outbox {
             self.frame_held_answers();
         }
         self.this_tick = 0;
+        self.queued_this_tick = 0;
     }
 
     /// Queues a telemetry frame if a session is open and [`Outbox::telemetry_ready`];
@@ -291,11 +489,15 @@ impl Outbox {
         if !self.open {
             return false;
         }
-        let queued = self.backlog() < TELEMETRY_BACKLOG
-            && self.push(
-                DeviceMessage::Telemetry(telemetry),
-                self.held_bytes + EVENT_RESERVE,
-            );
+        let queued = self.backlog() < TELEMETRY_BACKLOG && {
+            // Its slot is free unless a telemetry frame still waits (only when one was
+            // queued earlier in this tick: one of an earlier tick holds the backlog).
+            while self.telemetry_queued {
+                self.frame_pending();
+            }
+            self.telemetry = telemetry;
+            self.push(Queued::Telemetry, self.held_bytes + EVENT_RESERVE)
+        };
         if !queued {
             self.defer_telemetry();
         }
@@ -359,36 +561,71 @@ impl Outbox {
         let held = core::mem::take(&mut self.held_len);
         self.held_bytes = 0;
         for i in 0..held {
-            let message = self.held[i].message();
-            self.push_or_drop(message);
+            self.push_or_drop(Queued::Answer(self.held[i]));
         }
     }
 
     /// Queues an answer or event if it fits with the held answers' room to spare; one that
     /// does not fit uses its `seq` and is counted.
-    fn push_or_drop(&mut self, message: DeviceMessage) {
+    fn push_or_drop(&mut self, message: Queued) {
         if !self.push(message, self.held_bytes) {
             self.seq = self.seq.wrapping_add(1);
             self.dropped = self.dropped.saturating_add(1);
         }
     }
 
-    /// Frames `message` with the next `seq` and queues it if it fits with `reserve` bytes to
+    /// Frames `message` with the next `seq` into the ring, or queues it for
+    /// [`Outbox::frame_pending`] under deferred framing, if it fits with `reserve` bytes to
     /// spare; the `seq` is used only then.
-    fn push(&mut self, message: DeviceMessage, reserve: usize) -> bool {
+    fn push(&mut self, message: Queued, reserve: usize) -> bool {
         let seq = self.seq;
-        let mut bytes = [0u8; MAX_FRAME_LEN];
-        let n = match frame::encode(&DeviceToHost { seq, message }, &mut bytes) {
-            Ok(n) if self.len + n + reserve <= TX_BUFFER_LEN => n,
-            _ => return false,
+        let n = if self.defer {
+            let n = queued_frame_len(seq, &message);
+            if self.used() + n + reserve > TX_BUFFER_LEN {
+                return false;
+            }
+            if self.queue_len == QUEUE_LEN {
+                self.frame_pending();
+            }
+            self.queue[(self.queue_head + self.queue_len) % QUEUE_LEN] = Entry {
+                seq,
+                reserved: n as u8,
+                message,
+            };
+            self.queue_len += 1;
+            self.queued_this_tick += 1;
+            self.queued_bytes += n;
+            self.telemetry_queued |= message == Queued::Telemetry;
+            n
+        } else {
+            let message = match message {
+                Queued::Event(event) => DeviceMessage::Event(event),
+                Queued::Answer(answer) => answer.message(),
+                Queued::Telemetry => DeviceMessage::Telemetry(self.telemetry),
+            };
+            match self.write(seq, message, reserve) {
+                Some(n) => n,
+                None => return false,
+            }
         };
         self.seq = seq.wrapping_add(1);
         self.this_tick += n;
+        true
+    }
+
+    /// Frames `message` with `seq` into the ring if it fits with `reserve` bytes to spare
+    /// besides the reserved room; returns its length.
+    fn write(&mut self, seq: u16, message: DeviceMessage, reserve: usize) -> Option<usize> {
+        let mut bytes = [0u8; MAX_FRAME_LEN];
+        let n = match frame::encode(&DeviceToHost { seq, message }, &mut bytes) {
+            Ok(n) if self.used() + n + reserve <= TX_BUFFER_LEN => n,
+            _ => return None,
+        };
         for &b in &bytes[..n] {
             self.ring[(self.head + self.len) % TX_BUFFER_LEN] = b;
             self.len += 1;
         }
-        true
+        Some(n)
     }
 }
 
@@ -659,6 +896,7 @@ mod tests {
                 let message = answer.message();
                 let n = frame::encode(&DeviceToHost { seq, message }, &mut bytes).unwrap();
                 assert_eq!(n + slack, answer.max_frame_len(), "{answer:?} at seq {seq}");
+                assert_eq!(n, answer.frame_len(seq), "{answer:?} at seq {seq}");
             }
         };
         for request_id in [0, 127, 128, 16_383, 16_384, u16::MAX] {
@@ -678,6 +916,217 @@ mod tests {
                     });
                 }
             }
+        }
+    }
+
+    fn encoded_len(seq: u16, message: DeviceMessage) -> usize {
+        let mut bytes = [0u8; MAX_FRAME_LEN];
+        frame::encode(&DeviceToHost { seq, message }, &mut bytes).unwrap()
+    }
+
+    #[test]
+    fn an_event_is_reserved_at_its_exact_frame_length() {
+        use kneexo_protocol::{Cause, Fault, Leg};
+        let mut kinds = vec![
+            EventKind::PhaseChanged {
+                leg: Leg::Right,
+                from: Phase::AirReturn,
+                to: Phase::Holding,
+                cause: Cause::AirReturned,
+            },
+            EventKind::ModeChanged {
+                from: Mode::Assisted,
+                to: Mode::Bench,
+            },
+            EventKind::ArmChanged { armed: true },
+            EventKind::FaultRaised {
+                fault: Fault::HeartbeatLost,
+            },
+            EventKind::FaultCleared {
+                fault: Fault::EmergencyStop,
+            },
+        ];
+        for value in [0, 127, 128, 16_383, 16_384, 1 << 21, 1 << 28, u32::MAX] {
+            kinds.push(EventKind::WatchdogExpired { silent_ms: value });
+            kinds.push(EventKind::PumpChanged {
+                on: true,
+                pump_on_total_ms: value,
+            });
+        }
+        for kind in kinds {
+            for time_us in [0, 127, 128, 1 << 35, u64::MAX] {
+                for seq in [0, 127, 128, 16_384, u16::MAX] {
+                    let event = Event { time_us, kind };
+                    assert_eq!(
+                        queued_frame_len(seq, &Queued::Event(event)),
+                        encoded_len(seq, DeviceMessage::Event(event)),
+                        "{event:?} at seq {seq}"
+                    );
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn max_telemetry_frame_len_is_the_longest_telemetry_frame() {
+        let mut longest = telemetry(u64::MAX);
+        let leg = LegTelemetry {
+            knee_angle_mrad: i16::MIN,
+            knee_velocity_mrad_s: i16::MAX,
+            cylinder_force_dn: i16::MIN,
+            phase: Phase::Damper,
+        };
+        longest.legs = [leg, leg];
+        longest.manifold_pressure_pa = u32::MAX;
+        longest.actuators = Actuators::from_bits(Actuators::VALID_BITS).unwrap();
+        longest.faults = FaultFlags(u16::MAX);
+        longest.worst_step_us = u16::MAX;
+        longest.overruns = u32::MAX;
+        longest.link = LinkCounters {
+            rx_frames: u32::MAX,
+            rx_errors: u32::MAX,
+            tx_dropped: u32::MAX,
+        };
+        let n = encoded_len(u16::MAX, DeviceMessage::Telemetry(longest));
+        assert_eq!(n, MAX_TELEMETRY_FRAME_LEN);
+        assert!(
+            n >= TELEMETRY_BACKLOG,
+            "one waiting frame holds the next back"
+        );
+    }
+
+    /// The same calls on two outboxes, one framing at once and one deferred and framed
+    /// before every `end_tick`'s successor.
+    fn deferred_and_not() -> [Outbox; 2] {
+        let mut deferred = Outbox::new();
+        deferred.set_deferred_framing(true);
+        [Outbox::new(), deferred]
+    }
+
+    fn all_bytes(outbox: &mut Outbox) -> Vec<u8> {
+        let mut bytes = Vec::new();
+        loop {
+            let chunk = outbox.pending().to_vec();
+            if chunk.is_empty() {
+                return bytes;
+            }
+            bytes.extend_from_slice(&chunk);
+            outbox.consume(chunk.len());
+        }
+    }
+
+    #[test]
+    fn deferred_framing_queues_without_framing_and_frames_the_same_bytes() {
+        let mut outboxes = deferred_and_not();
+        let mut wires = [Vec::new(), Vec::new()];
+        for (outbox, wire) in outboxes.iter_mut().zip(&mut wires) {
+            outbox.set_open(true);
+            for tick in 0..30u16 {
+                outbox.answer(Answer::Pong {
+                    request_id: tick,
+                    nonce: 1 << tick,
+                });
+                outbox.event(tick as u64, EventKind::ArmChanged { armed: true });
+                outbox.telemetry(telemetry(tick as u64));
+                outbox.end_tick();
+                if outbox.defer {
+                    assert!(outbox.is_empty(), "nothing framed in the tick");
+                    assert_eq!(outbox.queued(), 3);
+                    let pong = DeviceMessage::Pong {
+                        request_id: tick,
+                        nonce: 1 << tick,
+                    };
+                    let event = DeviceMessage::Event(Event {
+                        time_us: tick as u64,
+                        kind: EventKind::ArmChanged { armed: true },
+                    });
+                    let exact = encoded_len(3 * tick, event) + encoded_len(3 * tick + 2, pong);
+                    assert_eq!(outbox.backlog(), exact + MAX_TELEMETRY_FRAME_LEN);
+                    while outbox.frame_pending() {}
+                    assert!(outbox.backlog() < exact + MAX_TELEMETRY_FRAME_LEN);
+                }
+                wire.extend(all_bytes(outbox));
+            }
+        }
+        assert!(!wires[0].is_empty());
+        assert_eq!(wires[0], wires[1]);
+    }
+
+    #[test]
+    fn a_full_queue_or_telemetry_slot_frames_the_oldest_at_once_in_order() {
+        let mut outbox = Outbox::new();
+        outbox.set_deferred_framing(true);
+        outbox.set_open(true);
+        for i in 0..QUEUE_LEN as u64 + 2 {
+            outbox.event(i, EventKind::ArmChanged { armed: true });
+        }
+        assert_eq!(outbox.queued(), QUEUE_LEN);
+        assert!(!outbox.is_empty(), "two framed at once");
+        outbox.end_tick();
+        while outbox.frame_pending() {}
+        let mut got = drain(&mut outbox);
+        assert!(outbox.telemetry(telemetry(1)));
+        assert!(
+            outbox.telemetry(telemetry(2)),
+            "the first one is framed to free its slot"
+        );
+        assert_eq!(outbox.queued(), 1);
+        outbox.end_tick();
+        while outbox.frame_pending() {}
+        got.extend(drain(&mut outbox));
+        let mut expected = vec!['E'; QUEUE_LEN + 2];
+        expected.extend(['T', 'T']);
+        assert_eq!(kinds(&got), expected);
+        assert!(gapless(&got) && got[0].seq == 0);
+        let times: Vec<u64> = got
+            .iter()
+            .map(|m| match m.message {
+                DeviceMessage::Event(e) => e.time_us,
+                DeviceMessage::Telemetry(t) => t.time_us,
+                _ => unreachable!(),
+            })
+            .collect();
+        let mut want: Vec<u64> = (0..QUEUE_LEN as u64 + 2).collect();
+        want.extend([1, 2]);
+        assert_eq!(times, want);
+        assert_eq!(outbox.dropped(), 0);
+    }
+
+    #[test]
+    fn switching_deferral_off_frames_what_is_queued() {
+        let mut outbox = Outbox::new();
+        outbox.set_deferred_framing(true);
+        outbox.answer(Answer::Ack { request_id: 5 });
+        outbox.end_tick();
+        assert_eq!((outbox.queued(), outbox.len()), (1, 0));
+        outbox.set_deferred_framing(false);
+        assert_eq!(outbox.queued(), 0);
+        assert!(!outbox.frame_pending());
+        assert_eq!(kinds(&drain(&mut outbox)), ['A']);
+    }
+
+    #[test]
+    fn queued_messages_count_against_the_room_and_the_backlog() {
+        let [mut now, mut later] = deferred_and_not();
+        for outbox in [&mut now, &mut later] {
+            outbox.set_open(true);
+            let mut events = 0;
+            while outbox.dropped() == 0 {
+                outbox.event(0, EventKind::ArmChanged { armed: true });
+                events += 1;
+                if outbox.defer {
+                    while outbox.queued() > 1 {
+                        outbox.frame_pending();
+                    }
+                }
+            }
+            assert_eq!(
+                events,
+                TX_BUFFER_LEN / 11 + 1,
+                "11-byte events until one is dropped"
+            );
+            outbox.end_tick();
+            assert!(!outbox.telemetry_ready());
         }
     }
 

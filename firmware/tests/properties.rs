@@ -2,7 +2,7 @@
 //! `Vec<Op>` drives the core). After every tick: no valve or pump energised while a fault
 //! is latched; the safe state within one control period after the watchdog expires; the
 //! setpoint never above its ceiling. No input may panic, and every frame the device sends
-//! must decode.
+//! must decode. Deferred framing, framed before each next tick, sends the same bytes.
 
 mod common;
 
@@ -172,6 +172,20 @@ proptest! {
         for op in ops {
             checker.run(op);
         }
+    }
+
+    #[test]
+    fn deferred_framing_sends_the_same_bytes_for_any_trace(
+        ops in proptest::collection::vec(op(), 1..40)
+    ) {
+        let mut in_step = Checker { rig: Rig::new(), last_frame_us: 0 };
+        let mut deferred = Checker { rig: Rig::new(), last_frame_us: 0 };
+        deferred.rig.defer_framing(usize::MAX);
+        for op in ops {
+            in_step.run(op.clone());
+            deferred.run(op);
+        }
+        prop_assert!(in_step.rig.wire == deferred.rig.wire, "the byte streams differ");
     }
 
     #[test]

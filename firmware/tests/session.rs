@@ -139,10 +139,10 @@ impl Session {
     }
 }
 
-#[test]
-fn ten_assisted_repetitions_follow_the_papers_phase_sequence() {
+/// The ten repetitions, from a connected rig to disarmed.
+fn ten_repetitions(rig: Rig) -> Session {
     let mut s = Session {
-        rig: Rig::connected(),
+        rig,
         air: Pneumatics::new(),
         angle_deg: common::Si::SEATED_AMBIENT.angle_deg[0],
     };
@@ -158,6 +158,74 @@ fn ten_assisted_repetitions_follow_the_papers_phase_sequence() {
     }
     s.wait_charged(11, 10_000);
     s.rig.ok(Command::Disarm);
+    s
+}
+
+/// A connected rig framing in the step (`None`) or deferred, `per_tick` frames after a tick.
+fn connected(frames_per_tick: Option<usize>) -> Rig {
+    let mut rig = Rig::new();
+    if let Some(per_tick) = frames_per_tick {
+        rig.defer_framing(per_tick);
+    }
+    rig.ticks(5);
+    let reply = rig.request(Command::Hello {
+        protocol_version: kneexo_protocol::handshake::Identity::LOCAL.protocol_version,
+        schema_id: kneexo_protocol::handshake::Identity::LOCAL.schema_id,
+    });
+    assert!(matches!(reply, kneexo_protocol::DeviceMessage::HelloReply(r) if r.accepted));
+    rig
+}
+
+#[test]
+fn deferred_framing_sends_the_same_bytes_over_a_whole_session() {
+    let in_step = ten_repetitions(connected(None));
+    let deferred = ten_repetitions(connected(Some(usize::MAX)));
+    assert!(
+        in_step.rig.wire.len() > 100_000,
+        "{}",
+        in_step.rig.wire.len()
+    );
+    assert!(
+        in_step.rig.wire == deferred.rig.wire,
+        "the byte streams differ"
+    );
+}
+
+#[test]
+fn framing_one_message_a_tick_loses_and_reorders_nothing() {
+    let s = ten_repetitions(connected(Some(1)));
+    let inbox = &s.rig.inbox;
+    assert!(
+        inbox
+            .windows(2)
+            .all(|w| w[1].seq == w[0].seq.wrapping_add(1)),
+        "a gap in seq"
+    );
+    let t = s.rig.last_telemetry();
+    assert_eq!(t.link.tx_dropped, 0);
+    // The same events and answers, in order; a request waits for its answer here, so the
+    // times shift by a tick now and then.
+    let in_step = ten_repetitions(connected(None));
+    let (events, expected) = (s.rig.events(), in_step.rig.events());
+    assert!(
+        events == expected,
+        "{} events, {} framing in the step",
+        events.len(),
+        expected.len()
+    );
+    let answers = |rig: &Rig| {
+        rig.inbox
+            .iter()
+            .filter(|m| m.message.request_id().is_some())
+            .map(|m| m.message)
+            .collect::<Vec<_>>()
+    };
+    assert_eq!(answers(&s.rig), answers(&in_step.rig));
+}
+
+#[test]
+fn ten_assisted_repetitions_follow_the_papers_phase_sequence() {
+    let s = ten_repetitions(Rig::connected());
 
     assert!(s.rig.ctl.faults().is_empty(), "{:?}", s.rig.ctl.faults());
     let start = [

@@ -2,7 +2,7 @@
 //! helpers to set the sensors in SI units and to read the device's answers and events.
 #![allow(dead_code)]
 
-use kneexo_firmware::{Board, Controller, HostBoard, run_tick};
+use kneexo_firmware::{Board, Controller, HostBoard, run_tick, transmit_pending};
 use kneexo_protocol::decoder::{Decoder, Feed};
 use kneexo_protocol::handshake::Identity;
 use kneexo_protocol::plant::SensorSample;
@@ -55,6 +55,11 @@ pub struct Rig {
     /// Valid request frames queued so far.
     pub frames_sent: u64,
     pub si: Si,
+    /// Every byte the device sent, in order.
+    pub wire: Vec<u8>,
+    /// Deferred framing: at most this many `frame_pending` calls after each tick; `None`
+    /// frames in the step.
+    pub frames_per_tick: Option<usize>,
 }
 
 impl Default for Rig {
@@ -76,6 +81,8 @@ impl Rig {
             last_sent_us: 0,
             frames_sent: 0,
             si: Si::SEATED_AMBIENT,
+            wire: Vec::new(),
+            frames_per_tick: None,
         };
         rig.set(Si::SEATED_AMBIENT);
         rig
@@ -100,6 +107,13 @@ impl Rig {
         rig.ok(Command::SetMode(mode));
         rig.ok(Command::Arm);
         rig
+    }
+
+    /// Deferred framing from now on, at most `per_tick` messages framed after each tick
+    /// (`usize::MAX`: until nothing is queued).
+    pub fn defer_framing(&mut self, per_tick: usize) {
+        self.ctl.set_deferred_framing(true);
+        self.frames_per_tick = Some(per_tick);
     }
 
     pub fn now_us(&self) -> u64 {
@@ -157,8 +171,17 @@ impl Rig {
         }
         self.board.wait_tick();
         run_tick(&mut self.board, &mut self.ctl);
+        if let Some(per_tick) = self.frames_per_tick {
+            for _ in 0..per_tick {
+                if !self.ctl.frame_pending() {
+                    break;
+                }
+            }
+            transmit_pending(&mut self.board, &mut self.ctl);
+        }
         let mut buf = [0u8; 1024];
         let n = self.board.take_tx(&mut buf);
+        self.wire.extend_from_slice(&buf[..n]);
         let mut input = &buf[..n];
         loop {
             match self.decoder.feed(input) {
@@ -192,10 +215,19 @@ impl Rig {
         assert!(pred(self), "condition not reached within {max_ms} ms");
     }
 
-    /// Sends a request, ticks once, returns its answer.
+    /// Sends a request, ticks once, returns its answer (under deferred framing, ticks on
+    /// until it is framed, at most 100 ticks).
     pub fn request(&mut self, command: Command) -> DeviceMessage {
         let id = self.send(command);
         self.tick();
+        if self.frames_per_tick.is_some() {
+            for _ in 0..100 {
+                if self.answer(id).is_some() {
+                    break;
+                }
+                self.tick();
+            }
+        }
         self.answer(id)
             .unwrap_or_else(|| panic!("no answer to {command:?}"))
     }
