@@ -37,7 +37,7 @@ use kneexo_protocol::plant::SensorSample;
 use kneexo_protocol::sensor::SensorCalibration;
 use kneexo_protocol::{
     Actuators, Board as BoardKind, Cause, Command, EventKind, Fault, FaultFlags, Leg, LegTelemetry,
-    Mode, NackReason, Phase, Telemetry,
+    Mode, NackReason, Phase, ResetCause, Telemetry,
 };
 
 use crate::cycle::Cycle;
@@ -133,6 +133,12 @@ impl Controller {
             shown_actuators: Actuators::SAFE,
             change_due: false,
         }
+    }
+
+    /// Why the board last started, as every hello reply reports it (`Unknown` until set).
+    /// The board sets it once, before the first tick, from its reset flags.
+    pub fn set_reset_cause(&mut self, cause: ResetCause) {
+        self.endpoint.set_reset_cause(cause);
     }
 
     /// Derives the count thresholds from the calibration now instead of in the first step

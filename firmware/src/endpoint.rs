@@ -10,7 +10,9 @@
 
 use kneexo_protocol::decoder::{Decoder, Feed};
 use kneexo_protocol::handshake::{self, Identity};
-use kneexo_protocol::{Board as BoardKind, Command, HostToDevice, LinkCounters, NackReason};
+use kneexo_protocol::{
+    Board as BoardKind, Command, HostToDevice, LinkCounters, NackReason, ResetCause,
+};
 
 use crate::outbox::{Answer, Outbox};
 
@@ -49,16 +51,23 @@ pub struct Endpoint {
     decoder: Decoder<HostToDevice>,
     session: Session,
     board: BoardKind,
+    reset_cause: ResetCause,
 }
 
 impl Endpoint {
-    /// A closed link on a board.
+    /// A closed link on a board whose reset cause is not known yet.
     pub const fn new(board: BoardKind) -> Endpoint {
         Endpoint {
             decoder: Decoder::new(),
             session: Session::Closed,
             board,
+            reset_cause: ResetCause::Unknown,
         }
+    }
+
+    /// Why the board last started, reported in every hello reply.
+    pub fn set_reset_cause(&mut self, cause: ResetCause) {
+        self.reset_cause = cause;
     }
 
     /// The session state.
@@ -100,6 +109,7 @@ impl Endpoint {
                     request_id,
                     accepted,
                     board: self.board,
+                    reset_cause: self.reset_cause,
                 });
                 Admission::Hello { accepted }
             }

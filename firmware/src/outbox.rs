@@ -50,7 +50,7 @@ use kneexo_protocol::frame::{self, CRC_LEN, MAX_FRAME_LEN};
 use kneexo_protocol::handshake::Identity;
 use kneexo_protocol::{
     Actuators, Board as BoardKind, DeviceMessage, DeviceToHost, Event, EventKind, FaultFlags,
-    HelloReply, LegTelemetry, LinkCounters, Mode, NackReason, Phase, Telemetry,
+    HelloReply, LegTelemetry, LinkCounters, Mode, NackReason, Phase, ResetCause, Telemetry,
 };
 
 use crate::board::MAX_RX_PER_TICK;
@@ -135,16 +135,18 @@ pub const MAX_TELEMETRY_FRAME_LEN: usize =
 /// with its telemetry slot 187 bytes.
 pub const QUEUE_LEN: usize = 8;
 /// What a hello reply carries besides its request id: protocol version, schema id,
-/// accepted, the three version bytes, board, control rate.
+/// accepted, the three version bytes, board, control rate, reset cause.
 const HELLO_FIXED: usize = varint_len(Identity::LOCAL.protocol_version as u32)
     + varint_len(Identity::LOCAL.schema_id)
     + TAG
     + 3
     + TAG
-    + varint_len(CONTROL_RATE_HZ as u32);
+    + varint_len(CONTROL_RATE_HZ as u32)
+    + TAG;
 
 /// An answer to a request, as the outbox holds it until it is framed: only what differs
 /// between answers (a hello reply's versions, schema and control rate are this firmware's).
+/// 7 bytes on the ATmega2560.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Answer {
     /// [`DeviceMessage::HelloReply`] with this firmware's identity.
@@ -155,6 +157,8 @@ pub enum Answer {
         accepted: bool,
         /// This board.
         board: BoardKind,
+        /// Why it last started.
+        reset_cause: ResetCause,
     },
     /// [`DeviceMessage::Ack`].
     Ack {
@@ -185,6 +189,7 @@ impl Answer {
                 request_id,
                 accepted,
                 board,
+                reset_cause,
             } => DeviceMessage::HelloReply(HelloReply {
                 request_id,
                 protocol_version: Identity::LOCAL.protocol_version,
@@ -193,6 +198,7 @@ impl Answer {
                 firmware_version: FIRMWARE_VERSION,
                 board,
                 control_rate_hz: CONTROL_RATE_HZ,
+                reset_cause,
             }),
             Answer::Ack { request_id } => DeviceMessage::Ack { request_id },
             Answer::Nack { request_id, reason } => DeviceMessage::Nack { request_id, reason },
@@ -909,11 +915,14 @@ mod tests {
             }
             for board in [BoardKind::Mega2560, BoardKind::HostSimulator] {
                 for accepted in [false, true] {
-                    check(Answer::HelloReply {
-                        request_id,
-                        accepted,
-                        board,
-                    });
+                    for reset_cause in [ResetCause::PowerOn, ResetCause::Unknown] {
+                        check(Answer::HelloReply {
+                            request_id,
+                            accepted,
+                            board,
+                            reset_cause,
+                        });
+                    }
                 }
             }
         }

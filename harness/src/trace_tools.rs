@@ -91,7 +91,7 @@ pub fn summary(trace: &Trace) -> String {
                 let v = hr.firmware_version;
                 let _ = writeln!(
                     out,
-                    "device     {:?} firmware {}.{}.{}, protocol v{}, schema 0x{:08x}, {} Hz{}",
+                    "device     {:?} firmware {}.{}.{}, protocol v{}, schema 0x{:08x}, {} Hz, reset {:?}{}",
                     hr.board,
                     v.major,
                     v.minor,
@@ -99,6 +99,7 @@ pub fn summary(trace: &Trace) -> String {
                     hr.protocol_version,
                     hr.schema_id,
                     hr.control_rate_hz,
+                    hr.reset_cause,
                     if hr.accepted {
                         ""
                     } else {

@@ -32,8 +32,8 @@ pub use message::{
     HostToDevice, LegTelemetry, LinkCounters, NackReason, Telemetry, Thresholds,
 };
 pub use types::{
-    Actuators, Board, Cause, Fault, FaultFlags, Leg, LegValves, Mode, Phase, Sensor, Valve,
-    ValvePosition,
+    Actuators, Board, Cause, Fault, FaultFlags, Leg, LegValves, Mode, Phase, ResetCause, Sensor,
+    Valve, ValvePosition,
 };
 
 use postcard_schema::Schema;

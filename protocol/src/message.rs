@@ -13,7 +13,7 @@
 use postcard_schema::Schema;
 use serde::{Deserialize, Serialize};
 
-use crate::types::{Actuators, Board, Cause, Fault, FaultFlags, Leg, Mode, Phase};
+use crate::types::{Actuators, Board, Cause, Fault, FaultFlags, Leg, Mode, Phase, ResetCause};
 
 /// A host request: an id the device echoes in its answer, and the command.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Schema)]
@@ -185,6 +185,8 @@ pub struct HelloReply {
     pub board: Board,
     /// Control loop rate, Hz.
     pub control_rate_hz: u16,
+    /// Why the board last started.
+    pub reset_cause: ResetCause,
 }
 
 /// Why the device refused a request.

@@ -465,3 +465,26 @@ pub enum Board {
     /// The firmware core compiled for the host, driven by the plant simulator.
     HostSimulator,
 }
+
+/// Why the board last started, as its hello reply reports it.
+///
+/// On the ATmega2560 the board reads it from MCUSR's flags at boot: PORF (power-on), EXTRF
+/// (external reset pin), BORF (brown-out), WDRF (watchdog), JTRF (JTAG). When several flags
+/// are set it reports one, by priority Watchdog > BrownOut > External > Jtag > PowerOn. A
+/// board that cannot tell reports `Unknown`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize, Schema)]
+#[cfg_attr(feature = "proptest", derive(proptest_derive::Arbitrary))]
+pub enum ResetCause {
+    /// Power applied (PORF).
+    PowerOn,
+    /// The external reset pin (EXTRF), e.g. the USB-serial adapter's DTR on an Arduino.
+    External,
+    /// The supply fell below the brown-out threshold (BORF).
+    BrownOut,
+    /// The watchdog timer expired (WDRF): the firmware hung or reset itself.
+    Watchdog,
+    /// A JTAG reset (JTRF).
+    Jtag,
+    /// Not known (no flag set, or a board without reset flags).
+    Unknown,
+}

@@ -5,7 +5,7 @@
 use kneexo_protocol::{PROTOCOL_VERSION, SCHEMA_ID};
 
 /// The schema id of protocol version 1 as documented in WIRE.md.
-const PINNED_SCHEMA_ID: u32 = 0x2e5c_658b;
+const PINNED_SCHEMA_ID: u32 = 0xa183_cfcd;
 
 #[test]
 fn schema_id_is_pinned_to_the_documented_layout() {

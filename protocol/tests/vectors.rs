@@ -142,6 +142,7 @@ fn table() -> Vec<(&'static str, Any)> {
                     },
                     board: Board::HostSimulator,
                     control_rate_hz: 1000,
+                    reset_cause: ResetCause::Watchdog,
                 }),
             ),
         ),

@@ -8,7 +8,7 @@ encoder and decoder. Run: python3 protocol/tools/wire_vectors.py > /tmp/vectors.
 """
 import sys
 
-SCHEMA_ID = int(sys.argv[1], 16) if len(sys.argv) > 1 else 0x2E5C658B
+SCHEMA_ID = int(sys.argv[1], 16) if len(sys.argv) > 1 else 0xA183CFCD
 
 
 def varint(n):
@@ -104,6 +104,8 @@ NACK = {n: i for i, n in enumerate(
     ["NotConnected", "VersionMismatch", "WrongMode", "NotDisarmed", "NotArmed", "AboveCeiling",
      "InvalidValue", "FaultLatched", "FaultPersists"])}
 BOARD = {"Mega2560": 0, "Mega2560Emulated": 1, "CortexM": 2, "HostSimulator": 3}
+RESET_CAUSE = {c: i for i, c in enumerate(
+    ["PowerOn", "External", "BrownOut", "Watchdog", "Jtag", "Unknown"])}
 SENSOR = {"AngleLeft": 0, "AngleRight": 1, "Pressure": 2, "ForceLeft": 3, "ForceRight": 4}
 VALVE = {"Left1": 0, "Left2": 1, "Right1": 2, "Right2": 3, "Pump": 4}
 CHAMBER = {"PamLeft": 0, "PamRight": 1, "CylinderLeft": 2, "CylinderRight": 3, "Manifold": 4,
@@ -128,7 +130,7 @@ VECTORS = [
     ("host.bench", host(10, 9, u8(0b10_0011))),
     ("device.hello_reply", device(0, 0, varint(1), varint(1), varint(SCHEMA_ID), boolean(True),
                                   u8(0), u8(1), u8(0), varint(BOARD["HostSimulator"]),
-                                  varint(1000))),
+                                  varint(1000), varint(RESET_CAUSE["Watchdog"]))),
     ("device.ack", device(1, 1, varint(3))),
     ("device.nack", device(2, 2, varint(4), varint(NACK["AboveCeiling"]))),
     ("device.telemetry", device(1234, 3, varint(152_345_000),

@@ -16,7 +16,7 @@ use kneexo_protocol::sensor::SensorCalibration;
 use kneexo_protocol::sim::{
     LinkSetup, PlantSetup, SimCommand, SimPump, SimRefusal, SimReply, SimRequest,
 };
-use kneexo_protocol::{Board, Decoder, Feed, Leg, frame};
+use kneexo_protocol::{Board, Decoder, Feed, Leg, ResetCause, frame};
 
 use crate::link::{IDEAL_LINK, Line};
 use crate::scenario::SimSettings;
@@ -64,6 +64,7 @@ impl VirtualExo {
     /// A virtual exo at time 0: the subject seated, the firmware just booted.
     pub fn new(params: Params, seed: u64) -> Result<VirtualExo, PlantError> {
         let mut controller = Controller::new(Board::HostSimulator, SensorCalibration::DEFAULT);
+        controller.set_reset_cause(ResetCause::PowerOn);
         // As the firmware's own main loop does before its first tick.
         controller.prepare();
         Ok(VirtualExo {
