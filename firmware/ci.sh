@@ -38,17 +38,30 @@ if [ "$ram" -gt 2048 ] || [ "$flash" -gt 49152 ]; then
     exit 1
 fi
 
+# The step time under simavr of one steptime build (deferred framing: the step frames nothing).
+steptime() {
+    timeout 300 simavr -m atmega2560 -f 16000000 "$1/steptime.elf" 2>&1 | tr -d '\033' | grep -a -o 'steps=.*faults=[0-9]*'
+}
+
 if command -v simavr >/dev/null; then
-    echo "== step time on the ATmega2560 at 16 MHz (simavr, cycle-accurate)"
-    line="$(timeout 300 simavr -m atmega2560 -f 16000000 "$elf/steptime.elf" 2>&1 | tr -d '\033' | grep -a -o 'steps=.*faults=[0-9]*')"
+    echo "== step time on the ATmega2560 at 16 MHz (simavr, cycle-accurate), bitwise CRC"
+    line="$(steptime "$elf")"
     echo "$line"
-    quiet_worst="$(sed -n 's/.*quiet_worst_us=\([0-9]*\).*/\1/p' <<<"$line")"
+    step_worst="$(sed -n 's/.*step_worst_us=\([0-9]*\).*/\1/p' <<<"$line")"
     faults="$(sed -n 's/.*faults=\([0-9]*\).*/\1/p' <<<"$line")"
-    # A step that frames nothing must stay well inside the 1 ms period.
-    if [ -z "$quiet_worst" ] || [ "$quiet_worst" -gt 600 ] || [ "$faults" != 0 ]; then
+    # The control step, which frames nothing under deferred framing, must stay well inside
+    # the 1 ms period, also in the tick that queues a phase transition's events and frame.
+    if [ -z "$step_worst" ] || [ "$step_worst" -gt 900 ] || [ "$faults" != 0 ]; then
         echo "the control step on the ATmega2560 regressed: $line" >&2
         exit 1
     fi
+    echo "== the same with the protocol's crc-table feature (256-entry CRC table in SRAM)"
+    table="$probe/target/crc-table"
+    (cd "$probe" && CARGO_TARGET_DIR="$table" cargo build --release --features crc-table)
+    tram=$(($(section "$table/avr-none/release/probe.elf" .data) + $(section "$table/avr-none/release/probe.elf" .bss) \
+        - $(section "$table/avr-none/release/baseline.elf" .data) - $(section "$table/avr-none/release/baseline.elf" .bss)))
+    echo "core static RAM with the CRC table: $tram B"
+    steptime "$table/avr-none/release"
 else
     echo "== simavr not installed: step-time check skipped"
 fi

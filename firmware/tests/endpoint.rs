@@ -54,7 +54,28 @@ fn the_hello_reply_says_who_the_device_is() {
     assert_eq!(reply.board, BoardKind::HostSimulator);
     assert_eq!(reply.control_rate_hz, CONTROL_RATE_HZ);
     assert_eq!(reply.firmware_version, FIRMWARE_VERSION);
+    assert_eq!(
+        reply.reset_cause,
+        kneexo_protocol::ResetCause::Unknown,
+        "not set"
+    );
     assert_eq!(rig.ctl.session(), kneexo_firmware::endpoint::Session::Open);
+}
+
+#[test]
+fn the_hello_reply_reports_the_reset_cause_the_board_set() {
+    use kneexo_protocol::ResetCause;
+    let mut rig = Rig::new();
+    rig.ctl.set_reset_cause(ResetCause::Watchdog);
+    for (offset, accepted) in [(1, false), (0, true)] {
+        let DeviceMessage::HelloReply(reply) = rig.request(hello(offset)) else {
+            panic!("no hello reply");
+        };
+        assert_eq!(
+            (reply.accepted, reply.reset_cause),
+            (accepted, ResetCause::Watchdog)
+        );
+    }
 }
 
 #[test]

@@ -27,16 +27,17 @@ pub const MAX_FRAME_LEN: usize = MAX_ENCODED_BODY_LEN + 1;
 /// The frame delimiter.
 pub const DELIMITER: u8 = 0x00;
 
-/// Lookup strategy of the CRC. On AVR a table would live in SRAM (no program-memory reads),
-/// so the bitwise variant is used there: 0.69 ms per 41-byte telemetry frame at 16 MHz. The
-/// 256-entry table was measured too (`bash firmware/ci.sh` with `Table<1>`, when the core used
-/// 762 B): the core's static RAM grew to 1 810 B of its 2 KB budget and the worst step that
-/// framed one telemetry frame fell only from 1 754 µs to 1 274 µs, still over the 1 ms period — the overrun is fixed by
-/// framing outside the control step (the board crate), not by the table. Elsewhere the
-/// sliced 16-table variant.
-#[cfg(target_arch = "avr")]
+/// Lookup strategy of the CRC; every one gives the same checksum. With the `crc-table`
+/// feature the 256-entry table (`Table<1>`, 1 KB; on AVR it lives in SRAM, which has no
+/// program-memory reads): on the ATmega2560 it frames a telemetry frame in a fraction of
+/// the bitwise variant's time (firmware/README.md, "Step time"). Without the feature, on AVR
+/// the bitwise variant (`NoTable`, no RAM: 0.69 ms per 41-byte telemetry frame at 16 MHz),
+/// elsewhere the sliced 16-table variant.
+#[cfg(feature = "crc-table")]
+type CrcTable = crc::Table<1>;
+#[cfg(all(not(feature = "crc-table"), target_arch = "avr"))]
 type CrcTable = crc::NoTable;
-#[cfg(not(target_arch = "avr"))]
+#[cfg(all(not(feature = "crc-table"), not(target_arch = "avr")))]
 type CrcTable = crc::Table<16>;
 
 /// The frame check: CRC-32C. A `static`, so its table exists once.
@@ -99,5 +100,39 @@ impl core::fmt::Debug for Frame {
             write!(f, "{b:02x}")?;
         }
         f.write_str("]")
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The table strategies agree, so a frame is the same whichever one a build selects
+    /// (`crc-table` or not, AVR or not).
+    #[test]
+    fn every_crc_table_strategy_gives_the_same_checksum() {
+        let no_table = crc::Crc::<u32, crc::NoTable>::new(&crc::CRC_32_ISCSI);
+        let table_1 = crc::Crc::<u32, crc::Table<1>>::new(&crc::CRC_32_ISCSI);
+        let table_16 = crc::Crc::<u32, crc::Table<16>>::new(&crc::CRC_32_ISCSI);
+        let mut payload = [0u8; MAX_PAYLOAD_LEN];
+        let mut x: u32 = 0x1234_5678;
+        for len in 0..=MAX_PAYLOAD_LEN {
+            for b in payload.iter_mut() {
+                x ^= x << 13;
+                x ^= x >> 17;
+                x ^= x << 5;
+                *b = x as u8;
+            }
+            let data = &payload[..len];
+            let crc = checksum(data);
+            assert_eq!(no_table.checksum(data), crc, "{len}");
+            assert_eq!(table_1.checksum(data), crc, "{len}");
+            assert_eq!(table_16.checksum(data), crc, "{len}");
+        }
+        assert_eq!(
+            checksum(b"123456789"),
+            0xE306_9283,
+            "the CRC-32C check value"
+        );
     }
 }

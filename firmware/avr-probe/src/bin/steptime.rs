@@ -1,9 +1,12 @@
-//! Execution time of the control step on the ATmega2560, in cycles of Timer1 (clk/8,
-//! 0.5 µs at 16 MHz), under simavr: a session is opened, assisted mode armed, and 4000
-//! steps run on a synthetic charging trace with telemetry every 10 ms and a heartbeat every
-//! 100 ms. Reported on USART0 as text: the first step, then worst and mean of the steps
-//! that queued no frame and the worst of those that did (telemetry, events); then the CPU
-//! sleeps with interrupts off, which ends the simulation.
+//! Execution time of the control step and of framing on the ATmega2560, in cycles of Timer1
+//! (clk/8, 0.5 µs at 16 MHz), under simavr: deferred framing on, a session is opened,
+//! assisted mode armed, and 4000 steps run on a synthetic charging trace with telemetry
+//! every 10 ms and a heartbeat every 100 ms; after each step every queued message is framed
+//! with `frame_pending`, each call timed. Reported on USART0 as text: the first step, the
+//! mean and worst of the other steps (which frame nothing), the mean and worst of those that
+//! queued no message, the worst of those that queued one, and the worst `frame_pending` for a telemetry frame (≥ 30 bytes) and
+//! for an event or answer (shorter); then the CPU sleeps with interrupts off, which ends the
+//! simulation. Built with the `crc-table` feature it measures the table CRC.
 #![no_std]
 #![no_main]
 #![feature(asm_experimental_arch)]
@@ -88,15 +91,21 @@ extern "C" fn main() -> ! {
         schema_id: Identity::LOCAL.schema_id,
     };
     controller.prepare();
+    controller.set_deferred_framing(true);
     send(controller, 0, 1, hello);
     send(controller, 0, 2, Command::SetMode(Mode::Assisted));
     send(controller, 0, 3, Command::Arm);
     let cal = SensorCalibration::DEFAULT;
     let mut first: u32 = 0;
+    let mut step_worst: u32 = 0;
+    let mut step_total: u32 = 0;
+    let mut queuing_worst: u32 = 0;
     let mut quiet_worst: u32 = 0;
     let mut quiet_total: u32 = 0;
     let mut quiet_steps: u32 = 0;
-    let mut framing_worst: u32 = 0;
+    let mut telemetry_worst: u32 = 0;
+    let mut other_worst: u32 = 0;
+    let mut frames: u32 = 0;
     const STEPS: u32 = 4_000;
     for i in 0..STEPS {
         let now_us = 1_000 * (i as u64 + 1);
@@ -118,28 +127,60 @@ extern "C" fn main() -> ! {
         let cycles8 = timer1().wrapping_sub(start) as u32;
         // SAFETY: keeps the output alive.
         unsafe { write_volatile(addr_of_mut!(SINK), out.bits()) };
-        let n = controller.pending_tx().len();
-        controller.consume_tx(n);
+        let queued = controller.queued_messages();
+        if controller.pending_tx().len() != 0 {
+            put_str("the step framed\n");
+        }
         if i == 0 {
             first = cycles8;
-        } else if n == 0 {
-            quiet_worst = quiet_worst.max(cycles8);
-            quiet_total += cycles8;
-            quiet_steps += 1;
         } else {
-            framing_worst = framing_worst.max(cycles8);
+            step_worst = step_worst.max(cycles8);
+            step_total += cycles8;
+            if queued > 0 {
+                queuing_worst = queuing_worst.max(cycles8);
+            } else {
+                quiet_worst = quiet_worst.max(cycles8);
+                quiet_total += cycles8;
+                quiet_steps += 1;
+            }
+        }
+        loop {
+            let start = timer1();
+            let framed = controller.frame_pending();
+            let cycles8 = timer1().wrapping_sub(start) as u32;
+            if !framed {
+                break;
+            }
+            let n = controller.pending_tx().len();
+            controller.consume_tx(n);
+            frames += 1;
+            if n >= 30 {
+                telemetry_worst = telemetry_worst.max(cycles8);
+            } else {
+                other_worst = other_worst.max(cycles8);
+            }
         }
     }
     put_str("steps=");
     put_u32(STEPS);
     put_str(" first_us=");
     put_u32(first / 2);
-    put_str(" quiet_worst_us=");
-    put_u32(quiet_worst / 2);
+    put_str(" step_mean_us=");
+    put_u32(step_total / (STEPS - 1) / 2);
+    put_str(" step_worst_us=");
+    put_u32(step_worst / 2);
     put_str(" quiet_mean_us=");
     put_u32(quiet_total / quiet_steps.max(1) / 2);
-    put_str(" framing_worst_us=");
-    put_u32(framing_worst / 2);
+    put_str(" quiet_worst_us=");
+    put_u32(quiet_worst / 2);
+    put_str(" queuing_step_worst_us=");
+    put_u32(queuing_worst / 2);
+    put_str(" frames=");
+    put_u32(frames);
+    put_str(" frame_telemetry_worst_us=");
+    put_u32(telemetry_worst / 2);
+    put_str(" frame_other_worst_us=");
+    put_u32(other_worst / 2);
     put_str(" phase=");
     put_u32(controller.phase(kneexo_protocol::Leg::Left) as u32);
     put_str(" faults=");
