@@ -151,7 +151,7 @@ fn flash(args: &FlashArgs, interrupt: Interrupt) -> anyhow::Result<u8> {
     }
     let h = done.hello;
     outln!(
-        "{}: firmware {}.{}.{} on {:?}, protocol {}, schema id {:#010x} (matches this harness), control rate {} Hz",
+        "{}: firmware {}.{}.{} on {:?}, protocol {}, schema id {:#010x} (matches this harness), control rate {} Hz, last reset: {:?}",
         done.port,
         h.firmware_version.major,
         h.firmware_version.minor,
@@ -159,7 +159,8 @@ fn flash(args: &FlashArgs, interrupt: Interrupt) -> anyhow::Result<u8> {
         h.board,
         h.protocol_version,
         h.schema_id,
-        h.control_rate_hz
+        h.control_rate_hz,
+        h.reset_cause
     );
     outln!("trace: {}", done.trace.display());
     Ok(EXIT_PASSED)

@@ -648,6 +648,7 @@ fn flash_runs_avrdude_with_the_bootloader_arguments_then_confirms_the_handshake(
         "{stdout}"
     );
     assert!(stdout.contains("control rate 1000 Hz"), "{stdout}");
+    assert!(stdout.contains("last reset: PowerOn"), "{stdout}");
     assert_eq!(code(&bad), 2, "{}", said(&bad));
     assert!(text(&bad.stderr).contains("failed with"), "{}", said(&bad));
     assert!(!text(&bad.stdout).contains("schema id"), "{}", said(&bad));
