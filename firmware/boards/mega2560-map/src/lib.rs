@@ -41,6 +41,10 @@ pub const ADC_REFERENCE_MV: u32 = 5_000;
 pub const ADC_PRESSURE: u8 = 0;
 /// ADC channels (Arduino pins A1, A2) of the left and right cylinder load-cell amplifiers.
 pub const ADC_FORCE: [u8; 2] = [1, 2];
+/// ADC clock prescaler: 16 MHz / 128 = 125 kHz, inside the 50–200 kHz the datasheet asks
+/// for full 10-bit resolution; a conversion takes 13 ADC clocks = 104 µs, the three
+/// channels of a tick ≈ 0.31 ms.
+pub const ADC_PRESCALER: u32 = 128;
 
 /// I²C (TWI) clock, Hz. Both AS5600 encoders have the fixed address [`AS5600_ADDRESS`], so
 /// they sit behind a TCA9548A multiplexer on the Mega's one hardware TWI (pins 20 SDA,
@@ -57,6 +61,8 @@ pub const MUX_CHANNEL: [u8; 2] = [0, 1];
 pub const AS5600_ADDRESS: u8 = 0x36;
 /// AS5600 register RAW ANGLE, high byte (bits 11..8); the low byte follows at 0x0D.
 pub const AS5600_RAW_ANGLE: u8 = 0x0C;
+/// The 12 bits of the two RAW ANGLE bytes (high byte first) that carry the angle.
+pub const AS5600_ANGLE_MASK: u16 = 0x0FFF;
 
 /// The port that drives the six MOSFET gates: PORTA. Bit `i` of the protocol's actuator word
 /// (`kneexo_protocol::Actuators::bits`) drives pin PA`i`, so one write of PORTA sets every

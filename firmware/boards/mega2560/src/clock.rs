@@ -1,0 +1,77 @@
+//! Timer1: the 1 kHz control tick and the microsecond clock.
+//!
+//! Owns Timer1 (TC1). It runs in CTC mode (WGM1 = 4) at clk/[`TIMER1_PRESCALER`], so it
+//! counts `0..=TIMER1_TOP` and raises a compare match A every millisecond. The compare
+//! interrupt advances the time of the latest compare match by one control period (the
+//! tick count × 1000 µs, kept as a sum: a 64-bit multiplication costs the AVR far more than
+//! an addition) and hands over to the sensor acquisition ([`crate::sensors::on_tick`]).
+//! The µs clock is that time + TCNT1 / counts-per-µs, corrected for a compare match that is
+//! pending but not yet serviced (interrupts off). A u64 of µs does not wrap.
+
+use core::cell::Cell;
+
+use avr_device::atmega2560::TC1;
+use avr_device::interrupt::{self, Mutex};
+use kneexo_firmware::CONTROL_PERIOD_US;
+use kneexo_mega2560_map::{TIMER1_COUNTS_PER_US, TIMER1_PRESCALER, TIMER1_TOP};
+
+/// Time of the latest compare match, µs since [`start`] (ticks × [`CONTROL_PERIOD_US`]).
+static TICK_US: Mutex<Cell<u64>> = Mutex::new(Cell::new(0));
+
+// The clock-select bits below name the prescaler the map gives.
+const _: () = assert!(TIMER1_PRESCALER == 8);
+// One compare period is one control period.
+const _: () = assert!((TIMER1_TOP as u32 + 1) / TIMER1_COUNTS_PER_US == CONTROL_PERIOD_US);
+
+fn tc1() -> &'static avr_device::atmega2560::tc1::RegisterBlock {
+    // SAFETY: this module is the only user of Timer1; its registers are plain MMIO.
+    unsafe { &*TC1::ptr() }
+}
+
+/// Starts Timer1 from 0 with its compare interrupt enabled (it fires once interrupts are).
+pub fn start() {
+    let t = tc1();
+    t.tccr1a().write(|w| w.wgm1().set(0));
+    t.ocr1a().write(|w| w.set(TIMER1_TOP));
+    t.tcnt1().write(|w| w.set(0));
+    t.tifr1().write(|w| w.ocf1a().set_bit());
+    t.timsk1().write(|w| w.ocie1a().set_bit());
+    t.tccr1b().write(|w| w.wgm1().set(0b01).cs1().prescale_8());
+}
+
+/// Stops Timer1's clock: no tick comes any more (used by the hang test).
+#[cfg(feature = "hang-test")]
+pub fn stop() {
+    tc1().tccr1b().write(|w| w.cs1().no_clock());
+}
+
+/// Time of the latest compare match, µs: the time of the latest tick that became due.
+pub fn tick_us() -> u64 {
+    interrupt::free(|cs| TICK_US.borrow(cs).get())
+}
+
+/// Microseconds since [`start`].
+pub fn now_us() -> u64 {
+    interrupt::free(|cs| {
+        let t = tc1();
+        let mut tick_us = TICK_US.borrow(cs).get();
+        let mut count = t.tcnt1().read().bits();
+        if t.tifr1().read().ocf1a().bit_is_set() {
+            // A compare match came after interrupts went off: the count wrapped, and a read
+            // after seeing the flag is certainly past the wrap.
+            tick_us += CONTROL_PERIOD_US as u64;
+            count = t.tcnt1().read().bits();
+        }
+        tick_us + (count / TIMER1_COUNTS_PER_US as u16) as u64
+    })
+}
+
+// Advances the tick time and closes the sensor round of the tick that ended.
+#[avr_device::interrupt(atmega2560)]
+fn TIMER1_COMPA() {
+    interrupt::free(|cs| {
+        let tick_us = TICK_US.borrow(cs);
+        tick_us.set(tick_us.get() + CONTROL_PERIOD_US as u64);
+        crate::sensors::on_tick(cs);
+    });
+}

@@ -1,0 +1,141 @@
+//! # kneexo-mega2560: the JSI-KneExo firmware for the Arduino Mega 2560
+//!
+//! Register-level drivers on avr-device around the sans-IO control core
+//! (`kneexo_firmware::Controller`): boot, the main loop and its control tick. Each
+//! peripheral has one owner module: [`reset`] (first instructions, reset cause),
+//! [`clock`] (Timer1: tick and µs clock), [`serial`] (USART0 rings), [`sensors`] (ADC and the
+//! sample), [`encoders`] (TWI, TCA9548A, AS5600), [`outputs`] (PORTA), [`watchdog`],
+//! [`stack`] (painting); `hang_test` only in the test build. Every pin, channel, address,
+//! clock and scaling comes from `kneexo_mega2560_map`.
+//!
+//! ## Boot and main loop
+//!
+//! ```text
+//!  reset ──.init3 (reset.rs)──▶ gates low, MCUSR saved and cleared, watchdog off
+//!        ──.init4 (avr-libc)──▶ .data copied, .bss cleared ──main()──▶ Boot
+//!  Boot: stack painted, USART0 on (0x00 queued), ADC + TWI on (first round), Timer1
+//!        started, watchdog armed (32 ms), interrupts on ──▶ Idle
+//!  Idle ──a tick is due (Timer1 counted a compare match not yet served)──▶ Control
+//!  Idle ──no tick due──▶ Between: bytes moved from the core's ring to the UART ring, then
+//!        one queued message framed, if any (Controller::frame_pending) ──▶ Idle
+//!  Control: ≤ MAX_RX_PER_TICK received bytes → handle_rx; the last closed sensor round →
+//!           step (which queues its messages, deferred framing); PORTA written; bytes moved
+//!           to the UART ring; step time recorded; watchdog fed ──▶ Idle
+//!  any ──32 ms without a completed Control (loop hung, Timer1 stopped)──▶ watchdog reset
+//! ```
+//!
+//! Framing is deferred (`Controller::set_deferred_framing`): the step only queues its
+//! events, telemetry and answers, and the loop frames them one at a time between ticks, so a
+//! frame's ≈ 1.1 ms of encoding and CRC delays the next tick instead of lengthening the one
+//! that produced it; a tick due while a frame is being encoded starts right after it.
+//!
+//! The loop polls rather than sleeping in idle mode between ticks: avr-tester 0.6.4, which
+//! runs this ELF in simavr for the processor-in-the-loop tests, stops with a panic ("AVR went
+//! to sleep … no way to wake up the microcontroller yet") at the first `sleep`, and the
+//! saving (≈ 10 mA of the MCU at 5 V) is nothing beside the valves and the pump.
+//!
+//! The core is given the time of the compare match that made the tick due (the instant the
+//! sample was closed, see [`sensors`]), so its periods are exact; the step time recorded is
+//! from that compare match to the end of the tick's work, so a tick whose work ran past the next compare match (however late it started)
+//! records more than 1 000 µs and counts as an overrun in the core's timing. If the loop
+//! falls more than a tick behind, it serves the latest due tick once (a missed tick is not
+//! replayed: the core is driven by the time it is given).
+#![no_std]
+#![no_main]
+#![feature(abi_avr_interrupt, asm_experimental_arch)]
+
+mod clock;
+mod encoders;
+#[cfg(feature = "hang-test")]
+mod hang_test;
+mod outputs;
+mod reset;
+mod sensors;
+mod serial;
+mod stack;
+mod watchdog;
+
+use core::ptr::addr_of_mut;
+
+use kneexo_firmware::Controller;
+use kneexo_firmware::board::MAX_RX_PER_TICK;
+use kneexo_protocol::Board as BoardKind;
+use kneexo_protocol::sensor::SensorCalibration;
+
+/// The control core, in a static so that its RAM is counted in `.bss`.
+static mut CONTROLLER: Controller =
+    Controller::new(BoardKind::Mega2560, SensorCalibration::DEFAULT);
+
+#[cfg(feature = "hang-test")]
+static mut HANG_TEST: hang_test::HangTest = hang_test::HangTest::new();
+
+#[avr_device::entry]
+fn main() -> ! {
+    stack::paint();
+    serial::init();
+    sensors::init();
+    clock::start();
+    watchdog::arm();
+    // SAFETY: the only reference to CONTROLLER, taken once; main never returns.
+    let controller = unsafe { &mut *addr_of_mut!(CONTROLLER) };
+    controller.prepare();
+    controller.set_deferred_framing(true);
+    controller.set_reset_cause(reset::last_cause());
+    #[cfg(feature = "hang-test")]
+    // SAFETY: the only reference to HANG_TEST, taken once.
+    let hang_test = unsafe { &mut *addr_of_mut!(HANG_TEST) };
+    #[cfg(feature = "hang-test")]
+    hang_test.init();
+    // SAFETY: every interrupt handler and the state it shares are set up.
+    unsafe { avr_device::interrupt::enable() };
+
+    let mut served_us: u64 = 0;
+    loop {
+        let tick_us = clock::tick_us();
+        if tick_us != served_us {
+            served_us = tick_us;
+            let mut rx = [0u8; MAX_RX_PER_TICK];
+            let n = serial::receive(&mut rx);
+            #[cfg(feature = "hang-test")]
+            hang_test.inspect(&rx[..n], controller.timing());
+            controller.handle_rx(tick_us, &rx[..n]);
+            let actuators = controller.step(tick_us, &sensors::latest());
+            outputs::drive(actuators);
+            move_tx(controller);
+            let elapsed_us = clock::now_us() - tick_us;
+            controller.record_step_time(elapsed_us.min(u32::MAX as u64) as u32);
+            watchdog::feed();
+        } else {
+            move_tx(controller);
+            controller.frame_pending();
+        }
+    }
+}
+
+/// Moves what the UART ring takes from the core's transmit ring.
+fn move_tx(controller: &mut Controller) {
+    loop {
+        let pending = controller.pending_tx();
+        if pending.is_empty() {
+            return;
+        }
+        let n = serial::transmit(pending);
+        if n == 0 {
+            return;
+        }
+        controller.consume_tx(n);
+    }
+}
+
+#[panic_handler]
+fn panic(_: &core::panic::PanicInfo) -> ! {
+    // Interrupts off, no watchdog feed: the chip resets within 32 ms, its pins high-Z.
+    avr_device::interrupt::disable();
+    loop {}
+}
+
+// The soft-float routines (`__addsf3`, `__mulsf3`, `__divsf3`, conversions) from avr-libc's
+// hand-written libm instead of compiler_builtins' generic ones (≈ 1 KB instead of ≈ 7.5 KB of
+// flash), linked before compiler_builtins so the linker resolves them here.
+#[link(name = "m")]
+unsafe extern "C" {}
