@@ -55,7 +55,10 @@ fn the_wiring_table_is_the_map() {
         .collect();
     let documented = doc_rows();
     for row in &expected {
-        assert!(documented.contains(row), "missing from docs/HARDWARE.md: {row:?}");
+        assert!(
+            documented.contains(row),
+            "missing from docs/HARDWARE.md: {row:?}"
+        );
     }
     for row in &documented {
         assert!(expected.contains(row), "not in WIRING: {row:?}");

@@ -13,8 +13,8 @@
 //! ```text
 //!  reset ──.init3 (reset.rs)──▶ gates low, MCUSR saved and cleared, watchdog off
 //!        ──.init4 (avr-libc)──▶ .data copied, .bss cleared ──main()──▶ Boot
-//!  Boot: stack painted, USART0 on (0x00 queued), ADC + TWI on (first round), Timer1
-//!        started, watchdog armed (32 ms), interrupts on ──▶ Idle
+//!  Boot: stack painted, core prepared, USART0 on (0x00 queued), ADC + TWI on (first
+//!        round), Timer1 started, watchdog armed (32 ms), interrupts on ──▶ Idle
 //!  Idle ──a tick is due (Timer1 counted a compare match not yet served)──▶ Control
 //!  Idle ──no tick due──▶ Between: bytes moved from the core's ring to the UART ring, then
 //!        one queued message framed, if any (Controller::frame_pending) ──▶ Idle
@@ -72,10 +72,6 @@ static mut HANG_TEST: hang_test::HangTest = hang_test::HangTest::new();
 #[avr_device::entry]
 fn main() -> ! {
     stack::paint();
-    serial::init();
-    sensors::init();
-    clock::start();
-    watchdog::arm();
     // SAFETY: the only reference to CONTROLLER, taken once; main never returns.
     let controller = unsafe { &mut *addr_of_mut!(CONTROLLER) };
     controller.prepare();
@@ -86,6 +82,13 @@ fn main() -> ! {
     let hang_test = unsafe { &mut *addr_of_mut!(HANG_TEST) };
     #[cfg(feature = "hang-test")]
     hang_test.init();
+    // The peripherals last, the timer just before the interrupts: the first sensor round
+    // then has its whole first millisecond (a compare match pending behind slow set-up
+    // would close it before its interrupts ever ran).
+    serial::init();
+    sensors::init();
+    clock::start();
+    watchdog::arm();
     // SAFETY: every interrupt handler and the state it shares are set up.
     unsafe { avr_device::interrupt::enable() };
 
