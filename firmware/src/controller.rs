@@ -49,8 +49,9 @@ use crate::supervisor::{Supervisor, angle_fault};
 use crate::timing::StepTiming;
 
 /// What the step needs from the calibration and the settings in ADC counts. Computed on
-/// first use and again after each `Configure` (the calibration's functions are not `const`,
-/// so this cannot happen in [`Controller::new`]).
+/// first use (the calibration's functions are not `const`, so this cannot happen in
+/// [`Controller::new`]); a `Configure` derives its band again, the rest depends on the
+/// calibration only.
 #[derive(Debug, Clone, Copy)]
 struct Derived {
     scaling: Scaling,
@@ -68,6 +69,17 @@ impl Derived {
             ceiling_adc: scaling.pressure_adc_at_or_above(SETPOINT_CEILING_PA as f32),
         }
     }
+}
+
+/// The derived values, derived now if not yet. A function of the fields it needs, not of
+/// the whole `Controller`, so that the step can borrow them beside the other fields instead
+/// of copying them (a copy of `Derived` cost ≈ 50 µs a step on the ATmega2560).
+fn derived<'a>(
+    slot: &'a mut Option<Derived>,
+    calibration: &SensorCalibration,
+    settings: &Settings,
+) -> &'a Derived {
+    slot.get_or_insert_with(|| Derived::new(calibration, settings))
 }
 
 /// The control core.
@@ -135,7 +147,7 @@ impl Controller {
     /// Derives the count thresholds from the calibration now instead of in the first step
     /// (≈ 2 ms of soft-float on the ATmega2560). [`crate::run`] calls it before its loop.
     pub fn prepare(&mut self) {
-        let derived = self.derived();
+        let derived = derived(&mut self.derived, &self.calibration, &self.settings);
         self.supervisor.prepare(&derived.scaling);
     }
 
@@ -170,12 +182,16 @@ impl Controller {
 
     /// One control step on the sample taken at `now_us`; returns the actuators to drive.
     pub fn step(&mut self, now_us: u64, sample: &SensorSample) -> Actuators {
-        let derived = self.derived();
+        let derived = derived(&mut self.derived, &self.calibration, &self.settings);
+        let (band, ceiling_adc) = (derived.band, derived.ceiling_adc);
         self.sample = *sample;
 
         let found = self
             .supervisor
             .check(now_us, sample, self.output, &derived.scaling);
+        let angles = sample
+            .angle_counts
+            .map(|counts| derived.scaling.angle_counts(counts));
         if let Some(silent_ms) = self
             .supervisor
             .check_watchdog(now_us, self.settings.heartbeat_timeout_us)
@@ -184,8 +200,11 @@ impl Controller {
                 .event(now_us, EventKind::WatchdogExpired { silent_ms });
             self.latch(now_us, Fault::HeartbeatLost, Cause::Watchdog);
         }
-        for fault in found.iter() {
-            self.latch(now_us, fault, Cause::Fault);
+        // Iterating the flags costs ≈ 45 µs on the ATmega2560: only when there is one.
+        if !found.is_empty() {
+            for fault in found.iter() {
+                self.latch(now_us, fault, Cause::Fault);
+            }
         }
 
         for leg in Leg::BOTH {
@@ -193,15 +212,14 @@ impl Controller {
             if self.faults.contains(angle_fault(leg)) {
                 self.knees[i].reset();
             }
-            let angle = derived.scaling.angle_counts(sample.angle_counts[i]);
-            self.knee_states[i] = self.knees[i].update(now_us, angle, &self.settings);
+            self.knee_states[i] = self.knees[i].update(now_us, angles[i], &self.settings);
         }
 
         let wanted = match self.mode {
             _ if !self.armed || !self.faults.is_empty() => Actuators::SAFE,
             Mode::Unassisted => Actuators::SAFE,
-            Mode::Assisted => self.assisted(now_us, sample.pressure_adc, &derived.band),
-            Mode::Bench => self.bench_output(sample.pressure_adc, derived.ceiling_adc),
+            Mode::Assisted => self.assisted(now_us, sample.pressure_adc, &band),
+            Mode::Bench => self.bench_output(sample.pressure_adc, ceiling_adc),
         };
         let output = if self.armed && self.faults.is_empty() {
             wanted
@@ -211,7 +229,7 @@ impl Controller {
         self.pump.account(now_us, output.pump(), &mut self.outbox);
         self.output = output;
 
-        self.telemetry(now_us, &derived.scaling);
+        self.telemetry(now_us);
         self.outbox.end_tick();
         output
     }
@@ -299,13 +317,6 @@ impl Controller {
     /// is slower than the stream); such a sample is not sent and not lost (no `seq` gap).
     pub fn telemetry_deferred(&self) -> u32 {
         self.outbox.telemetry_deferred()
-    }
-
-    fn derived(&mut self) -> Derived {
-        let (calibration, settings) = (&self.calibration, &self.settings);
-        *self
-            .derived
-            .get_or_insert_with(|| Derived::new(calibration, settings))
     }
 
     fn assisted(&mut self, now_us: u64, pressure_adc: u16, band: &PressureBand) -> Actuators {
@@ -397,7 +408,9 @@ impl Controller {
             return Err(NackReason::NotDisarmed);
         }
         self.settings = Settings::new(config)?;
-        self.derived = None;
+        if let Some(derived) = &mut self.derived {
+            derived.band = PressureBand::new(&self.settings, &derived.scaling);
+        }
         self.next_telemetry_us = now_us;
         Ok(())
     }
@@ -440,14 +453,15 @@ impl Controller {
         if !self.armed {
             return Err(NackReason::NotArmed);
         }
-        if actuators.pump() && self.sample.pressure_adc >= self.derived().ceiling_adc {
+        let ceiling_adc = derived(&mut self.derived, &self.calibration, &self.settings).ceiling_adc;
+        if actuators.pump() && self.sample.pressure_adc >= ceiling_adc {
             return Err(NackReason::AboveCeiling);
         }
         self.bench = actuators;
         Ok(())
     }
 
-    fn telemetry(&mut self, now_us: u64, scaling: &Scaling) {
+    fn telemetry(&mut self, now_us: u64) {
         let period = self.settings.telemetry_period_us;
         if !self.outbox.is_open() || period == 0 {
             return;
@@ -462,6 +476,7 @@ impl Controller {
             self.outbox.defer_telemetry();
             return;
         }
+        let scaling = &derived(&mut self.derived, &self.calibration, &self.settings).scaling;
         let leg = |i: usize| LegTelemetry {
             knee_angle_mrad: crate::measure::mrad_from_counts(self.knee_states[i].angle_counts),
             knee_velocity_mrad_s: self.knee_states[i].velocity_mrad_s(),

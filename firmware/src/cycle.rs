@@ -140,6 +140,7 @@ impl Cycle {
     }
 
     /// One step of the assisted cycle.
+    #[inline(never)]
     pub fn update(
         &mut self,
         now_us: u64,

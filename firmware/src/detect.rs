@@ -113,6 +113,7 @@ impl Knee {
     }
 
     /// Takes one angle reading, in counts from straight.
+    #[inline(never)]
     pub fn update(&mut self, now_us: u64, angle_counts: i16, settings: &Settings) -> KneeState {
         if let Some((then_us, then_counts)) = self.last
             && now_us > then_us

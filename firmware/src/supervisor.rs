@@ -197,6 +197,7 @@ impl Supervisor {
 
     /// Runs the sensor and actuator rules on one sample; returns every fault they find.
     /// `driven` is the actuator word that was applied while the sample was taken.
+    #[inline(never)]
     pub fn check(
         &mut self,
         now_us: u64,
