@@ -189,9 +189,10 @@ impl Controller {
         let found = self
             .supervisor
             .check(now_us, sample, self.output, &derived.scaling);
-        let angles = sample
-            .angle_counts
-            .map(|counts| derived.scaling.angle_counts(counts));
+        let angles = [
+            derived.scaling.angle_counts(sample.angle_counts[0]),
+            derived.scaling.angle_counts(sample.angle_counts[1]),
+        ];
         if let Some(silent_ms) = self
             .supervisor
             .check_watchdog(now_us, self.settings.heartbeat_timeout_us)

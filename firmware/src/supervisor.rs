@@ -109,20 +109,47 @@ struct Watchdog {
     expired: bool,
 }
 
-/// The readings of the previous step that were believable, for the jump rules.
+/// The readings of the previous step, for the jump rules; only the believable ones count
+/// (none before the first check).
 #[derive(Debug, Clone, Copy, Default)]
 struct Previous {
     time_us: u64,
-    angle: [Option<i16>; 2],
-    pressure_adc: Option<u16>,
-    force_adc: [Option<u16>; 2],
+    angle: [i16; 2],
+    pressure_adc: u16,
+    force_adc: [u16; 2],
+    angle_ok: [bool; 2],
+    pressure_ok: bool,
+    force_ok: [bool; 2],
+}
+
+/// Whole control periods from `then_us` to `now_us`, at least one, saturated at
+/// `u16::MAX`: the jump allowances grow with it.
+fn periods_between(then_us: u64, now_us: u64) -> u16 {
+    let dt_us = now_us.saturating_sub(then_us);
+    if dt_us <= CONTROL_PERIOD_US as u64 {
+        1
+    } else {
+        let periods =
+            dt_us.min(u16::MAX as u64 * CONTROL_PERIOD_US as u64) as u32 / CONTROL_PERIOD_US + 1;
+        periods.min(u16::MAX as u32) as u16
+    }
+}
+
+/// A jump allowance per period over `periods` periods, saturated. The regular period
+/// needs no multiplication.
+fn allowance(per_period: u16, periods: u16) -> u16 {
+    if periods == 1 {
+        per_period
+    } else {
+        per_period.saturating_mul(periods)
+    }
 }
 
 /// The supervisor's memory between steps.
 #[derive(Debug, Clone, Copy, Default)]
 pub struct Supervisor {
     limits: Option<CountLimits>,
-    previous: Option<Previous>,
+    previous: Previous,
     pressure_window: Option<(u64, u16)>,
     damper_anchor: [Option<(u16, u16)>; 2],
     pump_on_since_us: Option<u64>,
@@ -135,7 +162,15 @@ impl Supervisor {
     pub const fn new() -> Supervisor {
         Supervisor {
             limits: None,
-            previous: None,
+            previous: Previous {
+                time_us: 0,
+                angle: [0; 2],
+                pressure_adc: 0,
+                force_adc: [0; 2],
+                angle_ok: [false; 2],
+                pressure_ok: false,
+                force_ok: [false; 2],
+            },
             pressure_window: None,
             damper_anchor: [None; 2],
             pump_on_since_us: None,
@@ -197,6 +232,11 @@ impl Supervisor {
 
     /// Runs the sensor and actuator rules on one sample; returns every fault they find.
     /// `driven` is the actuator word that was applied while the sample was taken.
+    ///
+    /// Out of line, in 16-bit arithmetic where the ranges allow, and with the rules of each
+    /// leg inlined for that leg ([`Supervisor::check_leg`]): inlined into the step, with an
+    /// `Option` for every reading, 32-bit allowances and loops over the legs, it cost
+    /// ≈ 150 µs a step on the ATmega2560.
     #[inline(never)]
     pub fn check(
         &mut self,
@@ -205,96 +245,58 @@ impl Supervisor {
         driven: Actuators,
         scaling: &Scaling,
     ) -> FaultFlags {
-        let calibration = scaling.calibration();
-        let limits = *self.limits.get_or_insert_with(|| CountLimits::new(scaling));
+        let limits = match self.limits {
+            Some(limits) => limits,
+            None => *self.limits.insert(CountLimits::new(scaling)),
+        };
         let mut present = FaultFlags::NONE;
         let mut found = FaultFlags::NONE;
+        // The jump allowances grow with the time since the previous sample.
+        let periods = periods_between(self.previous.time_us, now_us);
 
-        // Electrical window, read failures, range.
-        let pressure_ok = calibration.adc_plausible(sample.pressure_adc);
+        // The manifold: electrical window, over-pressure on a believable reading only (an
+        // implausible one faults as such), and jumps between believable readings.
+        let pressure_adc = sample.pressure_adc;
+        let pressure_ok = scaling.calibration().adc_plausible(pressure_adc);
         if !pressure_ok {
             present = present.with(Fault::PressureSensor);
-        }
-        let mut angle = [None; 2];
-        let mut force_ok = [false; 2];
-        for leg in Leg::BOTH {
-            let i = leg.index();
-            let counts = sample.angle_counts[i];
-            let a = scaling.angle_counts(counts);
-            if counts != READ_FAILED
-                && counts < AS5600_COUNTS_PER_REV
-                && (ANGLE_MIN_COUNTS..=ANGLE_MAX_COUNTS).contains(&a)
-            {
-                angle[i] = Some(a);
-            } else {
-                present = present.with(angle_fault(leg));
-            }
-            force_ok[i] = calibration.adc_plausible(sample.force_adc[i]);
-            if !force_ok[i] {
-                present = present.with(force_fault(leg));
-            }
-        }
-
-        // Over-pressure, on believable readings only (an implausible one faults above).
-        if pressure_ok && sample.pressure_adc > limits.pressure_trip_adc {
+        } else if pressure_adc > limits.pressure_trip_adc {
             present = present.with(Fault::ManifoldOverPressure);
         }
-        if (0..2).any(|i| force_ok[i] && sample.force_adc[i] > limits.force_trip_adc) {
-            present = present.with(Fault::CylinderOverPressure);
+        let prev = &mut self.previous;
+        if pressure_ok
+            && prev.pressure_ok
+            && pressure_adc.abs_diff(prev.pressure_adc)
+                > allowance(limits.pressure_jump_adc, periods)
+        {
+            found = found.with(Fault::PressureSensor);
         }
+        (prev.time_us, prev.pressure_adc, prev.pressure_ok) = (now_us, pressure_adc, pressure_ok);
 
-        // Jumps between consecutive believable readings; allowances grow with the time
-        // between the samples (whole periods, at least one).
-        if let Some(prev) = self.previous {
-            let dt_us = now_us.saturating_sub(prev.time_us);
-            let periods = if dt_us <= CONTROL_PERIOD_US as u64 {
-                1
-            } else {
-                dt_us.min(u16::MAX as u64 * CONTROL_PERIOD_US as u64) as u32 / CONTROL_PERIOD_US + 1
-            };
-            let allowance =
-                |per_period: u16| (per_period as u32 * periods).min(u16::MAX as u32) as u16;
-            if let (true, Some(p)) = (pressure_ok, prev.pressure_adc)
-                && sample.pressure_adc.abs_diff(p) > allowance(limits.pressure_jump_adc)
-            {
-                found = found.with(Fault::PressureSensor);
-            }
-            for leg in Leg::BOTH {
-                let i = leg.index();
-                if let (Some(a), Some(b)) = (angle[i], prev.angle[i])
-                    && a.abs_diff(b) > allowance(ANGLE_JUMP_COUNTS)
-                {
-                    found = found.with(angle_fault(leg));
-                }
-                if let (true, Some(f)) = (force_ok[i], prev.force_adc[i])
-                    && sample.force_adc[i].abs_diff(f) > allowance(limits.force_jump_adc)
-                {
-                    found = found.with(force_fault(leg));
-                }
-            }
-        }
-        let keep = |ok: bool, v: u16| if ok { Some(v) } else { None };
-        self.previous = Some(Previous {
-            time_us: now_us,
-            angle,
-            pressure_adc: keep(pressure_ok, sample.pressure_adc),
-            force_adc: [
-                keep(force_ok[0], sample.force_adc[0]),
-                keep(force_ok[1], sample.force_adc[1]),
-            ],
-        });
+        // Each leg's encoder and load cell.
+        let mut legs = LegFindings {
+            present,
+            found,
+            sample,
+            driven,
+            scaling,
+            limits: &limits,
+            periods,
+        };
+        self.check_leg(Leg::Left, &mut legs);
+        self.check_leg(Leg::Right, &mut legs);
+        let (mut present, mut found) = (legs.present, legs.found);
 
         // Pressure stuck: the pump runs into a closed manifold (valve P closed, no leg
         // venting), so the reading must rise.
         let closed_manifold = driven.pump()
             && driven.energised(Valve::Pump)
-            && Leg::BOTH
-                .iter()
-                .all(|&l| driven.leg(l) != LegValves::RELEASE_ALL);
+            && driven.leg(Leg::Left) != LegValves::RELEASE_ALL
+            && driven.leg(Leg::Right) != LegValves::RELEASE_ALL;
         self.pressure_window = match self.pressure_window {
             Some((since, adc)) if closed_manifold && pressure_ok => {
-                if sample.pressure_adc > adc.saturating_add(STUCK_PRESSURE_RISE_COUNTS) {
-                    Some((now_us, sample.pressure_adc))
+                if pressure_adc > adc.saturating_add(STUCK_PRESSURE_RISE_COUNTS) {
+                    Some((now_us, pressure_adc))
                 } else {
                     if now_us.saturating_sub(since) >= STUCK_PRESSURE_WINDOW_US {
                         found = found.with(Fault::PressureSensor);
@@ -302,27 +304,9 @@ impl Supervisor {
                     Some((since, adc))
                 }
             }
-            None if closed_manifold && pressure_ok => Some((now_us, sample.pressure_adc)),
+            None if closed_manifold && pressure_ok => Some((now_us, pressure_adc)),
             _ => None,
         };
-
-        // Angle stuck: a sealed damper whose force rises needs a moving knee.
-        for leg in Leg::BOTH {
-            let i = leg.index();
-            let sealed = driven.leg(leg) == LegValves::DAMPER && angle[i].is_some() && force_ok[i];
-            let counts = sample.angle_counts[i];
-            let force = sample.force_adc[i];
-            self.damper_anchor[i] = match self.damper_anchor[i] {
-                Some((c, f)) if sealed && counts.abs_diff(c) <= STUCK_ANGLE_COUNTS => {
-                    if force > f.saturating_add(limits.stuck_force_rise_adc) {
-                        found = found.with(angle_fault(leg));
-                    }
-                    Some((c, f))
-                }
-                _ if sealed => Some((counts, force)),
-                _ => None,
-            };
-        }
 
         // Pump run time.
         self.pump_on_since_us = match (driven.pump(), self.pump_on_since_us) {
@@ -339,6 +323,74 @@ impl Supervisor {
         self.present = present;
         FaultFlags(found.0 | present.0)
     }
+
+    /// The rules on one leg's encoder and load cell. Always inlined, once per leg, so that
+    /// the leg's indices and fault bits are constants.
+    #[inline(always)]
+    fn check_leg(&mut self, leg: Leg, f: &mut LegFindings<'_>) {
+        let i = leg.index();
+        let counts = f.sample.angle_counts[i];
+        let force = f.sample.force_adc[i];
+
+        // Electrical window, read failures, range.
+        let angle = f.scaling.angle_counts(counts);
+        let angle_ok = counts != READ_FAILED
+            && counts < AS5600_COUNTS_PER_REV
+            && (ANGLE_MIN_COUNTS..=ANGLE_MAX_COUNTS).contains(&angle);
+        if !angle_ok {
+            f.present = f.present.with(angle_fault(leg));
+        }
+        let force_ok = f.scaling.calibration().adc_plausible(force);
+        if !force_ok {
+            f.present = f.present.with(force_fault(leg));
+        }
+
+        // Over-pressure of the cylinder, on a believable reading only.
+        if force_ok && force > f.limits.force_trip_adc {
+            f.present = f.present.with(Fault::CylinderOverPressure);
+        }
+
+        // Jumps between consecutive believable readings.
+        let prev = &mut self.previous;
+        if angle_ok
+            && prev.angle_ok[i]
+            && angle.abs_diff(prev.angle[i]) > allowance(ANGLE_JUMP_COUNTS, f.periods)
+        {
+            f.found = f.found.with(angle_fault(leg));
+        }
+        if force_ok
+            && prev.force_ok[i]
+            && force.abs_diff(prev.force_adc[i]) > allowance(f.limits.force_jump_adc, f.periods)
+        {
+            f.found = f.found.with(force_fault(leg));
+        }
+        (prev.angle[i], prev.angle_ok[i]) = (angle, angle_ok);
+        (prev.force_adc[i], prev.force_ok[i]) = (force, force_ok);
+
+        // Angle stuck: a sealed damper whose force rises needs a moving knee.
+        let sealed = f.driven.leg(leg) == LegValves::DAMPER && angle_ok && force_ok;
+        self.damper_anchor[i] = match self.damper_anchor[i] {
+            Some((c, anchor_force)) if sealed && counts.abs_diff(c) <= STUCK_ANGLE_COUNTS => {
+                if force > anchor_force.saturating_add(f.limits.stuck_force_rise_adc) {
+                    f.found = f.found.with(angle_fault(leg));
+                }
+                Some((c, anchor_force))
+            }
+            _ if sealed => Some((counts, force)),
+            _ => None,
+        };
+    }
+}
+
+/// What [`Supervisor::check_leg`] reads and adds to.
+struct LegFindings<'a> {
+    present: FaultFlags,
+    found: FaultFlags,
+    sample: &'a SensorSample,
+    driven: Actuators,
+    scaling: &'a Scaling,
+    limits: &'a CountLimits,
+    periods: u16,
 }
 
 #[cfg(test)]
