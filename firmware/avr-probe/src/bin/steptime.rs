@@ -1,9 +1,20 @@
-//! Execution time of the control step on the ATmega2560, in cycles of Timer1 (clk/8,
-//! 0.5 µs at 16 MHz), under simavr: a session is opened, assisted mode armed, and 4000
-//! steps run on a synthetic charging trace with telemetry every 10 ms and a heartbeat every
-//! 100 ms. Reported on USART0 as text: the first step, then worst and mean of the steps
-//! that queued no frame and the worst of those that did (telemetry, events); then the CPU
-//! sleeps with interrupts off, which ends the simulation.
+//! Execution time of the control tick on the ATmega2560, in cycles of Timer1 (clk/8,
+//! 0.5 µs at 16 MHz), under simavr, for every answer path of the core.
+//!
+//! A session is opened, assisted mode armed, and 4000 ticks run on a synthetic charging
+//! trace with telemetry every 10 ms and a heartbeat every 100 ms. Then the other paths, one
+//! tick (or a few) each: a ping, a manifold over-pressure latch, `ClearFault`, `Configure`,
+//! `Arm`, `Disarm`, the watchdog firing, `SetMode`, `EmergencyStop`. A tick is timed from
+//! before `handle_rx` (its request, if any, already framed by the "host") to after `step`,
+//! as a board counts it.
+//!
+//! Each path is reported as its mean and worst tick, and the same without framing: the bytes
+//! a tick queued are decoded again outside the timed section and each message is framed
+//! again with `frame::encode` (postcard, CRC-32C, COBS), timed; that time is taken off the
+//! tick. The worst `handle_rx` share (with the framing of the events it queues) is
+//! reported too. Output on USART0 as text, first the summary line of the trace that `firmware/ci.sh`
+//! checks, then a line per path; then the CPU sleeps with interrupts off, which ends the
+//! simulation.
 #![no_std]
 #![no_main]
 #![feature(asm_experimental_arch)]
@@ -11,14 +22,18 @@
 use core::ptr::{addr_of_mut, read_volatile, write_volatile};
 
 use kneexo_avr_probe as _;
-use kneexo_firmware::Controller;
+use kneexo_firmware::{CONTROL_PERIOD_US, Controller, DEFAULT_CONFIG};
 use kneexo_protocol::handshake::Identity;
 use kneexo_protocol::plant::SensorSample;
 use kneexo_protocol::sensor::SensorCalibration;
-use kneexo_protocol::{Board as BoardKind, Command, HostToDevice, Mode, frame};
+use kneexo_protocol::{
+    Board as BoardKind, Command, Decoder, DeviceToHost, Feed, HostToDevice, Leg, Mode, frame,
+};
 
 static mut CONTROLLER: Controller =
     Controller::new(BoardKind::Mega2560Emulated, SensorCalibration::DEFAULT);
+static mut DECODER: Decoder<DeviceToHost> = Decoder::new();
+static mut SINK: u8 = 0;
 
 const TCCR1B: *mut u8 = 0x81 as *mut u8;
 const TCNT1L: *mut u8 = 0x84 as *mut u8;
@@ -62,16 +77,163 @@ fn put_u32(mut v: u32) {
     digits[..n].iter().rev().for_each(|&d| put(d));
 }
 
-fn send(controller: &mut Controller, now_us: u64, request_id: u16, command: Command) {
-    let mut buf = [0u8; frame::MAX_FRAME_LEN];
-    if let Ok(n) = frame::encode(
+/// One timed tick: Timer1 cycles (0.5 µs) in all, in `handle_rx` and in framing, and
+/// frames queued.
+#[derive(Clone, Copy)]
+struct Tick {
+    cycles8: u32,
+    rx8: u32,
+    framing8: u32,
+    frames: u32,
+}
+
+/// The ticks of one path.
+#[derive(Clone, Copy)]
+struct Path {
+    name: &'static str,
+    ticks: u32,
+    frames: u32,
+    total8: u32,
+    worst8: u32,
+    bare_total8: u32,
+    bare_worst8: u32,
+    rx_worst8: u32,
+}
+
+impl Path {
+    const fn new(name: &'static str) -> Path {
+        Path {
+            name,
+            ticks: 0,
+            frames: 0,
+            total8: 0,
+            worst8: 0,
+            bare_total8: 0,
+            bare_worst8: 0,
+            rx_worst8: 0,
+        }
+    }
+
+    fn add(&mut self, tick: Tick) {
+        let bare = tick.cycles8.saturating_sub(tick.framing8);
+        self.ticks += 1;
+        self.frames += tick.frames;
+        self.total8 += tick.cycles8;
+        self.worst8 = self.worst8.max(tick.cycles8);
+        self.bare_total8 += bare;
+        self.bare_worst8 = self.bare_worst8.max(bare);
+        self.rx_worst8 = self.rx_worst8.max(tick.rx8);
+    }
+
+    fn report(&self) {
+        let n = self.ticks.max(1);
+        put_str(self.name);
+        put_str(": ticks=");
+        put_u32(self.ticks);
+        put_str(" frames=");
+        put_u32(self.frames);
+        put_str(" mean_us=");
+        put_u32(self.total8 / n / 2);
+        put_str(" worst_us=");
+        put_u32(self.worst8 / 2);
+        put_str(" without_framing: mean_us=");
+        put_u32(self.bare_total8 / n / 2);
+        put_str(" worst_us=");
+        put_u32(self.bare_worst8 / 2);
+        put_str(" handle_rx_worst_us=");
+        put_u32(self.rx_worst8 / 2);
+        put(b'\n');
+    }
+}
+
+/// The "host": frames a request into `buf`, returns its length.
+fn request(buf: &mut [u8], request_id: u16, command: Command) -> usize {
+    frame::encode(
         &HostToDevice {
             request_id,
             command,
         },
-        &mut buf,
-    ) {
-        controller.handle_rx(now_us, &buf[..n]);
+        buf,
+    )
+    .unwrap_or(0)
+}
+
+/// Frames every message queued in this tick again, timed; drains the ring. The ring is
+/// drained after every tick, so its bytes are contiguous.
+fn reframe(controller: &mut Controller) -> (u32, u32) {
+    // SAFETY: the only reference to DECODER.
+    let decoder = unsafe { &mut *addr_of_mut!(DECODER) };
+    let (mut framing8, mut frames) = (0u32, 0u32);
+    let mut buf = [0u8; frame::MAX_FRAME_LEN];
+    let pending = controller.pending_tx();
+    let n = pending.len();
+    let mut rest = pending;
+    while !rest.is_empty() {
+        match decoder.feed(rest) {
+            Feed::Message { message, rest: r } => {
+                let start = timer1();
+                let len = frame::encode(&message, &mut buf).unwrap_or(0);
+                framing8 += timer1().wrapping_sub(start) as u32;
+                // SAFETY: keeps the frame alive.
+                unsafe { write_volatile(addr_of_mut!(SINK), len as u8) };
+                frames += 1;
+                rest = r;
+            }
+            Feed::Error { rest: r, .. } => rest = r,
+            Feed::Consumed => rest = &[],
+        }
+    }
+    controller.consume_tx(n);
+    (framing8, frames)
+}
+
+/// Runs one tick at `now_us`: the request (if any) through `handle_rx`, then `step`.
+fn tick(
+    controller: &mut Controller,
+    now_us: u64,
+    command: Option<Command>,
+    sample: &SensorSample,
+) -> Tick {
+    let mut buf = [0u8; frame::MAX_FRAME_LEN];
+    let len = match command {
+        Some(command) => request(&mut buf, (now_us / 1_000) as u16, command),
+        None => 0,
+    };
+    let start = timer1();
+    if len > 0 {
+        controller.handle_rx(now_us, &buf[..len]);
+    }
+    let rx8 = timer1().wrapping_sub(start) as u32;
+    let out = controller.step(now_us, sample);
+    let cycles8 = timer1().wrapping_sub(start) as u32;
+    // SAFETY: keeps the output alive.
+    unsafe { write_volatile(addr_of_mut!(SINK), out.bits()) };
+    let (framing8, frames) = reframe(controller);
+    Tick {
+        cycles8,
+        rx8,
+        framing8,
+        frames,
+    }
+}
+
+/// The next tick, one period after `now_us`.
+fn run(
+    controller: &mut Controller,
+    now_us: &mut u64,
+    command: Option<Command>,
+    sample: SensorSample,
+) -> Tick {
+    *now_us += CONTROL_PERIOD_US as u64;
+    tick(controller, *now_us, command, &sample)
+}
+
+/// A sample of a seated subject at `bar` gauge in the manifold.
+fn seated(bar: f32) -> SensorSample {
+    SensorSample {
+        angle_counts: [2_162, 2_162],
+        pressure_adc: SensorCalibration::DEFAULT.adc_from_pressure_pa(101_325.0 + bar * 1e5),
+        force_adc: [512, 512],
     }
 }
 
@@ -88,69 +250,157 @@ extern "C" fn main() -> ! {
         schema_id: Identity::LOCAL.schema_id,
     };
     controller.prepare();
-    send(controller, 0, 1, hello);
-    send(controller, 0, 2, Command::SetMode(Mode::Assisted));
-    send(controller, 0, 3, Command::Arm);
-    let cal = SensorCalibration::DEFAULT;
-    let mut first: u32 = 0;
-    let mut quiet_worst: u32 = 0;
-    let mut quiet_total: u32 = 0;
-    let mut quiet_steps: u32 = 0;
-    let mut framing_worst: u32 = 0;
+    let mut buf = [0u8; frame::MAX_FRAME_LEN];
+    for (id, command) in [(1, hello), (2, Command::SetMode(Mode::Assisted))] {
+        let n = request(&mut buf, id, command);
+        controller.handle_rx(0, &buf[..n]);
+    }
+    let mut first = Path::new("first (hello, SetMode, Arm answered)");
+    let mut quiet = Path::new("quiet");
+    let mut telemetry = Path::new("telemetry or events");
+    let mut transition = Path::new("phase transition");
+    let mut heartbeat = Path::new("Heartbeat");
+    first.add(tick(controller, 0, Some(Command::Arm), &seated(0.0)));
+
+    // The charging trace: vented for 1 s, then the manifold rises 1 bar/s.
     const STEPS: u32 = 4_000;
+    let mut now_us = 0u64;
     for i in 0..STEPS {
-        let now_us = 1_000 * (i as u64 + 1);
-        if i % 100 == 0 {
-            send(controller, now_us, 4, Command::Heartbeat);
-        }
+        now_us += CONTROL_PERIOD_US as u64;
+        let command = (i % 100 == 0).then_some(Command::Heartbeat);
         let bar = if i < 1_000 {
             0.0
         } else {
             (i - 1_000) as f32 * 1e-3
         };
-        let sample = SensorSample {
-            angle_counts: [2_162, 2_162],
-            pressure_adc: cal.adc_from_pressure_pa(101_325.0 + bar * 1e5),
-            force_adc: [512, 512],
-        };
-        let start = timer1();
-        let out = controller.step(now_us, &sample);
-        let cycles8 = timer1().wrapping_sub(start) as u32;
-        // SAFETY: keeps the output alive.
-        unsafe { write_volatile(addr_of_mut!(SINK), out.bits()) };
-        let n = controller.pending_tx().len();
-        controller.consume_tx(n);
-        if i == 0 {
-            first = cycles8;
-        } else if n == 0 {
-            quiet_worst = quiet_worst.max(cycles8);
-            quiet_total += cycles8;
-            quiet_steps += 1;
+        let phases = [controller.phase(Leg::Left), controller.phase(Leg::Right)];
+        let t = tick(controller, now_us, command, &seated(bar));
+        if phases != [controller.phase(Leg::Left), controller.phase(Leg::Right)] {
+            transition.add(t);
+        } else if command.is_some() {
+            heartbeat.add(t);
+        } else if t.frames == 0 {
+            quiet.add(t);
         } else {
-            framing_worst = framing_worst.max(cycles8);
+            telemetry.add(t);
         }
     }
+    let trace_phase = controller.phase(Leg::Left);
+    let trace_faults = controller.faults();
+
+    let mut other = [
+        Path::new("Ping"),
+        Path::new("fault latch (manifold over-pressure)"),
+        Path::new("ClearFault"),
+        Path::new("Configure"),
+        Path::new("step after Configure"),
+        Path::new("Arm"),
+        Path::new("Disarm"),
+        Path::new("watchdog firing"),
+        Path::new("SetMode"),
+        Path::new("EmergencyStop"),
+    ];
+    let mut bar = 3.0;
+    other[0].add(run(
+        controller,
+        &mut now_us,
+        Some(Command::Ping { nonce: 7 }),
+        seated(bar),
+    ));
+    // Over-pressure: the manifold climbs 10 mbar a tick past the trip at 6 bar.
+    let heartbeat_every = |i: u32| (i % 50 == 0).then_some(Command::Heartbeat);
+    let mut i = 0;
+    while controller.faults().is_empty() && bar < 7.0 {
+        bar += 0.01;
+        let t = run(controller, &mut now_us, heartbeat_every(i), seated(bar));
+        if !controller.faults().is_empty() {
+            other[1].add(t);
+        }
+        i += 1;
+    }
+    // Back below the trip, then the fault cleared.
+    while bar > 3.0 {
+        bar -= 0.01;
+        run(controller, &mut now_us, heartbeat_every(i), seated(bar));
+        i += 1;
+    }
+    other[2].add(run(
+        controller,
+        &mut now_us,
+        Some(Command::ClearFault),
+        seated(bar),
+    ));
+    other[3].add(run(
+        controller,
+        &mut now_us,
+        Some(Command::Configure(DEFAULT_CONFIG)),
+        seated(bar),
+    ));
+    other[4].add(run(controller, &mut now_us, None, seated(bar)));
+    other[5].add(run(
+        controller,
+        &mut now_us,
+        Some(Command::Arm),
+        seated(bar),
+    ));
+    other[6].add(run(
+        controller,
+        &mut now_us,
+        Some(Command::Disarm),
+        seated(bar),
+    ));
+    // Silence while armed, until the watchdog fires; then the fault cleared.
+    run(controller, &mut now_us, Some(Command::Arm), seated(bar));
+    while controller.faults().is_empty() {
+        let t = run(controller, &mut now_us, None, seated(bar));
+        if !controller.faults().is_empty() {
+            other[7].add(t);
+        }
+    }
+    run(
+        controller,
+        &mut now_us,
+        Some(Command::ClearFault),
+        seated(bar),
+    );
+    other[8].add(run(
+        controller,
+        &mut now_us,
+        Some(Command::SetMode(Mode::Bench)),
+        seated(bar),
+    ));
+    other[9].add(run(
+        controller,
+        &mut now_us,
+        Some(Command::EmergencyStop),
+        seated(bar),
+    ));
+
     put_str("steps=");
     put_u32(STEPS);
     put_str(" first_us=");
-    put_u32(first / 2);
+    put_u32(first.worst8 / 2);
     put_str(" quiet_worst_us=");
-    put_u32(quiet_worst / 2);
+    put_u32(quiet.worst8 / 2);
     put_str(" quiet_mean_us=");
-    put_u32(quiet_total / quiet_steps.max(1) / 2);
+    put_u32(quiet.total8 / quiet.ticks.max(1) / 2);
     put_str(" framing_worst_us=");
-    put_u32(framing_worst / 2);
+    put_u32(telemetry.worst8.max(transition.worst8) / 2);
     put_str(" phase=");
-    put_u32(controller.phase(kneexo_protocol::Leg::Left) as u32);
+    put_u32(trace_phase as u32);
     put_str(" faults=");
-    put_u32(controller.faults().0 as u32);
+    put_u32(trace_faults.0 as u32);
     put(b'\n');
+    for path in [first, quiet, telemetry, transition, heartbeat]
+        .iter()
+        .chain(other.iter())
+    {
+        path.report();
+    }
     // SAFETY: sleep with interrupts disabled ends the simulation.
     unsafe { core::arch::asm!("cli", "sleep") };
     loop {}
 }
-
-static mut SINK: u8 = 0;
 
 #[link(name = "m")]
 unsafe extern "C" {}
