@@ -124,8 +124,7 @@ impl Settings {
         let in_range = |v: u16, (lo, hi): (u16, u16)| (lo..=hi).contains(&v);
         let valid = (MIN_HYSTERESIS_PA..=MAX_HYSTERESIS_PA)
             .contains(&config.pressure_hysteresis_pa)
-            && config.pressure_setpoint_pa as f32
-                > ATMOSPHERE_PA_F32 + config.pressure_hysteresis_pa as f32
+            && config.pressure_setpoint_pa > ATMOSPHERE_WHOLE_PA + config.pressure_hysteresis_pa
             && t.standing_angle_mrad >= 0
             && t.seated_angle_mrad <= KNEE_MAX_MRAD
             && t.seated_angle_mrad - t.standing_angle_mrad >= MIN_POSTURE_GAP_MRAD
@@ -149,7 +148,6 @@ impl Settings {
     const fn convert(config: Config) -> Settings {
         let t = config.thresholds;
         let tau_us = t.velocity_filter_ms as u32 * 1_000;
-        let one = 1u32 << ALPHA_FRAC_BITS;
         Settings {
             config,
             setpoint_pa: config.pressure_setpoint_pa as f32,
@@ -162,17 +160,34 @@ impl Settings {
             dwell_us: (t.dwell_ms as u32 * 1_000) as u64,
             air_return_us: (t.air_return_ms as u32 * 1_000) as u64,
             velocity_filter_us: tau_us,
-            velocity_alpha: ((one * CONTROL_PERIOD_US + (tau_us + CONTROL_PERIOD_US) / 2)
-                / (tau_us + CONTROL_PERIOD_US)) as i32,
+            velocity_alpha: velocity_alpha(t.velocity_filter_ms),
             heartbeat_timeout_us: (config.heartbeat_timeout_ms as u32 * 1_000) as u64,
             telemetry_period_us: (config.telemetry_period_ms as u32 * 1_000) as u64,
         }
     }
 }
 
-/// Encoder counts, rounded, for a non-negative angle in mrad.
+/// The atmosphere in whole Pa (exact: 101 325 Pa), for comparisons with the wire's
+/// integer pressures (at validation they are below 2^24, so this is the `f32` comparison).
+const ATMOSPHERE_WHOLE_PA: u32 = ATMOSPHERE_PA_F32 as u32;
+
+/// Encoder counts per mrad with 20 fractional bits, rounded (4096 / 2000π).
+const COUNTS_PER_MRAD_Q20: u32 = (1e-3 / ANGLE_LSB_RAD * (1u32 << 20) as f32 + 0.5) as u32;
+
+/// Encoder counts, rounded, for an angle in `0..=KNEE_MAX_MRAD` mrad (the range validation
+/// allows), in integers: soft-float made this ≈ 50 µs of a `Configure` on the ATmega2560.
+/// Equal to `(mrad · 10⁻³ / ANGLE_LSB_RAD + 0.5) as i16` in `f32` over that range (tested).
 const fn counts_from_mrad(mrad: i16) -> i16 {
-    (mrad as f32 * 1e-3 / ANGLE_LSB_RAD + 0.5) as i16
+    ((mrad as u32 * COUNTS_PER_MRAD_Q20 + (1 << 19)) >> 20) as i16
+}
+
+/// The velocity filter's gain `dt/(τ+dt)` for one control period (1 ms), rounded, with
+/// [`ALPHA_FRAC_BITS`], for τ in ms: `(2¹¹ + τ + 1) / (2 (τ + 1))` in 16 bits, equal to the
+/// rounded `2¹⁰ · 1000 / (1000 τ + 1000)` (tested over the valid range; no quotient there
+/// ends in exactly one half).
+const fn velocity_alpha(tau_ms: u16) -> i32 {
+    let periods = tau_ms + 1;
+    ((2 * (1 << ALPHA_FRAC_BITS) + periods) / (2 * periods)) as i32
 }
 
 impl Default for Settings {
@@ -208,6 +223,32 @@ mod tests {
         assert!((rise_mrad_s - 524.0).abs() < 1.0, "{rise_mrad_s}");
         let alpha = s.velocity_alpha as f32 / 1024.0;
         assert!((alpha - 1.0 / 31.0).abs() < 0.001, "{alpha}");
+    }
+
+    #[test]
+    fn integer_conversions_equal_the_float_formulas_over_every_valid_value() {
+        for mrad in 0..=KNEE_MAX_MRAD {
+            let float = (mrad as f32 * 1e-3 / ANGLE_LSB_RAD + 0.5) as i16;
+            assert_eq!(counts_from_mrad(mrad), float, "{mrad} mrad");
+        }
+        let (lo, hi) = VELOCITY_FILTER_RANGE_MS;
+        for tau_ms in lo..=hi {
+            let tau_us = tau_ms as u32 * 1_000;
+            let period = CONTROL_PERIOD_US;
+            let rounded =
+                ((1u32 << ALPHA_FRAC_BITS) * period + (tau_us + period) / 2) / (tau_us + period);
+            assert_eq!(velocity_alpha(tau_ms), rounded as i32, "{tau_ms} ms");
+        }
+    }
+
+    #[test]
+    fn the_setpoint_must_exceed_the_atmosphere_by_the_hysteresis() {
+        let mut c = DEFAULT_CONFIG;
+        c.pressure_hysteresis_pa = 10_000;
+        c.pressure_setpoint_pa = 111_325;
+        assert_eq!(Settings::new(c), Err(NackReason::InvalidValue));
+        c.pressure_setpoint_pa = 111_326;
+        assert!(Settings::new(c).is_ok());
     }
 
     #[test]

@@ -11,7 +11,8 @@
 //! Each path is reported as its mean and worst tick, and the same without framing: the bytes
 //! a tick queued are decoded again outside the timed section and each message is framed
 //! again with `frame::encode` (postcard, CRC-32C, COBS), timed; that time is taken off the
-//! tick. The worst `handle_rx` share (with the framing of the events it queues) is
+//! tick. Last, what a `Configure` converts (settings, pressure band) is timed on its own.
+//! The worst `handle_rx` share (with the framing of the events it queues) is
 //! reported too. Output on USART0 as text, first the summary line of the trace that `firmware/ci.sh`
 //! checks, then a line per path; then the CPU sleeps with interrupts off, which ends the
 //! simulation.
@@ -22,7 +23,9 @@
 use core::ptr::{addr_of_mut, read_volatile, write_volatile};
 
 use kneexo_avr_probe as _;
-use kneexo_firmware::{CONTROL_PERIOD_US, Controller, DEFAULT_CONFIG};
+use kneexo_firmware::measure::Scaling;
+use kneexo_firmware::pump::PressureBand;
+use kneexo_firmware::{CONTROL_PERIOD_US, Controller, DEFAULT_CONFIG, Settings};
 use kneexo_protocol::handshake::Identity;
 use kneexo_protocol::plant::SensorSample;
 use kneexo_protocol::sensor::SensorCalibration;
@@ -228,6 +231,27 @@ fn run(
     tick(controller, *now_us, command, &sample)
 }
 
+/// Times what a `Configure` converts: the validation and conversion of the settings, and
+/// the pressure band in ADC counts; prints both in µs.
+fn report_configure_conversions() {
+    // SAFETY: a volatile read keeps the conversion from being evaluated at compile time.
+    let config = unsafe { read_volatile(&DEFAULT_CONFIG) };
+    let scaling = Scaling::new(&SensorCalibration::DEFAULT);
+    let start = timer1();
+    let settings = Settings::new(config).unwrap_or(Settings::DEFAULT);
+    let settings8 = timer1().wrapping_sub(start) as u32;
+    let start = timer1();
+    let band = PressureBand::new(&settings, &scaling);
+    let band8 = timer1().wrapping_sub(start) as u32;
+    // SAFETY: keeps the band alive.
+    unsafe { write_volatile(addr_of_mut!(SINK), band.setpoint_adc as u8) };
+    put_str("Configure's conversions: Settings::new_us=");
+    put_u32(settings8 / 2);
+    put_str(" PressureBand::new_us=");
+    put_u32(band8 / 2);
+    put(b'\n');
+}
+
 /// A sample of a seated subject at `bar` gauge in the manifold.
 fn seated(bar: f32) -> SensorSample {
     SensorSample {
@@ -397,6 +421,7 @@ extern "C" fn main() -> ! {
     {
         path.report();
     }
+    report_configure_conversions();
     // SAFETY: sleep with interrupts disabled ends the simulation.
     unsafe { core::arch::asm!("cli", "sleep") };
     loop {}
