@@ -208,13 +208,20 @@ impl Controller {
             }
         }
 
-        for leg in Leg::BOTH {
-            let i = leg.index();
-            if self.faults.contains(angle_fault(leg)) {
-                self.knees[i].reset();
+        if !self.faults.is_empty() {
+            for leg in Leg::BOTH {
+                if self.faults.contains(angle_fault(leg)) {
+                    self.knees[leg.index()].reset();
+                }
             }
-            self.knee_states[i] = self.knees[i].update(now_us, angles[i], &self.settings);
         }
+        crate::detect::update_both(
+            &mut self.knees,
+            &mut self.knee_states,
+            now_us,
+            angles,
+            &self.settings,
+        );
 
         let wanted = match self.mode {
             _ if !self.armed || !self.faults.is_empty() => Actuators::SAFE,

@@ -113,7 +113,7 @@ impl Knee {
     }
 
     /// Takes one angle reading, in counts from straight.
-    #[inline(never)]
+    #[inline(always)]
     pub fn update(&mut self, now_us: u64, angle_counts: i16, settings: &Settings) -> KneeState {
         if let Some((then_us, then_counts)) = self.last
             && now_us > then_us
@@ -161,6 +161,21 @@ impl Knee {
             became,
         }
     }
+}
+
+/// Both knees' readings of one step, in one out-of-line call with each knee's update
+/// inlined (a call per knee, each returning its state, cost ≈ 20 µs more a step on the
+/// ATmega2560).
+#[inline(never)]
+pub fn update_both(
+    knees: &mut [Knee; 2],
+    states: &mut [KneeState; 2],
+    now_us: u64,
+    angle_counts: [i16; 2],
+    settings: &Settings,
+) {
+    states[0] = knees[0].update(now_us, angle_counts[0], settings);
+    states[1] = knees[1].update(now_us, angle_counts[1], settings);
 }
 
 #[cfg(test)]
