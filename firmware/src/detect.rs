@@ -115,26 +115,25 @@ impl Knee {
     /// Takes one angle reading, in counts from straight.
     #[inline(always)]
     pub fn update(&mut self, now_us: u64, angle_counts: i16, settings: &Settings) -> KneeState {
-        if let Some((then_us, then_counts)) = self.last
-            && now_us > then_us
+        // One subtraction tells whether this reading is later than the last one, and by how
+        // much; an earlier one (the clock went back) leaves the history as it is.
+        let since_last = self
+            .last
+            .map(|(then_us, then_counts)| (now_us.overflowing_sub(then_us), then_counts));
+        if let Some(((dt_us, false), then_counts)) = since_last
+            && dt_us > 0
         {
             let step =
                 (angle_counts as i32 - then_counts as i32).clamp(-MAX_STEP_COUNTS, MAX_STEP_COUNTS);
-            let dt_us = now_us - then_us;
             // The regular period needs no division; other intervals rescale to it.
             let (raw, alpha) = if dt_us == CONTROL_PERIOD_US as u64 {
                 (step << VELOCITY_FRAC_BITS, settings.velocity_alpha)
             } else {
-                // |step| ≤ 127 and dt ≤ 1 s keep both products inside 32 bits.
-                let dt = dt_us.min(1_000_000) as u32;
-                let raw = (step << VELOCITY_FRAC_BITS) * CONTROL_PERIOD_US as i32 / dt as i32;
-                let tau = settings.velocity_filter_us;
-                let alpha = ((1u32 << ALPHA_FRAC_BITS) * dt / (tau + dt)) as i32;
-                (raw.clamp(-MAX_RAW, MAX_RAW), alpha)
+                rescaled(step, dt_us, settings)
             };
             self.velocity += (alpha * (raw - self.velocity)) >> ALPHA_FRAC_BITS;
         }
-        if self.last.is_none_or(|(then_us, _)| now_us >= then_us) {
+        if !matches!(since_last, Some(((_, true), _))) {
             self.last = Some((now_us, angle_counts));
         }
 
@@ -161,6 +160,19 @@ impl Knee {
             became,
         }
     }
+}
+
+/// The filter's input and gain for a step over an interval other than the control
+/// period. Out of line: it divides, and it is rare.
+#[cold]
+#[inline(never)]
+fn rescaled(step: i32, dt_us: u64, settings: &Settings) -> (i32, i32) {
+    // |step| ≤ 127 and dt ≤ 1 s keep both products inside 32 bits.
+    let dt = dt_us.min(1_000_000) as u32;
+    let raw = (step << VELOCITY_FRAC_BITS) * CONTROL_PERIOD_US as i32 / dt as i32;
+    let tau = settings.velocity_filter_us;
+    let alpha = ((1u32 << ALPHA_FRAC_BITS) * dt / (tau + dt)) as i32;
+    (raw.clamp(-MAX_RAW, MAX_RAW), alpha)
 }
 
 /// Both knees' readings of one step, in one out-of-line call with each knee's update

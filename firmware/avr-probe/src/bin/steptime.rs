@@ -332,7 +332,7 @@ extern "C" fn main() -> ! {
         seated(bar),
     ));
     // Over-pressure: the manifold climbs 10 mbar a tick past the trip at 6 bar.
-    let heartbeat_every = |i: u32| (i % 50 == 0).then_some(Command::Heartbeat);
+    let heartbeat_every = |i: u32| (i % 50 == 49).then_some(Command::Heartbeat);
     let mut i = 0;
     while controller.faults().is_empty() && bar < 7.0 {
         bar += 0.01;
