@@ -366,6 +366,9 @@ impl Controller {
         self.cycle.to_safe(cause, now_us, &mut self.outbox);
     }
 
+    /// Out of line: commands are rare, and inlined into the board's loop they made it too
+    /// long for the AVR's relative jumps (the probe no longer linked).
+    #[inline(never)]
     fn command(&mut self, now_us: u64, request_id: u16, command: Command) {
         let result = match command {
             Command::Hello { .. } | Command::Heartbeat => return,
