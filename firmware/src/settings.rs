@@ -100,11 +100,11 @@ pub struct Settings {
     /// takes" (≈ 330 frames/s at 115 200 baud). Frames also go out on every state change,
     /// whatever the period.
     ///
-    /// On the ATmega2560 framing one telemetry frame takes ≈ 1.1 ms of a step (a step that
-    /// frames one ≈ 1.75 ms, a phase change's tick with its events ≈ 2.95 ms,
-    /// firmware/README.md), so there a period below ≈ 4 ms overruns the 1 ms control period
-    /// on most ticks (the overrun counter in telemetry shows it); Cortex-M and the host are
-    /// not affected.
+    /// On the ATmega2560 framing one telemetry frame takes ≈ 0.94 ms of a tick (a tick that
+    /// frames one ≈ 1.4 ms, a phase change's tick with its events ≈ 2.7 ms,
+    /// firmware/README.md), so there a period of 1 ms overruns the control period on every
+    /// tick (the overrun counter in telemetry shows it); Cortex-M and the host are not
+    /// affected.
     pub telemetry_period_us: u64,
 }
 
