@@ -176,8 +176,8 @@ fn rescaled(step: i32, dt_us: u64, settings: &Settings) -> (i32, i32) {
 }
 
 /// Both knees' readings of one step, in one out-of-line call with each knee's update
-/// inlined (a call per knee, each returning its state, cost ≈ 20 µs more a step on the
-/// ATmega2560).
+/// inlined, rather than a call per knee each returning its state (this and the cycle's
+/// legs inlined per leg saved ≈ 40 µs a step on the ATmega2560).
 #[inline(never)]
 pub fn update_both(
     knees: &mut [Knee; 2],

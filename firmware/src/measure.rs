@@ -117,7 +117,7 @@ impl Scaling {
     /// whatever the first guess: that only sets how many steps settle it (a NaN, which
     /// compares false everywhere, stays at its guess, 0). The guess multiplies by the
     /// reciprocal slope and saturates in the integer cast, rather than dividing and
-    /// comparing in soft-float (≈ 70 µs less per threshold on the ATmega2560).
+    /// comparing in soft-float (≈ 50 µs less per threshold on the ATmega2560).
     pub fn pressure_adc_at_or_above(&self, pa: f32) -> u16 {
         // Rounded up: the answer is mostly the count just above the real-valued one, so the
         // guess usually needs only its two confirming conversions.
