@@ -148,7 +148,7 @@ impl Cycle {
     }
 
     /// One step of the assisted cycle. Out of line, with each leg's step inlined for that
-    /// leg ([`Cycle::update_leg`]), so that its index and valve bits are constants: a loop
+    /// leg (`update_leg`), so that its index and valve bits are constants: a loop
     /// over the legs is not unrolled at `opt-level = "s"` (this and the knees' single call,
     /// [`crate::detect::update_both`], saved ≈ 40 µs a step on the ATmega2560).
     #[inline(never)]

@@ -234,7 +234,7 @@ impl Supervisor {
     /// `driven` is the actuator word that was applied while the sample was taken.
     ///
     /// Out of line, in 16-bit arithmetic where the ranges allow, and with the rules of each
-    /// leg inlined for that leg ([`Supervisor::check_leg`]): inlined into the step, with an
+    /// leg inlined for that leg (`check_leg`): inlined into the step, with an
     /// `Option` for every reading, 32-bit allowances and loops over the legs, it cost
     /// ≈ 150 µs a step on the ATmega2560.
     #[inline(never)]
