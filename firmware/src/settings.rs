@@ -101,7 +101,7 @@ pub struct Settings {
     /// whatever the period.
     ///
     /// On the ATmega2560 framing one telemetry frame takes ≈ 0.94 ms of a tick (a tick that
-    /// frames one ≈ 1.4 ms, a phase change's tick with its events ≈ 2.7 ms,
+    /// frames one ≈ 1.4 ms, a phase change's tick with its events up to ≈ 3.1 ms,
     /// firmware/README.md), so there a period of 1 ms overruns the control period on every
     /// tick (the overrun counter in telemetry shows it); Cortex-M and the host are not
     /// affected.

@@ -2,20 +2,20 @@
 //! 0.5 µs at 16 MHz), under simavr, for every answer path of the core.
 //!
 //! A session is opened, assisted mode armed, and 4000 ticks run on a synthetic charging
-//! trace with telemetry every 10 ms and a heartbeat every 100 ms. Then the other paths, one
-//! tick (or a few) each: a ping, a manifold over-pressure latch, `ClearFault`, `Configure`,
-//! `Arm`, `Disarm`, the watchdog firing, `SetMode`, `EmergencyStop`. A tick is timed from
-//! before `handle_rx` (its request, if any, already framed by the "host") to after `step`,
-//! as a board counts it.
+//! trace with telemetry every 10 ms and a heartbeat every 100 ms; the charge then reaches
+//! its setpoint. Then the other paths, one tick each: a ping, a manifold over-pressure
+//! latch, `ClearFault`, `Configure`, `Arm`, `Disarm`, the watchdog firing, `SetMode`,
+//! `EmergencyStop`. A tick is timed from before `handle_rx` (its request, if any, already
+//! framed by the "host") to after `step`, as a board counts it.
 //!
-//! Each path is reported as its mean and worst tick, and the same without framing: the bytes
-//! a tick queued are decoded again outside the timed section and each message is framed
-//! again with `frame::encode` (postcard, CRC-32C, COBS), timed; that time is taken off the
-//! tick. Last, what a `Configure` converts (settings, pressure band) is timed on its own.
-//! The worst `handle_rx` share (with the framing of the events it queues) is
-//! reported too. Output on USART0 as text, first the summary line of the trace that `firmware/ci.sh`
-//! checks, then a line per path; then the CPU sleeps with interrupts off, which ends the
-//! simulation.
+//! Each path is reported as its mean and worst tick, and the same without framing: the
+//! bytes a tick queued are decoded again outside the timed section and each message is
+//! framed again with `frame::encode` (postcard, CRC-32C, COBS), timed; that time is taken
+//! off the tick. The worst `handle_rx` share (with the framing of the events it queues) is
+//! reported too, and last what a `Configure` converts (settings, pressure band), timed on
+//! its own. Output on USART0 as text: first the summary line of the trace that
+//! `firmware/ci.sh` checks, then a line per path; then the CPU sleeps with interrupts off,
+//! which ends the simulation.
 #![no_std]
 #![no_main]
 #![feature(asm_experimental_arch)]
@@ -30,7 +30,7 @@ use kneexo_protocol::handshake::Identity;
 use kneexo_protocol::plant::SensorSample;
 use kneexo_protocol::sensor::SensorCalibration;
 use kneexo_protocol::{
-    Board as BoardKind, Command, Decoder, DeviceToHost, Feed, HostToDevice, Leg, Mode, frame,
+    Board as BoardKind, Command, Decoder, DeviceToHost, Feed, HostToDevice, Leg, Mode, Phase, frame,
 };
 
 static mut CONTROLLER: Controller =
@@ -324,7 +324,19 @@ extern "C" fn main() -> ! {
         Path::new("SetMode"),
         Path::new("EmergencyStop"),
     ];
+    // The charge reaches its setpoint: both legs charged, the pump stopped, in one tick.
+    // Heartbeats keep coming, in ticks of their own.
+    let heartbeat_every = |i: u32| (i % 50 == 49).then_some(Command::Heartbeat);
     let mut bar = 3.0;
+    let mut i = 0;
+    while controller.phase(Leg::Left) == Phase::Charging && bar < 4.0 {
+        bar += 1e-3;
+        let t = run(controller, &mut now_us, heartbeat_every(i), seated(bar));
+        if controller.phase(Leg::Left) != Phase::Charging {
+            transition.add(t);
+        }
+        i += 1;
+    }
     other[0].add(run(
         controller,
         &mut now_us,
@@ -332,8 +344,6 @@ extern "C" fn main() -> ! {
         seated(bar),
     ));
     // Over-pressure: the manifold climbs 10 mbar a tick past the trip at 6 bar.
-    let heartbeat_every = |i: u32| (i % 50 == 49).then_some(Command::Heartbeat);
-    let mut i = 0;
     while controller.faults().is_empty() && bar < 7.0 {
         bar += 0.01;
         let t = run(controller, &mut now_us, heartbeat_every(i), seated(bar));
