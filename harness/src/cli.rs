@@ -57,6 +57,10 @@ pub struct ServeArgs {
     /// Take the plant settings (`[sim]`) and seed from this scenario.
     #[arg(long)]
     pub scenario: Option<PathBuf>,
+    /// Serve the board firmware (an ATmega2560 ELF) in the emulator instead of the host
+    /// core (needs the `avr` feature).
+    #[arg(long, value_name = "ELF")]
+    pub firmware: Option<PathBuf>,
     /// The plant's seed (default: the scenario's, or 1).
     #[arg(long)]
     pub seed: Option<u64>,
@@ -106,8 +110,9 @@ pub fn parse_listen_addr(s: &str) -> Result<SocketAddr, String> {
 pub struct RunArgs {
     /// The scenario file.
     pub scenario: PathBuf,
-    /// Where: `sim` (built-in simulator), `serial:PATH[@BAUD]` (the exo; 115200 baud by
-    /// default), `tcp:HOST:PORT` (a served virtual exo).
+    /// Where: `sim` (built-in simulator), `avr[:ELF]` (the board firmware in an emulator
+    /// against the built-in plant; needs the `avr` feature), `serial:PATH[@BAUD]` (the exo;
+    /// 115200 baud by default), `tcp:HOST:PORT` (a served virtual exo).
     #[arg(long, default_value = "sim")]
     pub target: String,
     /// The simulator's control channel of a served virtual exo (`kneexo sim serve` prints

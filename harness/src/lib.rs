@@ -9,7 +9,8 @@
 //!   with `file:line:col` errors.
 //! - [`transport`]: one trait for every target; the serial port. [`sim`]: the virtual exo
 //!   (firmware core and plant in lock-step) and the `sim` target; the plant model the
-//!   analysis uses.
+//!   analysis uses. [`targets`]: the board firmware in an emulator against the plant
+//!   (`--target avr`, cargo feature `avr`).
 //! - [`session`]: handshake, configuration, the timeline of cues and actions, heartbeats,
 //!   the safe ending. [`runner`]: a scenario file from start to verdict.
 //! - [`analysis`]: repetitions, key figures, expectations checked. [`report`]: the table and
@@ -37,6 +38,7 @@ pub mod session;
 pub mod sim;
 pub mod snapshot;
 pub mod suite;
+pub mod targets;
 pub mod trace;
 pub mod trace_tools;
 pub mod transport;

@@ -15,7 +15,9 @@ use kneexo_harness::runner::{RunOptions, run_scenario_with};
 use kneexo_harness::scenario::Scenario;
 use kneexo_harness::serve::{Listen, ServeOptions, Server};
 use kneexo_harness::session::Interrupt;
+use kneexo_harness::sim::Exo;
 use kneexo_harness::sim::{plant_params, plant_setup};
+use kneexo_harness::targets::emulated_board;
 use kneexo_harness::trace::Trace;
 use kneexo_harness::trace_tools::{self, Tolerances};
 use kneexo_harness::transport::TargetSpec;
@@ -149,6 +151,11 @@ fn run_one(args: &RunArgs, interrupt: &Interrupt) -> anyhow::Result<u8> {
             serde_json::to_string_pretty(&serde_json::json!({
                 "scenario": result.scenario.name,
                 "target": result.target,
+                "firmware": result.firmware.as_ref().map(|f| serde_json::json!({
+                    "sha256": f.sha256,
+                    "emulator": f.emulator,
+                    "unlike_sim": f.differences,
+                })),
                 "trace": result.trace,
                 "passed": result.passed(),
                 "analysis": result.analysis,
@@ -161,6 +168,7 @@ fn run_one(args: &RunArgs, interrupt: &Interrupt) -> anyhow::Result<u8> {
             report::run_report(
                 &result.scenario,
                 &result.target,
+                result.firmware.as_ref(),
                 &result.analysis,
                 &result.outcomes
             )
@@ -278,7 +286,16 @@ fn serve(args: &ServeArgs, interrupt: &Interrupt) -> anyhow::Result<u8> {
             .then(|| std::time::Duration::from_secs_f64(args.report_s)),
         realtime: args.realtime,
     };
-    let server = Server::bind(&options)?;
+    match &args.firmware {
+        Some(elf) => {
+            let exo = emulated_board(Some(elf), options.params.clone(), options.seed)?;
+            run_server(Server::with_exo(exo, &options)?, interrupt)
+        }
+        None => run_server(Server::bind(&options)?, interrupt),
+    }
+}
+
+fn run_server<E: Exo>(server: Server<E>, interrupt: &Interrupt) -> anyhow::Result<u8> {
     outln!("device link:     {}", server.device_target());
     outln!("control channel: {}", server.control_target());
     outln!(

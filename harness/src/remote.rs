@@ -47,7 +47,7 @@ fn open_stream(spec: &TargetSpec) -> Result<Box<dyn Stream>, TransportError> {
                 })?;
             Ok(Box::new(port))
         }
-        TargetSpec::Sim => Err(TransportError::UnknownTarget(
+        TargetSpec::Sim | TargetSpec::Avr { .. } => Err(TransportError::UnknownTarget(
             "sim (the simulator's control channel is `serial:PATH` or `tcp:ADDR:PORT`)".into(),
         )),
     }
@@ -154,6 +154,7 @@ impl RemoteSimulator {
             TargetSpec::Tcp { addr } => format!("tcp:{addr}"),
             TargetSpec::Serial { path, .. } => format!("serial:{path}"),
             TargetSpec::Sim => "sim".into(),
+            TargetSpec::Avr { .. } => "avr".into(),
         };
         Ok(RemoteSimulator {
             stream: open_stream(spec)?,

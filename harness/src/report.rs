@@ -8,6 +8,7 @@ use kneexo_protocol::units::bar_gauge_from_pa;
 
 use crate::analysis::{Analysis, Outcome};
 use crate::scenario::{Scenario, phase_name};
+use crate::transport::EmulatedFirmware;
 
 /// Width of the phase column: the paper's whole repetition,
 /// "torque damper air_return holding charging charged", fits.
@@ -70,11 +71,16 @@ pub fn repetition_table(analysis: &Analysis, leg: Leg) -> String {
 pub fn run_report(
     scenario: &Scenario,
     target: &str,
+    firmware: Option<&EmulatedFirmware>,
     analysis: &Analysis,
     outcomes: &[Outcome],
 ) -> String {
     let mut out = String::new();
     let _ = writeln!(out, "scenario {} on {target}", scenario.name);
+    if let Some(f) = firmware {
+        let _ = writeln!(out, "firmware sha256 {} in {}", f.sha256, f.emulator);
+        let _ = writeln!(out, "unlike sim: {}", f.differences.join("; "));
+    }
     if !scenario.description.is_empty() {
         let _ = writeln!(out, "  {}", scenario.description);
     }

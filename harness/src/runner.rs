@@ -11,8 +11,9 @@ use crate::remote::{RemoteSimulator, TcpTransport, WithSimulator};
 use crate::scenario::{LoadError, Scenario};
 use crate::session::{Interrupt, Recording, Session, SessionError};
 use crate::sim::{PlantModel, SimTarget, plant_params, plant_setup};
+use crate::targets::{TargetError, emulated_board};
 use crate::trace::{FORMAT, FORMAT_VERSION, Header, Record, TraceError, TraceWriter};
-use crate::transport::{SerialTransport, TargetSpec, Transport, TransportError};
+use crate::transport::{EmulatedFirmware, SerialTransport, TargetSpec, Transport, TransportError};
 
 /// Errors that keep a scenario from running (exit code 2), as opposed to a failed
 /// expectation (exit code 1).
@@ -27,6 +28,9 @@ pub enum RunError {
     /// The simulator could not be built.
     #[error("simulator: {0}")]
     Plant(#[from] kneexo_plant_sim::PlantError),
+    /// The emulated board could not be started.
+    #[error(transparent)]
+    Target(#[from] TargetError),
     /// The trace could not be written.
     #[error(transparent)]
     Trace(#[from] TraceError),
@@ -66,6 +70,8 @@ pub struct RunResult {
     pub outcomes: Vec<Outcome>,
     /// The trace written.
     pub trace: PathBuf,
+    /// The firmware under test, when it ran in an emulator.
+    pub firmware: Option<EmulatedFirmware>,
 }
 
 impl RunResult {
@@ -75,8 +81,9 @@ impl RunResult {
     }
 }
 
-/// `kneexo-traces/NAME.sim.jsonl` for the simulator, `kneexo-traces/NAME.UNIXTIME.jsonl`
-/// otherwise (a bench run must not overwrite the previous one).
+/// `kneexo-traces/NAME.sim.jsonl` for the simulator, `NAME.avr.jsonl` for the emulated
+/// board (both replay bit for bit), `kneexo-traces/NAME.UNIXTIME.jsonl` otherwise (a bench
+/// run must not overwrite the previous one).
 pub fn default_trace_path(scenario: &Scenario, target: &TargetSpec) -> PathBuf {
     let stem: String = scenario
         .name
@@ -91,6 +98,7 @@ pub fn default_trace_path(scenario: &Scenario, target: &TargetSpec) -> PathBuf {
         .collect();
     match target {
         TargetSpec::Sim => PathBuf::from(format!("kneexo-traces/{stem}.sim.jsonl")),
+        TargetSpec::Avr { .. } => PathBuf::from(format!("kneexo-traces/{stem}.avr.jsonl")),
         _ => PathBuf::from(format!("kneexo-traces/{stem}.{}.jsonl", unix_now())),
     }
 }
@@ -119,6 +127,11 @@ pub fn run_scenario_with(
     let source = std::fs::read_to_string(path).unwrap_or_default();
     let mut transport: Box<dyn Transport> = match &options.target {
         TargetSpec::Sim => Box::new(SimTarget::new(&scenario.sim, scenario.seed)?),
+        TargetSpec::Avr { elf } => Box::new(SimTarget::with_exo(emulated_board(
+            elf.as_deref(),
+            plant_params(&plant_setup(&scenario.sim, scenario.seed)),
+            scenario.seed,
+        )?)),
         TargetSpec::Serial { path, baud } => Box::new(SerialTransport::open(path, *baud)?),
         TargetSpec::Tcp { addr } => Box::new(TcpTransport::connect(addr)?),
     };
@@ -135,7 +148,8 @@ pub fn run_scenario_with(
             source,
         })?;
     }
-    let simulated = matches!(options.target, TargetSpec::Sim);
+    let simulated = matches!(options.target, TargetSpec::Sim | TargetSpec::Avr { .. });
+    let firmware = transport.firmware();
     let header = Header {
         format: FORMAT.into(),
         format_version: FORMAT_VERSION,
@@ -148,6 +162,8 @@ pub fn run_scenario_with(
         protocol_version: PROTOCOL_VERSION,
         schema_id: SCHEMA_ID,
         started_unix_s: (!simulated).then(unix_now),
+        firmware_sha256: firmware.as_ref().map(|f| f.sha256.clone()),
+        emulator: firmware.as_ref().map(|f| f.emulator.clone()),
     };
     let mut trace = TraceWriter::create(&trace_path, header)?;
     let (recording, result) = {
@@ -190,5 +206,6 @@ pub fn run_scenario_with(
         analysis,
         outcomes,
         trace: trace_path,
+        firmware,
     })
 }

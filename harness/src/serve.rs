@@ -13,6 +13,9 @@
 //! is connected the device's output is discarded (as a USB serial port that nobody opened
 //! does), the heartbeat watchdog makes the device safe, and the next hello opens a new
 //! session. Without a controller on the control channel the subject sits still.
+//!
+//! With `--firmware ELF` the device under test is the board firmware in the emulator
+//! (`crate::targets::avr`) instead of the host core, on the same line and control channel.
 
 use std::fs::File;
 use std::io::{ErrorKind, Read, Write};
@@ -30,7 +33,7 @@ use kneexo_protocol::{Decoder, Feed, frame};
 
 use crate::link::{Impairments, LinkStats};
 use crate::pace::{LoopStats, Pacer};
-use crate::sim::Rig;
+use crate::sim::{Exo, ExoError, Rig, VirtualExo};
 
 /// The last part of each control period the loop spins by default, µs: on this 2-core VM a
 /// sleep often wakes hundreds of µs late (over 60 s a 200 µs spin gave p99 lateness 5.3 ms,
@@ -70,6 +73,9 @@ pub enum ServeError {
     /// The plant could not be built or stepped.
     #[error("simulator: {0}")]
     Plant(#[from] PlantError),
+    /// The device under test could not run.
+    #[error(transparent)]
+    Exo(#[from] ExoError),
 }
 
 /// Where an endpoint listens.
@@ -391,9 +397,10 @@ impl std::fmt::Display for ServeReport {
     }
 }
 
-/// A bound server, ready to run.
-pub struct Server {
-    rig: Rig,
+/// A bound server, ready to run: the virtual exo by default, or any other device under
+/// test with its plant ([`Server::with_exo`], e.g. the emulated board).
+pub struct Server<E: Exo = VirtualExo> {
+    rig: Rig<E>,
     device: Endpoint,
     control: Endpoint,
     control_decoder: Decoder<SimRequest>,
@@ -406,13 +413,18 @@ pub struct Server {
 }
 
 impl Server {
-    /// Builds the virtual exo and opens both endpoints.
+    /// Builds the virtual exo with the options' plant and opens both endpoints.
     pub fn bind(options: &ServeOptions) -> Result<Server, ServeError> {
-        let rig = Rig::new(
-            options.params.clone(),
-            options.seed,
-            options.impairments.to_setup(options.link_seed),
-        )?;
+        let exo = VirtualExo::new(options.params.clone(), options.seed)?;
+        Server::with_exo(exo, options)
+    }
+}
+
+impl<E: Exo> Server<E> {
+    /// Serves `exo` (just booted, its plant built from the options' or its own) and opens
+    /// both endpoints.
+    pub fn with_exo(exo: E, options: &ServeOptions) -> Result<Server<E>, ServeError> {
+        let rig = Rig::with_exo(exo, options.impairments.to_setup(options.link_seed));
         Ok(Server {
             rig,
             device: Endpoint::open(options.device)?,

@@ -699,6 +699,8 @@ stand_up_s = 2.0
             protocol_version: kneexo_protocol::PROTOCOL_VERSION,
             schema_id: kneexo_protocol::SCHEMA_ID,
             started_unix_s: None,
+            firmware_sha256: None,
+            emulator: None,
         };
         let mut trace = TraceWriter::create(&path, header).unwrap();
         let result = Session::new(&mut transport, &mut trace, flag).run(&scenario);

@@ -62,6 +62,12 @@ pub struct Header {
     /// Wall-clock start, Unix seconds; `None` on the simulator, whose traces are
     /// bit-identical for the same scenario and seed.
     pub started_unix_s: Option<u64>,
+    /// SHA-256 of the firmware ELF, when the target runs it in an emulator (`avr:PATH`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub firmware_sha256: Option<String>,
+    /// The emulator and the chip it emulates, on such a target.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub emulator: Option<String>,
 }
 
 /// One line of a trace.

@@ -1,12 +1,13 @@
 //! Transports: how the harness reaches a device. One trait, several targets — the in-process
-//! simulator, a serial port (the real exo over USB, or a virtual one on a pty), later TCP and
-//! the emulator — so the same session code runs against each.
+//! simulator, a serial port (the real exo over USB, or a virtual one on a pty), TCP and the
+//! board firmware in an emulator (`avr[:ELF]`) — so the same session code runs against each.
 //!
 //! A transport owns the session's clock: virtual time for the simulator (which advances only
 //! when the harness waits), wall time for real links. The harness never assumes a simulator
 //! behind a transport; the simulator's control channel is an optional extra.
 
 use std::io::{Read, Write};
+use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
 use kneexo_protocol::sim::{SimCommand, SimReply};
@@ -15,7 +16,9 @@ use kneexo_protocol::sim::{SimCommand, SimReply};
 #[derive(Debug, thiserror::Error)]
 pub enum TransportError {
     /// The target string is not one the harness knows.
-    #[error("unknown target `{0}`: expected `sim`, `serial:PATH[@BAUD]`, `tcp:HOST:PORT`")]
+    #[error(
+        "unknown target `{0}`: expected `sim`, `avr[:ELF]`, `serial:PATH[@BAUD]`, `tcp:HOST:PORT`"
+    )]
     UnknownTarget(String),
     /// The serial port could not be opened.
     #[error("cannot open serial port {path}: {source}")]
@@ -38,6 +41,17 @@ pub enum TransportError {
     Simulator(String),
 }
 
+/// What a trace and a report say about an emulated board's firmware.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct EmulatedFirmware {
+    /// SHA-256 of the ELF, lowercase hex.
+    pub sha256: String,
+    /// The emulator, its version and the chip it emulates.
+    pub emulator: String,
+    /// Where a run on it differs from one on the host simulator, one line each.
+    pub differences: Vec<String>,
+}
+
 /// A way to reach a device.
 pub trait Transport {
     /// The target as the user named it.
@@ -51,6 +65,10 @@ pub trait Transport {
     fn wait(&mut self, until_s: f64, rx: &mut Vec<u8>) -> Result<(), TransportError>;
     /// The simulator's control channel, if this target is simulated.
     fn simulator(&mut self) -> Option<&mut dyn SimulatorChannel>;
+    /// The firmware under test, if it runs in an emulator.
+    fn firmware(&self) -> Option<EmulatedFirmware> {
+        None
+    }
     /// Reads and throws away what the device sent before now (after a power cycle: the
     /// rest of a frame the old firmware had begun), until the line has been quiet for
     /// [`QUIET_S`] or [`MAX_DISCARD_S`] have passed; returns the bytes discarded.
@@ -168,6 +186,12 @@ impl Transport for SerialTransport {
 pub enum TargetSpec {
     /// The in-process simulator.
     Sim,
+    /// The board firmware in an emulator, against the in-process plant; `None`: the
+    /// default ELF of the board crate.
+    Avr {
+        /// The ELF.
+        elf: Option<PathBuf>,
+    },
     /// A serial port and baud rate.
     Serial {
         /// Device path.
@@ -183,10 +207,21 @@ pub enum TargetSpec {
 }
 
 impl TargetSpec {
-    /// Parses `sim`, `serial:PATH[@BAUD]` or `tcp:HOST:PORT`.
+    /// Parses `sim`, `avr[:ELF]`, `serial:PATH[@BAUD]` or `tcp:HOST:PORT`.
     pub fn parse(s: &str) -> Result<TargetSpec, TransportError> {
         if s == "sim" {
             return Ok(TargetSpec::Sim);
+        }
+        if s == "avr" {
+            return Ok(TargetSpec::Avr { elf: None });
+        }
+        if let Some(elf) = s.strip_prefix("avr:") {
+            if elf.is_empty() {
+                return Err(TransportError::UnknownTarget(s.to_string()));
+            }
+            return Ok(TargetSpec::Avr {
+                elf: Some(PathBuf::from(elf)),
+            });
         }
         if let Some(rest) = s.strip_prefix("serial:") {
             let (path, baud) = match rest.rsplit_once('@') {
@@ -230,6 +265,16 @@ mod tests {
     fn targets_parse_with_and_without_baud() {
         assert_eq!(TargetSpec::parse("sim").unwrap(), TargetSpec::Sim);
         assert_eq!(
+            TargetSpec::parse("avr").unwrap(),
+            TargetSpec::Avr { elf: None }
+        );
+        assert_eq!(
+            TargetSpec::parse("avr:fw/board.elf").unwrap(),
+            TargetSpec::Avr {
+                elf: Some(PathBuf::from("fw/board.elf"))
+            }
+        );
+        assert_eq!(
             TargetSpec::parse("serial:/dev/ttyACM0").unwrap(),
             TargetSpec::Serial {
                 path: "/dev/ttyACM0".into(),
@@ -251,6 +296,8 @@ mod tests {
         );
         for bad in [
             "serial:",
+            "avr:",
+            "avrx",
             "serial:/dev/x@fast",
             "tcp",
             "serial:/dev/x@0",

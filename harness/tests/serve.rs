@@ -467,6 +467,8 @@ impl Client {
             protocol_version: kneexo_protocol::PROTOCOL_VERSION,
             schema_id: kneexo_protocol::SCHEMA_ID,
             started_unix_s: None,
+            firmware_sha256: None,
+            emulator: None,
         };
         let trace = TraceWriter::create(&scratch(&format!("{name}.jsonl")), header).unwrap();
         let opened = Instant::now();

@@ -2,6 +2,10 @@
 //! lock-step at the firmware's control rate. [`SimTarget`] runs it on virtual time as the
 //! default `--target sim`; every message between harness and firmware crosses as protocol
 //! bytes through the real encoder and decoder, and so do the simulator-channel requests.
+//!
+//! The [`Rig`] puts any device under test with its plant ([`Exo`]) on the line: the host
+//! core here, or the board firmware emulated by `crate::targets::avr` (`--target avr`), so
+//! that every scenario and the whole simulator channel work the same against either.
 
 mod model;
 
@@ -20,7 +24,81 @@ use kneexo_protocol::{Board, Decoder, Feed, Leg, frame};
 
 use crate::link::{IDEAL_LINK, Line};
 use crate::scenario::SimSettings;
-use crate::transport::{SimulatorChannel, Transport, TransportError};
+use crate::transport::{EmulatedFirmware, SimulatorChannel, Transport, TransportError};
+
+/// Why a device under test could not run a period.
+#[derive(Debug, thiserror::Error)]
+pub enum ExoError {
+    /// The plant could not be built or stepped.
+    #[error("simulator: {0}")]
+    Plant(#[from] PlantError),
+    /// The emulated board could not be loaded or stopped running.
+    #[cfg(feature = "avr")]
+    #[error(transparent)]
+    Board(#[from] crate::targets::avr::BoardError),
+}
+
+/// A device under test and the plant it drives, one control period at a time on its own
+/// clock: what a [`Rig`] puts on its serial line.
+pub trait Exo {
+    /// The target's name in traces and reports (`sim`, `avr:PATH`).
+    fn describe(&self) -> String;
+    /// The emulated firmware's identity, if the device under test is an emulated board.
+    fn firmware(&self) -> Option<EmulatedFirmware> {
+        None
+    }
+    /// Time since boot, µs.
+    fn time_us(&self) -> u64;
+    /// Queues bytes from the host; the device takes them as its UART would.
+    fn receive(&mut self, bytes: &[u8]);
+    /// On a line with a baud rate (`true`), the device's bytes wait in the device until
+    /// [`Exo::transmit_up_to`] takes them, so that the firmware paces its output by them.
+    fn pace_tx(&mut self, paced: bool);
+    /// Moves at most `max` bytes of what the device sent into `out`.
+    fn transmit_up_to(&mut self, out: &mut Vec<u8>, max: usize);
+    /// One control period of device and plant.
+    fn tick(&mut self) -> Result<(), ExoError>;
+    /// The plant (true state).
+    fn plant(&self) -> &Plant;
+    /// The plant, to cue the subject or inject faults.
+    fn plant_mut(&mut self) -> &mut Plant;
+    /// A power cycle into a new plant: the device boots again at time 0; on an error the
+    /// device under test is left as it was.
+    fn power_cycle(&mut self, params: Params, seed: u64) -> Result<(), ExoError>;
+}
+
+impl<E: Exo + ?Sized> Exo for Box<E> {
+    fn describe(&self) -> String {
+        (**self).describe()
+    }
+    fn firmware(&self) -> Option<EmulatedFirmware> {
+        (**self).firmware()
+    }
+    fn time_us(&self) -> u64 {
+        (**self).time_us()
+    }
+    fn receive(&mut self, bytes: &[u8]) {
+        (**self).receive(bytes);
+    }
+    fn pace_tx(&mut self, paced: bool) {
+        (**self).pace_tx(paced);
+    }
+    fn transmit_up_to(&mut self, out: &mut Vec<u8>, max: usize) {
+        (**self).transmit_up_to(out, max);
+    }
+    fn tick(&mut self) -> Result<(), ExoError> {
+        (**self).tick()
+    }
+    fn plant(&self) -> &Plant {
+        (**self).plant()
+    }
+    fn plant_mut(&mut self) -> &mut Plant {
+        (**self).plant_mut()
+    }
+    fn power_cycle(&mut self, params: Params, seed: u64) -> Result<(), ExoError> {
+        (**self).power_cycle(params, seed)
+    }
+}
 
 /// The plant a scenario's simulator settings and seed describe, as the simulator channel's
 /// [`SimCommand::Reset`] carries it (angles rounded to µrad, times to µs).
@@ -74,12 +152,31 @@ impl VirtualExo {
         })
     }
 
+    /// The firmware core.
+    pub fn controller(&self) -> &Controller {
+        &self.controller
+    }
+}
+
+impl Exo for VirtualExo {
+    fn describe(&self) -> String {
+        "sim".into()
+    }
+
+    fn time_us(&self) -> u64 {
+        self.board.time_us()
+    }
+
+    fn receive(&mut self, bytes: &[u8]) {
+        self.pending_rx.extend(bytes);
+    }
+
     /// On a serial line (`true`): the board buffers nothing and the device's bytes leave
-    /// the core's transmit ring only as [`VirtualExo::transmit_up_to`] takes them, as a
-    /// UART's interrupt moves them to the line, so that the backlog stays where the firmware
-    /// paces its telemetry by it. Off (`false`, the default): every byte comes out in the
-    /// tick that sent it.
-    pub fn pace_tx(&mut self, paced: bool) {
+    /// the core's transmit ring only as [`Exo::transmit_up_to`] takes them, as a UART's
+    /// interrupt moves them to the line, so that the backlog stays where the firmware paces
+    /// its telemetry by it. Off (`false`, the default): every byte comes out in the tick
+    /// that sent it.
+    fn pace_tx(&mut self, paced: bool) {
         self.board.set_tx_capacity(if paced {
             0
         } else {
@@ -87,9 +184,8 @@ impl VirtualExo {
         });
     }
 
-    /// Moves at most `max` bytes of what the device sent into `out`: the board's queue
-    /// first, then the core's transmit ring.
-    pub fn transmit_up_to(&mut self, out: &mut Vec<u8>, max: usize) {
+    /// The board's queue first, then the core's transmit ring.
+    fn transmit_up_to(&mut self, out: &mut Vec<u8>, max: usize) {
         let mut buf = [0u8; 256];
         let mut left = max;
         while left > 0 {
@@ -113,19 +209,9 @@ impl VirtualExo {
         }
     }
 
-    /// Time since boot, µs.
-    pub fn time_us(&self) -> u64 {
-        self.board.time_us()
-    }
-
-    /// Queues bytes from the host; the board takes them as its receive buffer has room.
-    pub fn receive(&mut self, bytes: &[u8]) {
-        self.pending_rx.extend(bytes);
-    }
-
-    /// One control tick: the board reads the plant's sensors, the firmware steps, the plant
-    /// integrates one period with the driven actuators.
-    pub fn tick(&mut self) -> Result<(), PlantError> {
+    /// The board reads the plant's sensors, the firmware steps, the plant integrates one
+    /// period with the driven actuators.
+    fn tick(&mut self) -> Result<(), ExoError> {
         let (a, b) = self.pending_rx.as_slices();
         let taken = self.board.push_rx(a);
         let taken = if taken == a.len() {
@@ -142,23 +228,27 @@ impl VirtualExo {
         Ok(())
     }
 
-    /// The plant (true state).
-    pub fn plant(&self) -> &Plant {
+    fn plant(&self) -> &Plant {
         &self.plant
     }
 
-    /// The firmware core.
-    pub fn controller(&self) -> &Controller {
-        &self.controller
+    fn plant_mut(&mut self) -> &mut Plant {
+        &mut self.plant
+    }
+
+    fn power_cycle(&mut self, params: Params, seed: u64) -> Result<(), ExoError> {
+        *self = VirtualExo::new(params, seed)?;
+        Ok(())
     }
 }
 
-/// The virtual exo on its serial [`Line`], one control period at a time, on the exo's
-/// own clock: what `--target sim` runs as fast as it can and `kneexo sim serve` paces to
-/// wall-clock time. It answers the whole simulator channel: the subject and the plant's
-/// faults (through [`VirtualExo::simulate`]), the power cycle and the link.
-pub struct Rig {
-    exo: VirtualExo,
+/// A device under test with its plant ([`Exo`]: the virtual exo by default, or an emulated
+/// board) on its serial [`Line`], one control period at a time, on the device's own clock:
+/// what `--target sim` and `--target avr` run as fast as they can and `kneexo sim serve`
+/// paces to wall-clock time. It answers the whole simulator channel: the subject and the
+/// plant's faults (through [`Rig::simulate`]), the power cycle and the link.
+pub struct Rig<E: Exo = VirtualExo> {
+    exo: E,
     line: Line,
     /// The line it started with, which a reset restores.
     base_link: LinkSetup,
@@ -170,17 +260,23 @@ pub struct Rig {
 impl Rig {
     /// A virtual exo at time 0 with `params` and `seed`, on a line with `link`'s settings.
     pub fn new(params: Params, seed: u64, link: LinkSetup) -> Result<Rig, PlantError> {
+        Ok(Rig::with_exo(VirtualExo::new(params, seed)?, link))
+    }
+}
+
+impl<E: Exo> Rig<E> {
+    /// A device under test just booted, on a line with `link`'s settings.
+    pub fn with_exo(mut exo: E, link: LinkSetup) -> Rig<E> {
         let line = Line::new(link);
-        let mut exo = VirtualExo::new(params, seed)?;
         exo.pace_tx(line.paced());
-        Ok(Rig {
+        Rig {
             exo,
             line,
             base_link: link,
             last_period_s: 0.0,
             at_device: Vec::new(),
             from_device: Vec::new(),
-        })
+        }
     }
 
     /// Time of the virtual exo, s since its boot.
@@ -188,8 +284,8 @@ impl Rig {
         self.exo.time_us() as f64 / 1e6
     }
 
-    /// The virtual exo.
-    pub fn exo(&self) -> &VirtualExo {
+    /// The device under test.
+    pub fn exo(&self) -> &E {
         &self.exo
     }
 
@@ -224,7 +320,7 @@ impl Rig {
     /// One control period: the host's bytes across the line into the board, one tick of
     /// firmware and plant, the device's output across the line; what reached the host is
     /// appended to `to_host`.
-    pub fn period(&mut self, to_host: &mut Vec<u8>) -> Result<(), PlantError> {
+    pub fn period(&mut self, to_host: &mut Vec<u8>) -> Result<(), ExoError> {
         let now_s = self.now_s();
         self.last_period_s = now_s;
         self.towards_device(now_s);
@@ -256,12 +352,17 @@ impl Rig {
         let ok = SimReply::Ack { request_id };
         match request.command {
             SimCommand::Reset(setup) => {
-                match Rig::new(plant_params(&setup), setup.seed, self.base_link) {
-                    Ok(rig) => {
-                        *self = rig;
+                match self.exo.power_cycle(plant_params(&setup), setup.seed) {
+                    Ok(()) => {
+                        self.line = Line::new(self.base_link);
+                        self.exo.pace_tx(self.line.paced());
+                        self.last_period_s = 0.0;
                         ok
                     }
-                    Err(_) => nack(SimRefusal::InvalidValue),
+                    Err(e) => {
+                        tracing::warn!("power cycle refused: {e}");
+                        nack(SimRefusal::InvalidValue)
+                    }
                 }
             }
             SimCommand::SetLink(setup) => {
@@ -286,33 +387,40 @@ impl Rig {
                     .cut_for(self.now_s(), f64::from(duration_ms) * 1e-3);
                 ok
             }
-            SimCommand::Cue(cue) => match self.exo.plant.cue(cue) {
+            SimCommand::Cue(cue) => match self.exo.plant_mut().cue(cue) {
                 Ok(()) => ok,
                 Err(_) => nack(SimRefusal::InvalidValue),
             },
-            SimCommand::InjectFault(f) => match self.exo.plant.inject(f) {
+            SimCommand::InjectFault(f) => match self.exo.plant_mut().inject(f) {
                 Ok(()) => ok,
                 Err(PlantError::TooManyFaults(_)) => nack(SimRefusal::TooManyFaults),
                 Err(_) => nack(SimRefusal::InvalidValue),
             },
             SimCommand::ClearFaults => {
-                self.exo.plant.clear_faults();
+                self.exo.plant_mut().clear_faults();
                 ok
             }
             SimCommand::Status => SimReply::Status {
                 request_id,
                 sim_time_us: self.exo.time_us(),
                 knee_angle_mrad: Leg::BOTH
-                    .map(|l| (self.exo.plant.knee_angle_rad(l) * 1e3).round() as i16),
-                injected_faults: self.exo.plant.faults().active().len().min(u8::MAX as usize) as u8,
+                    .map(|l| (self.exo.plant().knee_angle_rad(l) * 1e3).round() as i16),
+                injected_faults: self
+                    .exo
+                    .plant()
+                    .faults()
+                    .active()
+                    .len()
+                    .min(u8::MAX as usize) as u8,
             },
         }
     }
 }
 
-/// `--target sim`: the virtual exo on virtual time, as fast as the machine runs it.
-pub struct SimTarget {
-    rig: Rig,
+/// `--target sim`: the virtual exo on virtual time, as fast as the machine runs it; with an
+/// emulated board instead ([`SimTarget::with_exo`]), `--target avr`.
+pub struct SimTarget<E: Exo = VirtualExo> {
+    rig: Rig<E>,
     next_sim_id: u16,
 }
 
@@ -326,16 +434,30 @@ impl SimTarget {
             next_sim_id: 1,
         })
     }
+}
 
-    /// The virtual exo inside.
-    pub fn exo(&self) -> &VirtualExo {
+impl<E: Exo> SimTarget<E> {
+    /// A device under test just booted, on an ideal line.
+    pub fn with_exo(exo: E) -> SimTarget<E> {
+        SimTarget {
+            rig: Rig::with_exo(exo, IDEAL_LINK),
+            next_sim_id: 1,
+        }
+    }
+
+    /// The device under test inside.
+    pub fn exo(&self) -> &E {
         self.rig.exo()
     }
 }
 
-impl Transport for SimTarget {
+impl<E: Exo> Transport for SimTarget<E> {
     fn describe(&self) -> String {
-        "sim".into()
+        self.rig.exo().describe()
+    }
+
+    fn firmware(&self) -> Option<EmulatedFirmware> {
+        self.rig.exo().firmware()
     }
 
     fn now_s(&self) -> f64 {
@@ -370,7 +492,7 @@ impl Transport for SimTarget {
     }
 }
 
-impl SimulatorChannel for SimTarget {
+impl<E: Exo> SimulatorChannel for SimTarget<E> {
     fn request(&mut self, command: SimCommand) -> Result<SimReply, TransportError> {
         let request = SimRequest {
             request_id: self.next_sim_id,
