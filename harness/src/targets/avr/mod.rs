@@ -8,8 +8,8 @@
 //! ```text
 //! plant.sensors() ─┬─ ADC counts ─→ millivolts on ADC0..2 (adc.rs, simavr's transfer)
 //!                  └─ encoder counts ─→ the TWI0 bus model (twi.rs: mux + two AS5600)
-//! run the AVR for 1 ms ── host bytes into UART0, one per 10 bit times at the UART's
-//!                          actual baud, never faster than simavr's receiver takes them
+//! run the AVR for 1 ms ── host bytes into UART0, one per byte time at the UART's actual
+//!                          baud (simavr's 11 bit times), as fast as its receiver takes them
 //!                      └─ UART0 bytes out, as the AVR sends them
 //! PA0..PA5 (an output and high = energised) ─→ actuator word ─→ plant.step(1 ms)
 //! ```
@@ -46,14 +46,19 @@ pub const EMULATOR: &str = "simavr via avr-tester 0.6.4, ATmega2560 @ 16 MHz";
 
 /// AVR cycles in one control period.
 const CYCLES_PER_PERIOD: u64 = CPU_HZ as u64 / 1_000_000 * CONTROL_PERIOD_US as u64;
-/// AVR cycles one byte takes on the UART at its actual baud (8N1).
-const CYCLES_PER_BYTE: u64 = CPU_HZ as u64 * BITS_PER_BYTE as u64 / ACTUAL_BAUD as u64;
+/// Bit times simavr's UART takes per byte: it counts a parity bit whether or not parity is
+/// on (`avr_uart.c`, `word_size`), so an 8N1 byte takes 11 bit times there, not
+/// [`BITS_PER_BYTE`]. Its receiver hands the firmware one byte per that time; feeding it
+/// faster would pile bytes up in its FIFO (the uart_pty hang of simavr's issue 270).
+pub const SIMAVR_BITS_PER_BYTE: u32 = BITS_PER_BYTE + 1;
+/// AVR cycles between two bytes fed to UART0: simavr's byte time at the actual baud.
+const CYCLES_PER_BYTE: u64 = CPU_HZ as u64 * SIMAVR_BITS_PER_BYTE as u64 / ACTUAL_BAUD as u64;
 
 /// Where a run on the emulated board differs from one on the host simulator.
 pub const DIFFERENCES: [&str; 3] = [
     "ADC and encoder quantisation are the same: the plant produces the counts either way",
     "step time and overruns are the board's own (telemetry worst_step_us, overruns), measured in AVR cycles",
-    "bytes cross UART0 at its actual 117 647 baud (UBRR0 = 16), not instantly",
+    "bytes cross UART0 at its actual 117 647 baud (UBRR0 = 16) with simavr's 11 bit times a byte (93.5 µs), not instantly",
 ];
 
 /// Errors of the emulated board.
@@ -190,8 +195,7 @@ impl EmulatedBoard {
     fn boot(firmware: Firmware, params: Params, seed: u64) -> Result<EmulatedBoard, ExoError> {
         let plant = Plant::new(params, seed)?;
         let mut avr = firmware.load()?;
-        let bus = Rc::new(RefCell::new(SensorBus::new()));
-        avr.twi0().attach_slave(SharedBus(bus.clone()));
+        let bus = attach_sensor_bus(&mut avr);
         Ok(EmulatedBoard {
             firmware,
             avr,
@@ -221,18 +225,9 @@ impl EmulatedBoard {
         self.cycles
     }
 
-    /// The actuator word the output pins drive now: bit `i` is energised when PA`i` is an
-    /// output and high. A pin left as an input (after a reset) drives nothing.
+    /// The actuator word the output pins drive now ([`driven_actuators`]).
     pub fn outputs(&mut self) -> Actuators {
-        let mut bits = 0u8;
-        let mut pins = self.avr.pins();
-        for bit in (0..8).filter(|b| OUTPUT_MASK & (1 << b) != 0) {
-            let mut pin = output_pin(&mut pins, bit);
-            if pin.is_output() && pin.is_high() {
-                bits |= 1 << bit;
-            }
-        }
-        Actuators::from_bits(bits).expect("OUTPUT_MASK covers only actuator bits")
+        driven_actuators(&mut self.avr)
     }
 
     /// Whether the firmware has configured any output pin (it has booted).
@@ -261,7 +256,7 @@ impl EmulatedBoard {
             let mv = adc::emulated_mv_for_counts(counts, self.firmware.vref_mv);
             if self.adc_mv[i] != Some(mv) {
                 self.adc_mv[i] = Some(mv);
-                adc_pin(&mut self.avr.pins(), channel).set_mv(mv);
+                set_adc_mv(&mut self.avr, channel, mv);
             }
         }
     }
@@ -286,6 +281,34 @@ impl EmulatedBoard {
         let out: Vec<u8> = self.avr.uart0().read();
         self.from_avr.extend(out);
     }
+}
+
+/// Puts the board's I²C bus ([`SensorBus`]: the mux and both encoders) on `avr`'s TWI0;
+/// returns it, to set the encoders' readings.
+pub fn attach_sensor_bus(avr: &mut AvrTester) -> Rc<RefCell<SensorBus>> {
+    let bus = Rc::new(RefCell::new(SensorBus::new()));
+    avr.twi0().attach_slave(SharedBus(bus.clone()));
+    bus
+}
+
+/// The actuator word `avr`'s output pins drive now: bit `i` is energised when PA`i` is an
+/// output and high. A pin left as an input (after a reset) drives nothing.
+pub fn driven_actuators(avr: &mut AvrTester) -> Actuators {
+    let mut bits = 0u8;
+    let mut pins = avr.pins();
+    for bit in (0..8).filter(|b| OUTPUT_MASK & (1 << b) != 0) {
+        let mut pin = output_pin(&mut pins, bit);
+        if pin.is_output() && pin.is_high() {
+            bits |= 1 << bit;
+        }
+    }
+    Actuators::from_bits(bits).expect("OUTPUT_MASK covers only actuator bits")
+}
+
+/// Applies `mv` to ADC channel `channel` of `avr`, from its next conversion on (simavr hands
+/// queued voltages to conversions in order).
+pub fn set_adc_mv(avr: &mut AvrTester, channel: u8, mv: u32) {
+    adc_pin(&mut avr.pins(), channel).set_mv(mv);
 }
 
 /// The pin of bit `bit` of [`OUTPUT_PORT`].

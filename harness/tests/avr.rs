@@ -1,0 +1,153 @@
+//! The processor-in-the-loop target against simavr's real peripherals: a C probe (built here
+//! with avr-gcc, `tests/fixtures/pil_probe.c`) checks the ADC transfer for every count, the
+//! I²C bus model through the chip's TWI, the output pins and the UART's line rate; the board
+//! firmware's ELF runs shipped scenarios to the same verdicts as `--target sim`.
+#![cfg(feature = "avr")]
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+use std::sync::OnceLock;
+
+use avr_tester::AvrTester;
+use kneexo_harness::sim::Exo;
+use kneexo_harness::targets::avr::adc::{
+    SIMAVR_DEFAULT_VREF_MV, emulated_mv_for_counts, simavr_avcc_mv,
+};
+use kneexo_harness::targets::avr::{
+    EmulatedBoard, attach_sensor_bus, driven_actuators, set_adc_mv,
+};
+use kneexo_mega2560_map::{
+    ADC_FORCE, ADC_PRESSURE, ADC_REFERENCE_MV, AS5600_ADDRESS, AS5600_RAW_ANGLE, MUX_ADDRESS,
+    MUX_CHANNEL, OUTPUT_MASK, TWBR, UBRR0, adc_mv_for_counts,
+};
+use kneexo_plant_sim::Params;
+use kneexo_protocol::Actuators;
+use kneexo_protocol::plant::READ_FAILED;
+
+/// The probe's ELF, built once per test binary.
+fn probe() -> &'static Path {
+    static ELF: OnceLock<PathBuf> = OnceLock::new();
+    ELF.get_or_init(|| {
+        let src = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/pil_probe.c");
+        let elf = Path::new(env!("CARGO_TARGET_TMPDIR")).join("pil_probe.elf");
+        let define = |name: &str, value: u32| format!("-D{name}={value}");
+        let status = Command::new("avr-gcc")
+            .args(["-mmcu=atmega2560", "-Os", "-DF_CPU=16000000UL"])
+            .arg(define("MUX_ADDRESS", MUX_ADDRESS.into()))
+            .arg(define("AS5600_ADDRESS", AS5600_ADDRESS.into()))
+            .arg(define("AS5600_RAW_ANGLE", AS5600_RAW_ANGLE.into()))
+            .arg(define("OUTPUT_MASK", OUTPUT_MASK.into()))
+            .arg(define("UBRR0_VALUE", UBRR0.into()))
+            .arg(define("TWBR_VALUE", TWBR.into()))
+            .arg(&src)
+            .arg("-o")
+            .arg(&elf)
+            .status()
+            .expect("avr-gcc (apt-get install gcc-avr avr-libc) builds the probe");
+        assert!(status.success(), "avr-gcc failed on {}", src.display());
+        elf
+    })
+}
+
+fn probe_avr() -> AvrTester {
+    AvrTester::atmega2560().with_clock_of_16_mhz().load(probe())
+}
+
+/// Sends one command and runs until `n` answer bytes came back (at most 20 ms).
+fn ask(avr: &mut AvrTester, command: u8, n: usize) -> Vec<u8> {
+    avr.uart0().write(command);
+    let mut got = Vec::new();
+    for _ in 0..200 {
+        avr.run_for_us(100);
+        got.extend(avr.uart0().read::<Vec<u8>>());
+        if got.len() >= n {
+            break;
+        }
+    }
+    assert_eq!(got.len(), n, "answer to {command:#04x}");
+    got
+}
+
+fn word(bytes: &[u8]) -> u16 {
+    u16::from_be_bytes([bytes[0], bytes[1]])
+}
+
+#[test]
+fn every_adc_count_reads_back_through_simavrs_converter() {
+    let elf = std::fs::read(probe()).unwrap();
+    let vref = simavr_avcc_mv(&elf);
+    assert_eq!(
+        vref, SIMAVR_DEFAULT_VREF_MV,
+        "a probe without .mmcu, like the board's ELF"
+    );
+    let mut avr = probe_avr();
+    avr.run_for_ms(1);
+    let mut datasheet_misses = 0;
+    for channel in [ADC_PRESSURE, ADC_FORCE[0], ADC_FORCE[1]] {
+        for counts in 0..=1023u16 {
+            set_adc_mv(&mut avr, channel, emulated_mv_for_counts(counts, vref));
+            assert_eq!(
+                word(&ask(&mut avr, channel, 2)),
+                counts,
+                "channel {channel}"
+            );
+        }
+    }
+    // The datasheet's millivolts (the board map's, at 5 V) miss in simavr: this is why the
+    // target feeds simavr's own transfer function.
+    for counts in (0..=1023u16).step_by(31) {
+        set_adc_mv(&mut avr, ADC_PRESSURE, adc_mv_for_counts(counts));
+        if word(&ask(&mut avr, ADC_PRESSURE, 2)) != counts {
+            datasheet_misses += 1;
+        }
+    }
+    assert!(datasheet_misses > 0, "at {ADC_REFERENCE_MV} mV");
+}
+
+#[test]
+fn the_chips_twi_reads_each_encoder_through_the_mux_and_a_nack_for_a_disconnected_one() {
+    let mut avr = probe_avr();
+    let bus = attach_sensor_bus(&mut avr);
+    avr.run_for_ms(1);
+    let read = |avr: &mut AvrTester, leg: usize| word(&ask(avr, 0x80 | MUX_CHANNEL[leg], 2));
+    bus.borrow_mut().set_counts([0x0ABC, 0x0123]);
+    assert_eq!(read(&mut avr, 0), 0x0ABC);
+    assert_eq!(read(&mut avr, 1), 0x0123);
+    assert_eq!(bus.borrow().mux_control(), 1 << MUX_CHANNEL[1]);
+    bus.borrow_mut().set_counts([READ_FAILED, 4095]);
+    assert_eq!(read(&mut avr, 0), 0xFFFF, "not acknowledged");
+    assert_eq!(read(&mut avr, 1), 4095);
+}
+
+#[test]
+fn output_pins_become_the_actuator_word_only_when_configured_as_outputs() {
+    let mut avr = probe_avr();
+    avr.run_for_ms(1);
+    assert_eq!(driven_actuators(&mut avr), Actuators::from_bits(0).unwrap());
+    for bits in [0b00_0001u8, 0b10_1010, 0b11_1111, 0] {
+        assert_eq!(ask(&mut avr, 0x40 | bits, 1), [0x40 | bits]);
+        assert_eq!(driven_actuators(&mut avr).bits(), bits);
+    }
+}
+
+#[test]
+fn host_bytes_reach_the_firmware_at_simavrs_line_rate_in_order_and_none_is_lost() {
+    // Each output command is answered with one byte, so answers follow the commands' arrival:
+    // at 117 647 baud simavr's byte takes 11 bit times, 93.5 µs: 10 or 11 in a millisecond.
+    let mut board = EmulatedBoard::load(probe(), Params::default(), 1).unwrap();
+    // The probe's UART is enabled within its first microseconds; a byte before is lost.
+    board.tick().unwrap();
+    let commands: Vec<u8> = (0..100u8).map(|i| 0x40 | (i & OUTPUT_MASK)).collect();
+    board.receive(&commands);
+    let mut answers = Vec::new();
+    let mut per_tick = Vec::new();
+    for _ in 0..12 {
+        let before = answers.len();
+        board.tick().unwrap();
+        board.transmit_up_to(&mut answers, usize::MAX);
+        per_tick.push(answers.len() - before);
+    }
+    assert_eq!(answers, commands, "every byte, in order ({per_tick:?})");
+    assert!(per_tick.iter().all(|&n| n <= 11), "{per_tick:?}");
+    assert!(per_tick[1..8].iter().all(|&n| n >= 10), "{per_tick:?}");
+}
