@@ -151,3 +151,138 @@ fn host_bytes_reach_the_firmware_at_simavrs_line_rate_in_order_and_none_is_lost(
     assert!(per_tick.iter().all(|&n| n <= 11), "{per_tick:?}");
     assert!(per_tick[1..8].iter().all(|&n| n >= 10), "{per_tick:?}");
 }
+
+// ---- The board firmware's ELF against shipped scenarios ------------------------------------
+
+/// The board crate's release ELF; these tests need it built.
+fn board_elf() -> PathBuf {
+    let elf = kneexo_harness::targets::default_elf();
+    assert!(
+        elf.is_file(),
+        "no board firmware at {}: cd firmware/boards/mega2560 && CARGO_TARGET_DIR=$PWD/target cargo build --release",
+        elf.display()
+    );
+    elf
+}
+
+fn scenario(rel: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("..").join(rel)
+}
+
+fn run_on_board(path: &Path, trace: &Path) -> kneexo_harness::runner::RunResult {
+    use kneexo_harness::runner::{RunOptions, run_scenario};
+    use kneexo_harness::session::Interrupt;
+    use kneexo_harness::transport::TargetSpec;
+    run_scenario(
+        path,
+        &RunOptions {
+            target: TargetSpec::Avr {
+                elf: Some(board_elf()),
+            },
+            trace: Some(trace.to_path_buf()),
+            interrupt: Interrupt::new(),
+        },
+    )
+    .unwrap_or_else(|e| panic!("{}: {e}", path.display()))
+}
+
+fn assert_passed(r: &kneexo_harness::runner::RunResult) {
+    let failed: Vec<String> = r
+        .outcomes
+        .iter()
+        .filter(|o| !o.passed)
+        .map(|o| format!("{} ({}): {}", o.label, o.location, o.detail))
+        .collect();
+    assert!(failed.is_empty(), "{}: {failed:#?}", r.scenario.name);
+    assert!(!r.outcomes.is_empty());
+}
+
+fn tmp(name: &str) -> PathBuf {
+    Path::new(env!("CARGO_TARGET_TMPDIR")).join(name)
+}
+
+/// The paper's session cut to two repetitions: the shipped file with its repetition counts
+/// and its pump-time bound (first charge 12.55 s plus two top-ups at 7.59 s, the same
+/// per-step bounds as its 88.5 s for ten) changed, every other expectation as shipped.
+#[test]
+fn a_two_repetition_paper_session_passes_on_the_board() {
+    let paper = std::fs::read_to_string(scenario("scenarios/paper-assisted.toml")).unwrap();
+    let mut two = paper.clone();
+    for (from, to) in [
+        ("name = \"paper-assisted\"", "name = \"paper-two-reps\""),
+        ("repeat = 10", "repeat = 2"),
+        ("repetitions = 10", "repetitions = 2"),
+        ("max_s = 88.5", "max_s = 27.73"),
+    ] {
+        assert_eq!(two.matches(from).count(), 1, "{from}");
+        two = two.replace(from, to);
+    }
+    let path = tmp("paper-two-reps.toml");
+    std::fs::write(&path, two).unwrap();
+    let r = run_on_board(&path, &tmp("paper-two-reps.avr.jsonl"));
+    assert_passed(&r);
+    assert_eq!(r.analysis.legs[0].len(), 2, "two repetitions seen");
+}
+
+#[test]
+fn a_disconnected_angle_encoder_nacks_and_the_board_latches_its_fault() {
+    let r = run_on_board(
+        &scenario("scenarios/faults/angle-encoder-disconnected.toml"),
+        &tmp("angle-encoder-disconnected.avr.jsonl"),
+    );
+    assert_passed(&r);
+}
+
+#[test]
+fn a_dead_link_leaves_the_board_safe() {
+    let r = run_on_board(
+        &scenario("scenarios/link/cut.toml"),
+        &tmp("link-cut.avr.jsonl"),
+    );
+    assert_passed(&r);
+}
+
+/// Charging with the large pump and one rise: valves, pump, telemetry and events.
+const ONE_REP: &str = r#"
+[scenario]
+name = "one-rep"
+seed = 3
+
+[device]
+setpoint_bar_gauge = 3.2
+
+[sim]
+pump = "BD-07A-35L"
+
+[[motion]]
+sit_s = 5.0
+
+[[motion]]
+stand_up_s = 2.0
+
+[[motion]]
+stand_s = 1.0
+
+[[expect]]
+kind = "no_fault"
+"#;
+
+#[test]
+fn the_same_scenario_and_seed_give_the_same_trace_bit_for_bit() {
+    let path = tmp("one-rep.toml");
+    std::fs::write(&path, ONE_REP).unwrap();
+    let (a, b) = (
+        tmp("determinism-a.avr.jsonl"),
+        tmp("determinism-b.avr.jsonl"),
+    );
+    run_on_board(&path, &a);
+    run_on_board(&path, &b);
+    let (a, b) = (std::fs::read(a).unwrap(), std::fs::read(b).unwrap());
+    assert!(a.len() > 10_000, "a trace with a session in it");
+    assert!(a == b, "traces differ");
+    let header =
+        String::from_utf8_lossy(&a[..a.iter().position(|&c| c == b'\n').unwrap()]).into_owned();
+    assert!(header.contains("\"target\":\"avr:"), "{header}");
+    assert!(header.contains("\"firmware_sha256\":\""), "{header}");
+    assert!(header.contains("simavr via avr-tester 0.6.4"), "{header}");
+}

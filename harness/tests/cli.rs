@@ -204,6 +204,43 @@ fn an_unknown_target_exits_2_and_lists_the_known_ones() {
     assert!(err.contains("serial:PATH"), "{}", said(&o));
 }
 
+/// Without the `avr` feature the emulator target is not built in: one line says how to get it.
+#[cfg(not(feature = "avr"))]
+#[test]
+fn the_avr_target_without_the_avr_feature_exits_2_saying_how_to_build_it() {
+    let d = TempDir::new("avr");
+    let s = d.write("quiet.toml", QUIET);
+    for target in ["avr", "avr:board.elf"] {
+        let o = kneexo(&d.0, args!["run", s, "--target", target]);
+        assert_eq!(code(&o), 2, "{}", said(&o));
+        let err = text(&o.stderr);
+        assert_eq!(err.lines().count(), 1, "{}", said(&o));
+        assert!(
+            err.contains("cargo build --release --features avr") && err.contains("libzstd-dev"),
+            "{}",
+            said(&o)
+        );
+    }
+}
+
+/// With the feature, a missing ELF says in one line how to build it.
+#[cfg(feature = "avr")]
+#[test]
+fn the_avr_target_with_a_missing_elf_exits_2_saying_how_to_build_it() {
+    let d = TempDir::new("avr");
+    let s = d.write("quiet.toml", QUIET);
+    let elf = d.path("no-such.elf");
+    let o = kneexo(
+        &d.0,
+        args!["run", s, "--target", format!("avr:{}", elf.display())],
+    );
+    assert_eq!(code(&o), 2, "{}", said(&o));
+    let err = text(&o.stderr);
+    assert_eq!(err.lines().count(), 1, "{}", said(&o));
+    assert!(err.contains("no-such.elf"), "{}", said(&o));
+    assert!(err.contains("cargo build --release"), "{}", said(&o));
+}
+
 #[test]
 fn a_missing_scenario_file_exits_2_naming_the_file() {
     let d = TempDir::new("missing");
