@@ -174,7 +174,11 @@ pub struct EmulatedBoard {
     avr: AvrTester,
     bus: Rc<RefCell<SensorBus>>,
     plant: Plant,
+    /// AVR cycles run since boot (an instruction may end a few cycles past a period).
     cycles: u64,
+    /// Control periods the plant has stepped; period `n` ends at AVR cycle `(n + 1) ×`
+    /// [`CYCLES_PER_PERIOD`], so plant and chip keep one clock.
+    periods: u64,
     next_rx_cycle: u64,
     to_avr: VecDeque<u8>,
     from_avr: VecDeque<u8>,
@@ -202,6 +206,7 @@ impl EmulatedBoard {
             bus,
             plant,
             cycles: 0,
+            periods: 0,
             next_rx_cycle: 0,
             to_avr: VecDeque::new(),
             from_avr: VecDeque::new(),
@@ -380,7 +385,8 @@ impl Exo for EmulatedBoard {
         }
         let sample = self.plant.sensors();
         self.apply_sensors(&sample);
-        let end = self.cycles + CYCLES_PER_PERIOD;
+        self.periods += 1;
+        let end = self.periods * CYCLES_PER_PERIOD;
         if let Err(panic) = catch_unwind(AssertUnwindSafe(|| self.run_until(end))) {
             let reason = panic_text(&panic);
             self.stopped = Some(reason.clone());
