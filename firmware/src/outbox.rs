@@ -46,7 +46,7 @@
 //! (its value has one slot), first frames the oldest queued messages at once: nothing is
 //! lost or reordered.
 
-use kneexo_protocol::frame::{self, CRC_LEN, MAX_FRAME_LEN};
+use kneexo_protocol::frame::{self, CRC_LEN, MAX_FRAME_LEN, RING_LEN};
 use kneexo_protocol::handshake::Identity;
 use kneexo_protocol::{
     Actuators, Board as BoardKind, DeviceMessage, DeviceToHost, Event, EventKind, FaultFlags,
@@ -56,8 +56,9 @@ use kneexo_protocol::{
 use crate::board::MAX_RX_PER_TICK;
 use crate::{CONTROL_RATE_HZ, FIRMWARE_VERSION};
 
-/// Size of the transmit ring, bytes.
-pub const TX_BUFFER_LEN: usize = 256;
+/// Size of the transmit ring, bytes: the protocol's ring length, whose `u8` indices wrap
+/// for free, so that a frame is built straight in the ring (`frame::encode_into_ring`).
+pub const TX_BUFFER_LEN: usize = RING_LEN;
 /// Bytes kept free for events and answers when telemetry is queued.
 pub const EVENT_RESERVE: usize = 96;
 /// Telemetry is queued only while less than this much output of earlier ticks waits in
@@ -301,9 +302,9 @@ pub struct Outbox {
     queued_bytes: usize,
     /// How many of the newest queued messages were queued since [`Outbox::end_tick`].
     queued_this_tick: usize,
-    /// The value of the telemetry frame last queued or framed; a [`Queued::Telemetry`] in
-    /// the queue refers to it (`telemetry_queued`).
-    telemetry: Telemetry,
+    /// The telemetry frame last queued or framed, its `seq` set as it is framed; a
+    /// [`Queued::Telemetry`] in the queue refers to it (`telemetry_queued`).
+    telemetry: DeviceToHost,
     telemetry_queued: bool,
 }
 
@@ -339,26 +340,29 @@ impl Outbox {
             queue_len: 0,
             queued_bytes: 0,
             queued_this_tick: 0,
-            telemetry: Telemetry {
-                time_us: 0,
-                legs: [LegTelemetry {
-                    knee_angle_mrad: 0,
-                    knee_velocity_mrad_s: 0,
-                    cylinder_force_dn: 0,
-                    phase: Phase::Safe,
-                }; 2],
-                manifold_pressure_pa: 0,
-                actuators: Actuators::SAFE,
-                mode: Mode::Unassisted,
-                armed: false,
-                faults: FaultFlags::NONE,
-                worst_step_us: 0,
-                overruns: 0,
-                link: LinkCounters {
-                    rx_frames: 0,
-                    rx_errors: 0,
-                    tx_dropped: 0,
-                },
+            telemetry: DeviceToHost {
+                seq: 0,
+                message: DeviceMessage::Telemetry(Telemetry {
+                    time_us: 0,
+                    legs: [LegTelemetry {
+                        knee_angle_mrad: 0,
+                        knee_velocity_mrad_s: 0,
+                        cylinder_force_dn: 0,
+                        phase: Phase::Safe,
+                    }; 2],
+                    manifold_pressure_pa: 0,
+                    actuators: Actuators::SAFE,
+                    mode: Mode::Unassisted,
+                    armed: false,
+                    faults: FaultFlags::NONE,
+                    worst_step_us: 0,
+                    overruns: 0,
+                    link: LinkCounters {
+                        rx_frames: 0,
+                        rx_errors: 0,
+                        tx_dropped: 0,
+                    },
+                }),
             },
             telemetry_queued: false,
         }
@@ -384,17 +388,10 @@ impl Outbox {
         self.queue_head = (self.queue_head + 1) % QUEUE_LEN;
         self.queue_len -= 1;
         self.queued_bytes -= entry.reserved as usize;
-        let message = match entry.message {
-            Queued::Event(event) => DeviceMessage::Event(event),
-            Queued::Answer(answer) => answer.message(),
-            Queued::Telemetry => {
-                self.telemetry_queued = false;
-                DeviceMessage::Telemetry(self.telemetry)
-            }
-        };
+        self.telemetry_queued &= entry.message != Queued::Telemetry;
         // Its room was reserved at its frame's length, so it fits; were it ever not to,
         // it would be counted as dropped and its `seq` would show the gap.
-        let n = self.write(entry.seq, message, 0).unwrap_or_else(|| {
+        let n = self.write(entry.seq, &entry.message, 0).unwrap_or_else(|| {
             self.dropped = self.dropped.saturating_add(1);
             0
         });
@@ -501,7 +498,7 @@ impl Outbox {
             while self.telemetry_queued {
                 self.frame_pending();
             }
-            self.telemetry = telemetry;
+            self.telemetry.message = DeviceMessage::Telemetry(telemetry);
             self.push(Queued::Telemetry, self.held_bytes + EVENT_RESERVE)
         };
         if !queued {
@@ -604,12 +601,7 @@ impl Outbox {
             self.telemetry_queued |= message == Queued::Telemetry;
             n
         } else {
-            let message = match message {
-                Queued::Event(event) => DeviceMessage::Event(event),
-                Queued::Answer(answer) => answer.message(),
-                Queued::Telemetry => DeviceMessage::Telemetry(self.telemetry),
-            };
-            match self.write(seq, message, reserve) {
+            match self.write(seq, &message, reserve) {
                 Some(n) => n,
                 None => return false,
             }
@@ -620,17 +612,35 @@ impl Outbox {
     }
 
     /// Frames `message` with `seq` into the ring if it fits with `reserve` bytes to spare
-    /// besides the reserved room; returns its length.
-    fn write(&mut self, seq: u16, message: DeviceMessage, reserve: usize) -> Option<usize> {
-        let mut bytes = [0u8; MAX_FRAME_LEN];
-        let n = match frame::encode(&DeviceToHost { seq, message }, &mut bytes) {
-            Ok(n) if self.used() + n + reserve <= TX_BUFFER_LEN => n,
-            _ => return None,
+    /// besides the reserved room; returns its length. The frame is built straight in the
+    /// ring's free room (`frame::encode_into_ring`), so it costs no buffer and no copy.
+    /// A telemetry frame is serialized from its slot, by reference: no copy of its value.
+    fn write(&mut self, seq: u16, message: &Queued, reserve: usize) -> Option<usize> {
+        let room = TX_BUFFER_LEN.checked_sub(self.used() + reserve)?;
+        let tail = ((self.head + self.len) % TX_BUFFER_LEN) as u8;
+        let message = match *message {
+            Queued::Event(event) => DeviceToHost {
+                seq,
+                message: DeviceMessage::Event(event),
+            },
+            Queued::Answer(answer) => DeviceToHost {
+                seq,
+                message: answer.message(),
+            },
+            Queued::Telemetry => {
+                self.telemetry.seq = seq;
+                return self.write_telemetry(tail, room);
+            }
         };
-        for &b in &bytes[..n] {
-            self.ring[(self.head + self.len) % TX_BUFFER_LEN] = b;
-            self.len += 1;
-        }
+        let n = frame::encode_into_ring(&message, &mut self.ring, tail, room).ok()?;
+        self.len += n;
+        Some(n)
+    }
+
+    /// Frames the telemetry slot at `tail` within `room`; returns its length.
+    fn write_telemetry(&mut self, tail: u8, room: usize) -> Option<usize> {
+        let n = frame::encode_into_ring(&self.telemetry, &mut self.ring, tail, room).ok()?;
+        self.len += n;
         Some(n)
     }
 }

@@ -52,17 +52,170 @@ pub fn checksum(payload: &[u8]) -> u32 {
 
 /// Serializes `message` and frames it into `out`; returns the number of bytes written,
 /// delimiter included.
+///
+/// The frame is built in place, without a buffer of its own: postcard writes the payload
+/// at `out[1..]`, the CRC follows it, and COBS replaces each 0x00 of the body by its code
+/// where it stands (a body of at most [`MAX_BODY_LEN`] < 254 bytes grows by exactly its
+/// one overhead byte, `out[0]`); on the ATmega2560 this is several times faster than a
+/// separate body buffer and `cobs::try_encode` (firmware/README.md, "Step time").
 pub fn encode<T: Serialize>(message: &T, out: &mut [u8]) -> Result<usize, EncodeError> {
-    let mut body = [0u8; MAX_BODY_LEN];
-    let payload_len = postcard::to_slice(message, &mut body[..MAX_PAYLOAD_LEN])
-        .map_err(|_| EncodeError::PayloadTooLong)?
-        .len();
-    let crc = checksum(&body[..payload_len]).to_le_bytes();
-    body[payload_len..payload_len + CRC_LEN].copy_from_slice(&crc);
+    let room = out.len().min(MAX_FRAME_LEN);
+    let payload_len = match out.get_mut(1..room.saturating_sub(CRC_LEN + 1)) {
+        Some(window) => match postcard::to_slice(message, window) {
+            Ok(payload) => payload.len(),
+            Err(_) => return Err(too_long_or_small(message, room)),
+        },
+        None => return Err(too_long_or_small(message, room)),
+    };
     let body_len = payload_len + CRC_LEN;
-    let n = cobs::try_encode(&body[..body_len], out).map_err(|_| EncodeError::BufferTooSmall)?;
-    *out.get_mut(n).ok_or(EncodeError::BufferTooSmall)? = DELIMITER;
-    Ok(n + 1)
+    let crc = checksum(&out[1..=payload_len]).to_le_bytes();
+    out[1 + payload_len..=body_len].copy_from_slice(&crc);
+    cobs_in_place(out, body_len)
+}
+
+/// Why a message did not fit `room` bytes (at most [`MAX_FRAME_LEN`]): its payload is
+/// longer than [`MAX_PAYLOAD_LEN`], or else the room is too small. Only on failure.
+fn too_long_or_small<T: Serialize>(message: &T, room: usize) -> EncodeError {
+    if room >= MAX_FRAME_LEN || postcard::to_slice(message, &mut [0u8; MAX_PAYLOAD_LEN]).is_err() {
+        EncodeError::PayloadTooLong
+    } else {
+        EncodeError::BufferTooSmall
+    }
+}
+
+/// Serializes `message` and frames it into a 256-byte ring from index `start` on, wrapping
+/// past its end, if the frame takes at most `room` bytes; returns its length, delimiter
+/// included. Bytes past the frame, up to `room`, may be overwritten also when it does not
+/// fit. The same bytes as [`encode`], built the same way in place, with `u8` indices that
+/// wrap for free: no buffer, no copy, no bounds checks (a transmit ring of 256 bytes
+/// frames straight into its free room).
+///
+/// Errors: [`EncodeError::PayloadTooLong`] if the payload exceeds [`MAX_PAYLOAD_LEN`] with
+/// room for the longest frame, else [`EncodeError::BufferTooSmall`] if the frame does not fit.
+pub fn encode_into_ring<T: Serialize>(
+    message: &T,
+    ring: &mut [u8; RING_LEN],
+    start: u8,
+    room: usize,
+) -> Result<usize, EncodeError> {
+    let room = room.min(MAX_FRAME_LEN);
+    let limit = room.saturating_sub(CRC_LEN + 2);
+    let writer = RingWriter {
+        ring,
+        at: start.wrapping_add(1),
+        left: limit as u8,
+    };
+    let (ring, left) = match postcard::serialize_with_flavor(message, writer) {
+        Ok(done) => done,
+        Err(_) => return Err(too_long_or_small(message, room)),
+    };
+    let payload_len = limit - left as usize;
+    let mut window = RingWindow { ring, start };
+    let from = start.wrapping_add(1) as usize;
+    let crc = if from + payload_len <= RING_LEN {
+        checksum(&window.ring[from..from + payload_len])
+    } else {
+        let mut digest = CRC32C.digest();
+        digest.update(&window.ring[from..]);
+        digest.update(&window.ring[..from + payload_len - RING_LEN]);
+        digest.finalize()
+    };
+    for (i, b) in crc.to_le_bytes().into_iter().enumerate() {
+        window.set(1 + payload_len + i, b);
+    }
+    cobs_in_place(&mut window, payload_len + CRC_LEN)
+}
+
+/// Length of the ring [`encode_into_ring`] frames into: its `u8` indices wrap at the end.
+pub const RING_LEN: usize = 256;
+
+/// Postcard's output into a [`RING_LEN`]-byte ring from `at` on, at most `left` bytes.
+struct RingWriter<'a> {
+    ring: &'a mut [u8; RING_LEN],
+    at: u8,
+    left: u8,
+}
+
+impl<'a> postcard::ser_flavors::Flavor for RingWriter<'a> {
+    /// The ring back, and the bytes left unused.
+    type Output = (&'a mut [u8; RING_LEN], u8);
+
+    #[inline(always)]
+    fn try_push(&mut self, byte: u8) -> postcard::Result<()> {
+        if self.left == 0 {
+            return Err(postcard::Error::SerializeBufferFull);
+        }
+        self.left -= 1;
+        self.ring[self.at as usize] = byte;
+        self.at = self.at.wrapping_add(1);
+        Ok(())
+    }
+
+    fn finalize(self) -> postcard::Result<Self::Output> {
+        Ok((self.ring, self.left))
+    }
+}
+
+/// Byte positions of a frame being built, relative to its first byte.
+trait Window {
+    fn get(&self, i: usize) -> u8;
+    fn set(&mut self, i: usize, byte: u8);
+}
+
+impl Window for [u8] {
+    #[inline(always)]
+    fn get(&self, i: usize) -> u8 {
+        <[u8]>::get(self, i).copied().unwrap_or(DELIMITER)
+    }
+
+    #[inline(always)]
+    fn set(&mut self, i: usize, byte: u8) {
+        if let Some(b) = self.get_mut(i) {
+            *b = byte;
+        }
+    }
+}
+
+/// A frame in a ring, from `start` on.
+struct RingWindow<'a> {
+    ring: &'a mut [u8; RING_LEN],
+    start: u8,
+}
+
+impl Window for RingWindow<'_> {
+    #[inline(always)]
+    fn get(&self, i: usize) -> u8 {
+        self.ring[self.start.wrapping_add(i as u8) as usize]
+    }
+
+    #[inline(always)]
+    fn set(&mut self, i: usize, byte: u8) {
+        self.ring[self.start.wrapping_add(i as u8) as usize] = byte;
+    }
+}
+
+/// COBS-encodes the body at positions `1..=body_len` of `frame` where it stands and puts the
+/// delimiter after it; returns the frame's length. The `cobs` crate's encoder state decides
+/// every code: a non-zero byte stays where it is (COBS moves the body one place on, into
+/// the positions it already has), a 0x00 becomes the next code's place and the code of the
+/// run before it is written to that run's place, position 0 first. A body of at most
+/// [`MAX_BODY_LEN`] bytes never has the 254-byte run that would need a second overhead byte.
+#[inline(always)]
+fn cobs_in_place<W: Window + ?Sized>(frame: &mut W, body_len: usize) -> Result<usize, EncodeError> {
+    let mut state = cobs::EncoderState::default();
+    for i in 1..=body_len {
+        match state.push(frame.get(i)) {
+            cobs::PushResult::AddSingle(_) => {}
+            cobs::PushResult::ModifyFromStartAndSkip((at, code)) => frame.set(at, code),
+            cobs::PushResult::ModifyFromStartAndPushAndSkip(_) => {
+                return Err(EncodeError::PayloadTooLong);
+            }
+        }
+    }
+    let (at, code) = state.finalize();
+    frame.set(at, code);
+    frame.set(body_len + 1, DELIMITER);
+    Ok(body_len + 2)
 }
 
 /// A frame held in a fixed buffer, for callers that want one by value.
