@@ -383,21 +383,41 @@ impl Outbox {
         if self.queue_len == 0 {
             return false;
         }
-        let entry = self.queue[self.queue_head];
+        let head = self.queue_head;
+        let reserved = self.queue[head].reserved as usize;
         let of_this_tick = self.queue_len <= self.queued_this_tick;
-        self.queue_head = (self.queue_head + 1) % QUEUE_LEN;
+        self.queue_head = (head + 1) % QUEUE_LEN;
         self.queue_len -= 1;
-        self.queued_bytes -= entry.reserved as usize;
-        self.telemetry_queued &= entry.message != Queued::Telemetry;
+        self.queued_bytes -= reserved;
         // Its room was reserved at its frame's length, so it fits; were it ever not to,
-        // it would be counted as dropped and its `seq` would show the gap.
-        let n = self.write(entry.seq, &entry.message, 0).unwrap_or_else(|| {
-            self.dropped = self.dropped.saturating_add(1);
-            0
-        });
+        // it would be counted as dropped and its `seq` would show the gap. Framed from the
+        // queue in place (no copy of the entry).
+        let entry = &self.queue[head];
+        self.telemetry_queued &= entry.message != Queued::Telemetry;
+        let n = match self.room(0) {
+            Some((tail, room)) => frame_into(
+                &mut self.ring,
+                tail,
+                room,
+                entry.seq,
+                &entry.message,
+                &mut self.telemetry,
+            ),
+            None => None,
+        };
+        let n = match n {
+            Some(n) => {
+                self.len += n;
+                n
+            }
+            None => {
+                self.dropped = self.dropped.saturating_add(1);
+                0
+            }
+        };
         if of_this_tick {
             self.queued_this_tick -= 1;
-            self.this_tick = self.this_tick - entry.reserved as usize + n;
+            self.this_tick = self.this_tick - reserved + n;
         }
         true
     }
@@ -612,37 +632,66 @@ impl Outbox {
     }
 
     /// Frames `message` with `seq` into the ring if it fits with `reserve` bytes to spare
-    /// besides the reserved room; returns its length. The frame is built straight in the
-    /// ring's free room (`frame::encode_into_ring`), so it costs no buffer and no copy.
-    /// A telemetry frame is serialized from its slot, by reference: no copy of its value.
+    /// besides the reserved room; returns its length.
     fn write(&mut self, seq: u16, message: &Queued, reserve: usize) -> Option<usize> {
-        let room = TX_BUFFER_LEN.checked_sub(self.used() + reserve)?;
-        let tail = ((self.head + self.len) % TX_BUFFER_LEN) as u8;
-        let message = match *message {
-            Queued::Event(event) => DeviceToHost {
-                seq,
-                message: DeviceMessage::Event(event),
-            },
-            Queued::Answer(answer) => DeviceToHost {
-                seq,
-                message: answer.message(),
-            },
-            Queued::Telemetry => {
-                self.telemetry.seq = seq;
-                return self.write_telemetry(tail, room);
-            }
-        };
-        let n = frame::encode_into_ring(&message, &mut self.ring, tail, room).ok()?;
+        let (tail, room) = self.room(reserve)?;
+        let n = frame_into(
+            &mut self.ring,
+            tail,
+            room,
+            seq,
+            message,
+            &mut self.telemetry,
+        )?;
         self.len += n;
         Some(n)
     }
 
-    /// Frames the telemetry slot at `tail` within `room`; returns its length.
-    fn write_telemetry(&mut self, tail: u8, room: usize) -> Option<usize> {
-        let n = frame::encode_into_ring(&self.telemetry, &mut self.ring, tail, room).ok()?;
-        self.len += n;
-        Some(n)
+    /// Where the next frame starts in the ring and how long it may be with `reserve` bytes
+    /// to spare besides the reserved room; `None` when nothing is left.
+    fn room(&self, reserve: usize) -> Option<(u8, usize)> {
+        let room = TX_BUFFER_LEN.checked_sub(self.used() + reserve)?;
+        Some((((self.head + self.len) % TX_BUFFER_LEN) as u8, room))
     }
+}
+
+/// Frames `message` with `seq` into the ring from `tail` on, if it takes at most `room`
+/// bytes; returns its length. The frame is built straight in the ring's free room
+/// (`frame::encode_into_ring`), so it costs no buffer and no copy; a telemetry frame is
+/// serialized from its slot, by reference.
+fn frame_into(
+    ring: &mut [u8; TX_BUFFER_LEN],
+    tail: u8,
+    room: usize,
+    seq: u16,
+    message: &Queued,
+    telemetry: &mut DeviceToHost,
+) -> Option<usize> {
+    let result = match *message {
+        Queued::Event(event) => frame::encode_into_ring(
+            &DeviceToHost {
+                seq,
+                message: DeviceMessage::Event(event),
+            },
+            ring,
+            tail,
+            room,
+        ),
+        Queued::Answer(answer) => frame::encode_into_ring(
+            &DeviceToHost {
+                seq,
+                message: answer.message(),
+            },
+            ring,
+            tail,
+            room,
+        ),
+        Queued::Telemetry => {
+            telemetry.seq = seq;
+            frame::encode_into_ring(telemetry, ring, tail, room)
+        }
+    };
+    result.ok()
 }
 
 #[cfg(test)]

@@ -120,10 +120,27 @@ pub fn encode_into_ring<T: Serialize>(
         digest.update(&window.ring[..from + payload_len - RING_LEN]);
         digest.finalize()
     };
-    for (i, b) in crc.to_le_bytes().into_iter().enumerate() {
-        window.set(1 + payload_len + i, b);
+    for (i, b) in (1 + payload_len as u8..).zip(crc.to_le_bytes()) {
+        window.set(i, b);
     }
-    cobs_in_place(&mut window, payload_len + CRC_LEN)
+    // COBS in place as `cobs_in_place` does, walking the ring with one 8-bit index.
+    let body_len = (payload_len + CRC_LEN) as u8;
+    let mut state = cobs::EncoderState::default();
+    let mut at = start.wrapping_add(1);
+    for _ in 0..body_len {
+        match state.push(window.ring[at as usize]) {
+            cobs::PushResult::AddSingle(_) => {}
+            cobs::PushResult::ModifyFromStartAndSkip((i, code)) => window.set(i as u8, code),
+            cobs::PushResult::ModifyFromStartAndPushAndSkip(_) => {
+                return Err(EncodeError::PayloadTooLong);
+            }
+        }
+        at = at.wrapping_add(1);
+    }
+    let (i, code) = state.finalize();
+    window.set(i as u8, code);
+    window.ring[at as usize] = DELIMITER;
+    Ok(body_len as usize + 2)
 }
 
 /// Length of the ring [`encode_into_ring`] frames into: its `u8` indices wrap at the end.
@@ -156,21 +173,22 @@ impl<'a> postcard::ser_flavors::Flavor for RingWriter<'a> {
     }
 }
 
-/// Byte positions of a frame being built, relative to its first byte.
+/// Byte positions of a frame being built, relative to its first byte: a `u8` is enough
+/// (a frame is at most [`MAX_FRAME_LEN`] bytes) and keeps the arithmetic 8-bit on AVR.
 trait Window {
-    fn get(&self, i: usize) -> u8;
-    fn set(&mut self, i: usize, byte: u8);
+    fn get(&self, i: u8) -> u8;
+    fn set(&mut self, i: u8, byte: u8);
 }
 
 impl Window for [u8] {
     #[inline(always)]
-    fn get(&self, i: usize) -> u8 {
-        <[u8]>::get(self, i).copied().unwrap_or(DELIMITER)
+    fn get(&self, i: u8) -> u8 {
+        <[u8]>::get(self, i as usize).copied().unwrap_or(DELIMITER)
     }
 
     #[inline(always)]
-    fn set(&mut self, i: usize, byte: u8) {
-        if let Some(b) = self.get_mut(i) {
+    fn set(&mut self, i: u8, byte: u8) {
+        if let Some(b) = self.get_mut(i as usize) {
             *b = byte;
         }
     }
@@ -184,13 +202,13 @@ struct RingWindow<'a> {
 
 impl Window for RingWindow<'_> {
     #[inline(always)]
-    fn get(&self, i: usize) -> u8 {
-        self.ring[self.start.wrapping_add(i as u8) as usize]
+    fn get(&self, i: u8) -> u8 {
+        self.ring[self.start.wrapping_add(i) as usize]
     }
 
     #[inline(always)]
-    fn set(&mut self, i: usize, byte: u8) {
-        self.ring[self.start.wrapping_add(i as u8) as usize] = byte;
+    fn set(&mut self, i: u8, byte: u8) {
+        self.ring[self.start.wrapping_add(i) as usize] = byte;
     }
 }
 
@@ -202,20 +220,21 @@ impl Window for RingWindow<'_> {
 /// [`MAX_BODY_LEN`] bytes never has the 254-byte run that would need a second overhead byte.
 #[inline(always)]
 fn cobs_in_place<W: Window + ?Sized>(frame: &mut W, body_len: usize) -> Result<usize, EncodeError> {
+    let body_len = body_len as u8;
     let mut state = cobs::EncoderState::default();
     for i in 1..=body_len {
         match state.push(frame.get(i)) {
             cobs::PushResult::AddSingle(_) => {}
-            cobs::PushResult::ModifyFromStartAndSkip((at, code)) => frame.set(at, code),
+            cobs::PushResult::ModifyFromStartAndSkip((at, code)) => frame.set(at as u8, code),
             cobs::PushResult::ModifyFromStartAndPushAndSkip(_) => {
                 return Err(EncodeError::PayloadTooLong);
             }
         }
     }
     let (at, code) = state.finalize();
-    frame.set(at, code);
+    frame.set(at as u8, code);
     frame.set(body_len + 1, DELIMITER);
-    Ok(body_len + 2)
+    Ok(body_len as usize + 2)
 }
 
 /// A frame held in a fixed buffer, for callers that want one by value.
