@@ -60,8 +60,22 @@ if command -v simavr >/dev/null; then
     (cd "$probe" && CARGO_TARGET_DIR="$table" cargo build --release --features crc-table)
     tram=$(($(section "$table/avr-none/release/probe.elf" .data) + $(section "$table/avr-none/release/probe.elf" .bss) \
         - $(section "$table/avr-none/release/baseline.elf" .data) - $(section "$table/avr-none/release/baseline.elf" .bss)))
-    echo "core static RAM with the CRC table: $tram B"
-    steptime "$table/avr-none/release"
+    # Budget with the table counted: 3 072 B of the board's 8 KB (its overall budget is 6 KB):
+    # the 1 KB table is what frames fit the main loop's slack between ticks with.
+    echo "core static RAM with the CRC table: $tram B of 3072 B"
+    if [ "$tram" -gt 3072 ]; then
+        echo "kneexo-firmware with the CRC table is over its ATmega2560 RAM budget" >&2
+        exit 1
+    fi
+    line="$(steptime "$table/avr-none/release")"
+    echo "$line"
+    frame_t="$(sed -n 's/.*frame_telemetry_worst_us=\([0-9]*\).*/\1/p' <<<"$line")"
+    frame_o="$(sed -n 's/.*frame_other_worst_us=\([0-9]*\).*/\1/p' <<<"$line")"
+    # frame_pending in the main loop (measured 310 / 184 µs): a regression gate.
+    if [ -z "$frame_t" ] || [ "$frame_t" -gt 340 ] || [ "$frame_o" -gt 210 ]; then
+        echo "framing on the ATmega2560 regressed: $line" >&2
+        exit 1
+    fi
 else
     echo "== simavr not installed: step-time check skipped"
 fi

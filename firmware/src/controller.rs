@@ -494,25 +494,43 @@ impl Controller {
             self.outbox.defer_telemetry();
             return;
         }
-        let leg = |i: usize| LegTelemetry {
-            knee_angle_mrad: crate::measure::mrad_from_counts(self.knee_states[i].angle_counts),
-            knee_velocity_mrad_s: self.knee_states[i].velocity_mrad_s(),
-            cylinder_force_dn: scaling.force_wire_dn(self.sample.force_adc[i]),
-            phase: self.cycle.phase(Leg::BOTH[i]),
+        let link = self.endpoint.counters(&self.outbox);
+        // Written in place into the outbox's slot (no copy of the 49-byte value); the
+        // pattern names every field, so none can be left stale.
+        let fill = |t: &mut Telemetry| {
+            let Telemetry {
+                time_us,
+                legs,
+                manifold_pressure_pa,
+                actuators,
+                mode,
+                armed,
+                faults,
+                worst_step_us,
+                overruns,
+                link: link_counters,
+            } = t;
+            for (i, leg) in legs.iter_mut().enumerate() {
+                *leg = LegTelemetry {
+                    knee_angle_mrad: crate::measure::mrad_from_counts(
+                        self.knee_states[i].angle_counts,
+                    ),
+                    knee_velocity_mrad_s: self.knee_states[i].velocity_mrad_s(),
+                    cylinder_force_dn: scaling.force_wire_dn(self.sample.force_adc[i]),
+                    phase: self.cycle.phase(Leg::BOTH[i]),
+                };
+            }
+            *time_us = now_us;
+            *manifold_pressure_pa = scaling.pressure_wire_pa(self.sample.pressure_adc);
+            *actuators = self.output;
+            *mode = self.mode;
+            *armed = self.armed;
+            *faults = self.faults;
+            *worst_step_us = self.timing.worst_us().min(u16::MAX as u32) as u16;
+            *overruns = self.timing.overruns();
+            *link_counters = link;
         };
-        let telemetry = Telemetry {
-            time_us: now_us,
-            legs: [leg(0), leg(1)],
-            manifold_pressure_pa: scaling.pressure_wire_pa(self.sample.pressure_adc),
-            actuators: self.output,
-            mode: self.mode,
-            armed: self.armed,
-            faults: self.faults,
-            worst_step_us: self.timing.worst_us().min(u16::MAX as u32) as u16,
-            overruns: self.timing.overruns(),
-            link: self.endpoint.counters(&self.outbox),
-        };
-        if self.outbox.telemetry(telemetry) {
+        if self.outbox.telemetry_with(fill) {
             self.shown_actuators = self.output;
             self.change_due = false;
             self.next_telemetry_us = now_us + period;

@@ -509,6 +509,13 @@ impl Outbox {
     /// returns whether it was queued. A frame not queued in an open session is deferred:
     /// counted in [`Outbox::telemetry_deferred`], without a `seq` number or a drop.
     pub fn telemetry(&mut self, telemetry: Telemetry) -> bool {
+        self.telemetry_with(|slot| *slot = telemetry)
+    }
+
+    /// [`Outbox::telemetry`] with the frame's value written by `fill` straight into the
+    /// outbox's telemetry slot, and only if it is queued: on the ATmega2560 this spares the
+    /// step the copies of a 49-byte value (≈ 70 µs, `avr-probe`).
+    pub fn telemetry_with(&mut self, fill: impl FnOnce(&mut Telemetry)) -> bool {
         if !self.open {
             return false;
         }
@@ -518,7 +525,11 @@ impl Outbox {
             while self.telemetry_queued {
                 self.frame_pending();
             }
-            self.telemetry.message = DeviceMessage::Telemetry(telemetry);
+            // The slot only ever holds a telemetry frame.
+            let DeviceMessage::Telemetry(slot) = &mut self.telemetry.message else {
+                return false;
+            };
+            fill(slot);
             self.push(Queued::Telemetry, self.held_bytes + EVENT_RESERVE)
         };
         if !queued {

@@ -110,36 +110,37 @@ pub fn encode_into_ring<T: Serialize>(
         Err(_) => return Err(too_long_or_small(message, room)),
     };
     let payload_len = limit - left as usize;
-    let mut window = RingWindow { ring, start };
+    // Position `i` of the frame.
+    let pos = |i: u8| start.wrapping_add(i) as usize;
     let from = start.wrapping_add(1) as usize;
     let crc = if from + payload_len <= RING_LEN {
-        checksum(&window.ring[from..from + payload_len])
+        checksum(&ring[from..from + payload_len])
     } else {
         let mut digest = CRC32C.digest();
-        digest.update(&window.ring[from..]);
-        digest.update(&window.ring[..from + payload_len - RING_LEN]);
+        digest.update(&ring[from..]);
+        digest.update(&ring[..from + payload_len - RING_LEN]);
         digest.finalize()
     };
     for (i, b) in (1 + payload_len as u8..).zip(crc.to_le_bytes()) {
-        window.set(i, b);
+        ring[pos(i)] = b;
     }
     // COBS in place as `cobs_in_place` does, walking the ring with one 8-bit index.
     let body_len = (payload_len + CRC_LEN) as u8;
     let mut state = cobs::EncoderState::default();
-    let mut at = start.wrapping_add(1);
+    let mut next = start.wrapping_add(1);
     for _ in 0..body_len {
-        match state.push(window.ring[at as usize]) {
+        match state.push(ring[next as usize]) {
             cobs::PushResult::AddSingle(_) => {}
-            cobs::PushResult::ModifyFromStartAndSkip((i, code)) => window.set(i as u8, code),
+            cobs::PushResult::ModifyFromStartAndSkip((i, code)) => ring[pos(i as u8)] = code,
             cobs::PushResult::ModifyFromStartAndPushAndSkip(_) => {
                 return Err(EncodeError::PayloadTooLong);
             }
         }
-        at = at.wrapping_add(1);
+        next = next.wrapping_add(1);
     }
     let (i, code) = state.finalize();
-    window.set(i as u8, code);
-    window.ring[at as usize] = DELIMITER;
+    ring[pos(i as u8)] = code;
+    ring[next as usize] = DELIMITER;
     Ok(body_len as usize + 2)
 }
 
@@ -191,24 +192,6 @@ impl Window for [u8] {
         if let Some(b) = self.get_mut(i as usize) {
             *b = byte;
         }
-    }
-}
-
-/// A frame in a ring, from `start` on.
-struct RingWindow<'a> {
-    ring: &'a mut [u8; RING_LEN],
-    start: u8,
-}
-
-impl Window for RingWindow<'_> {
-    #[inline(always)]
-    fn get(&self, i: u8) -> u8 {
-        self.ring[self.start.wrapping_add(i) as usize]
-    }
-
-    #[inline(always)]
-    fn set(&mut self, i: u8, byte: u8) {
-        self.ring[self.start.wrapping_add(i) as usize] = byte;
     }
 }
 
@@ -278,6 +261,98 @@ impl core::fmt::Debug for Frame {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::{DeviceMessage, DeviceToHost, Event, EventKind};
+
+    fn messages() -> Vec<DeviceToHost> {
+        let mut messages = Vec::new();
+        for seq in [0, 5, 300, u16::MAX] {
+            messages.push(DeviceToHost {
+                seq,
+                message: DeviceMessage::Ack { request_id: 0 },
+            });
+            messages.push(DeviceToHost {
+                seq,
+                message: DeviceMessage::Pong {
+                    request_id: 0x1234,
+                    nonce: u32::MAX,
+                },
+            });
+            messages.push(DeviceToHost {
+                seq,
+                message: DeviceMessage::Event(Event {
+                    time_us: 1 << 40,
+                    kind: EventKind::WatchdogExpired { silent_ms: 0 },
+                }),
+            });
+        }
+        messages
+    }
+
+    /// The frame of `encode` as the old way built it: a body buffer, then `cobs::encode`.
+    fn reference_frame(message: &DeviceToHost) -> Vec<u8> {
+        let mut body = postcard::to_allocvec(message).unwrap();
+        let crc = CRC32C.checksum(&body);
+        body.extend_from_slice(&crc.to_le_bytes());
+        let mut frame = vec![0u8; cobs::max_encoding_length(body.len())];
+        let n = cobs::encode(&body, &mut frame);
+        frame.truncate(n);
+        frame.push(DELIMITER);
+        frame
+    }
+
+    #[test]
+    fn encode_builds_the_frame_of_cobs_over_payload_and_crc() {
+        for message in messages() {
+            let mut out = [0xAAu8; MAX_FRAME_LEN];
+            let n = encode(&message, &mut out).unwrap();
+            assert_eq!(out[..n], reference_frame(&message)[..], "{message:?}");
+        }
+    }
+
+    #[test]
+    fn encode_into_ring_gives_the_same_bytes_at_every_start_also_across_the_wrap() {
+        for message in messages() {
+            let want = reference_frame(&message);
+            for start in 0..=u8::MAX {
+                let mut ring = [0x55u8; RING_LEN];
+                let n = encode_into_ring(&message, &mut ring, start, want.len()).unwrap();
+                let got: Vec<u8> = (0..n)
+                    .map(|i| ring[start.wrapping_add(i as u8) as usize])
+                    .collect();
+                assert_eq!(got, want, "{message:?} at {start}");
+                let untouched =
+                    (n..RING_LEN).all(|i| ring[start.wrapping_add(i as u8) as usize] == 0x55);
+                assert!(untouched, "nothing written past the frame");
+            }
+        }
+    }
+
+    #[test]
+    fn a_frame_longer_than_the_room_is_refused() {
+        for message in messages() {
+            let len = reference_frame(&message).len();
+            let mut ring = [0u8; RING_LEN];
+            assert_eq!(
+                encode_into_ring(&message, &mut ring, 250, len - 1),
+                Err(EncodeError::BufferTooSmall)
+            );
+            let mut out = vec![0u8; len - 1];
+            assert_eq!(encode(&message, &mut out), Err(EncodeError::BufferTooSmall));
+        }
+        // A byte slice of 80 bytes: a one-byte length and 80 bytes of payload.
+        let long = &[7u8; MAX_PAYLOAD_LEN][..];
+        let mut ring = [0u8; RING_LEN];
+        assert_eq!(
+            encode_into_ring(&long, &mut ring, 0, RING_LEN),
+            Err(EncodeError::PayloadTooLong)
+        );
+        let mut out = [0u8; 2 * MAX_FRAME_LEN];
+        assert_eq!(encode(&long, &mut out), Err(EncodeError::PayloadTooLong));
+        assert_eq!(
+            encode(&long, &mut out[..10]),
+            Err(EncodeError::PayloadTooLong)
+        );
+    }
 
     /// The table strategies agree, so a frame is the same whichever one a build selects
     /// (`crc-table` or not, AVR or not).

@@ -100,6 +100,9 @@ extern "C" fn main() -> ! {
     let mut step_worst: u32 = 0;
     let mut step_total: u32 = 0;
     let mut queuing_worst: u32 = 0;
+    let mut telemetry_step_worst: u32 = 0;
+    let mut telemetry_step_total: u32 = 0;
+    let mut telemetry_steps: u32 = 0;
     let mut quiet_worst: u32 = 0;
     let mut quiet_total: u32 = 0;
     let mut quiet_steps: u32 = 0;
@@ -128,6 +131,7 @@ extern "C" fn main() -> ! {
         // SAFETY: keeps the output alive.
         unsafe { write_volatile(addr_of_mut!(SINK), out.bits()) };
         let queued = controller.queued_messages();
+        let step_cycles8 = cycles8;
         if controller.pending_tx().len() != 0 {
             put_str("the step framed\n");
         }
@@ -144,6 +148,7 @@ extern "C" fn main() -> ! {
                 quiet_steps += 1;
             }
         }
+        let mut telemetry_framed = false;
         loop {
             let start = timer1();
             let framed = controller.frame_pending();
@@ -155,10 +160,16 @@ extern "C" fn main() -> ! {
             controller.consume_tx(n);
             frames += 1;
             if n >= 30 {
+                telemetry_framed = true;
                 telemetry_worst = telemetry_worst.max(cycles8);
             } else {
                 other_worst = other_worst.max(cycles8);
             }
+        }
+        if i > 0 && queued == 1 && telemetry_framed {
+            telemetry_step_worst = telemetry_step_worst.max(step_cycles8);
+            telemetry_step_total += step_cycles8;
+            telemetry_steps += 1;
         }
     }
     put_str("steps=");
@@ -185,6 +196,10 @@ extern "C" fn main() -> ! {
     put_u32(controller.phase(kneexo_protocol::Leg::Left) as u32);
     put_str(" faults=");
     put_u32(controller.faults().0 as u32);
+    put_str("\ntelemetry_step_mean_us=");
+    put_u32(telemetry_step_total / telemetry_steps.max(1) / 2);
+    put_str(" telemetry_step_worst_us=");
+    put_u32(telemetry_step_worst / 2);
     put(b'\n');
     // SAFETY: sleep with interrupts disabled ends the simulation.
     unsafe { core::arch::asm!("cli", "sleep") };
