@@ -236,7 +236,7 @@ impl Controller {
 
     /// Frames the oldest queued message into the transmit ring; returns false when nothing
     /// was queued. Under deferred framing the board calls it from its main loop between
-    /// ticks (≈ 1.1 ms for a telemetry frame on the ATmega2560) and sends
+    /// ticks (≤ 0.81 ms for a telemetry frame on the ATmega2560, 0.31 ms with `crc-table`) and sends
     /// [`Controller::pending_tx`] as usual; framing everything before the next tick gives
     /// the byte stream of framing in the step.
     pub fn frame_pending(&mut self) -> bool {

@@ -29,7 +29,7 @@
 //! send soon (a FIFO's worth, one DMA transfer at a time), leaving the backlog here.
 //!
 //! **Deferred framing** ([`Outbox::set_deferred_framing`], off by default): framing costs
-//! ≈ 1.1 ms a telemetry frame on the ATmega2560, more than the 1 ms control period, so a
+//! ≈ 0.8 ms a telemetry frame on the ATmega2560 (0.31 ms with `crc-table`), too much for the step, so a
 //! board may have the step only *queue* its messages, as values, in a fixed queue of
 //! [`QUEUE_LEN`] entries, and frame them one at a time from its main loop between ticks
 //! ([`Outbox::frame_pending`]). Every rule above keeps its meaning: a message takes its
@@ -475,7 +475,7 @@ impl Outbox {
     /// Whether a telemetry frame would be queued now: a session is open, less than
     /// [`TELEMETRY_BACKLOG`] bytes of earlier ticks wait and the largest frame fits with the
     /// held answers' room and [`EVENT_RESERVE`] to spare. Checked before the frame is built
-    /// (framing costs ≈ 1.1 ms on the AVR).
+    /// (framing costs ≈ 0.3–0.8 ms on the AVR).
     pub fn telemetry_ready(&self) -> bool {
         self.open
             && self.backlog() < TELEMETRY_BACKLOG
