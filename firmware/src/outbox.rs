@@ -29,7 +29,7 @@
 //! send soon (a FIFO's worth, one DMA transfer at a time), leaving the backlog here.
 //!
 //! **Deferred framing** ([`Outbox::set_deferred_framing`], off by default): framing costs
-//! ≈ 1.1 ms a telemetry frame on the ATmega2560, more than the 1 ms control period, so a
+//! ≈ 0.8 ms a telemetry frame on the ATmega2560 (0.31 ms with `crc-table`), too much for the step, so a
 //! board may have the step only *queue* its messages, as values, in a fixed queue of
 //! [`QUEUE_LEN`] entries, and frame them one at a time from its main loop between ticks
 //! ([`Outbox::frame_pending`]). Every rule above keeps its meaning: a message takes its
@@ -46,7 +46,7 @@
 //! (its value has one slot), first frames the oldest queued messages at once: nothing is
 //! lost or reordered.
 
-use kneexo_protocol::frame::{self, CRC_LEN, MAX_FRAME_LEN};
+use kneexo_protocol::frame::{self, CRC_LEN, MAX_FRAME_LEN, RING_LEN};
 use kneexo_protocol::handshake::Identity;
 use kneexo_protocol::{
     Actuators, Board as BoardKind, DeviceMessage, DeviceToHost, Event, EventKind, FaultFlags,
@@ -56,8 +56,9 @@ use kneexo_protocol::{
 use crate::board::MAX_RX_PER_TICK;
 use crate::{CONTROL_RATE_HZ, FIRMWARE_VERSION};
 
-/// Size of the transmit ring, bytes.
-pub const TX_BUFFER_LEN: usize = 256;
+/// Size of the transmit ring, bytes: the protocol's ring length, whose `u8` indices wrap
+/// for free, so that a frame is built straight in the ring (`frame::encode_into_ring`).
+pub const TX_BUFFER_LEN: usize = RING_LEN;
 /// Bytes kept free for events and answers when telemetry is queued.
 pub const EVENT_RESERVE: usize = 96;
 /// Telemetry is queued only while less than this much output of earlier ticks waits in
@@ -301,9 +302,9 @@ pub struct Outbox {
     queued_bytes: usize,
     /// How many of the newest queued messages were queued since [`Outbox::end_tick`].
     queued_this_tick: usize,
-    /// The value of the telemetry frame last queued or framed; a [`Queued::Telemetry`] in
-    /// the queue refers to it (`telemetry_queued`).
-    telemetry: Telemetry,
+    /// The telemetry frame last queued or framed, its `seq` set as it is framed; a
+    /// [`Queued::Telemetry`] in the queue refers to it (`telemetry_queued`).
+    telemetry: DeviceToHost,
     telemetry_queued: bool,
 }
 
@@ -339,26 +340,29 @@ impl Outbox {
             queue_len: 0,
             queued_bytes: 0,
             queued_this_tick: 0,
-            telemetry: Telemetry {
-                time_us: 0,
-                legs: [LegTelemetry {
-                    knee_angle_mrad: 0,
-                    knee_velocity_mrad_s: 0,
-                    cylinder_force_dn: 0,
-                    phase: Phase::Safe,
-                }; 2],
-                manifold_pressure_pa: 0,
-                actuators: Actuators::SAFE,
-                mode: Mode::Unassisted,
-                armed: false,
-                faults: FaultFlags::NONE,
-                worst_step_us: 0,
-                overruns: 0,
-                link: LinkCounters {
-                    rx_frames: 0,
-                    rx_errors: 0,
-                    tx_dropped: 0,
-                },
+            telemetry: DeviceToHost {
+                seq: 0,
+                message: DeviceMessage::Telemetry(Telemetry {
+                    time_us: 0,
+                    legs: [LegTelemetry {
+                        knee_angle_mrad: 0,
+                        knee_velocity_mrad_s: 0,
+                        cylinder_force_dn: 0,
+                        phase: Phase::Safe,
+                    }; 2],
+                    manifold_pressure_pa: 0,
+                    actuators: Actuators::SAFE,
+                    mode: Mode::Unassisted,
+                    armed: false,
+                    faults: FaultFlags::NONE,
+                    worst_step_us: 0,
+                    overruns: 0,
+                    link: LinkCounters {
+                        rx_frames: 0,
+                        rx_errors: 0,
+                        tx_dropped: 0,
+                    },
+                }),
             },
             telemetry_queued: false,
         }
@@ -379,28 +383,41 @@ impl Outbox {
         if self.queue_len == 0 {
             return false;
         }
-        let entry = self.queue[self.queue_head];
+        let head = self.queue_head;
+        let reserved = self.queue[head].reserved as usize;
         let of_this_tick = self.queue_len <= self.queued_this_tick;
-        self.queue_head = (self.queue_head + 1) % QUEUE_LEN;
+        self.queue_head = (head + 1) % QUEUE_LEN;
         self.queue_len -= 1;
-        self.queued_bytes -= entry.reserved as usize;
-        let message = match entry.message {
-            Queued::Event(event) => DeviceMessage::Event(event),
-            Queued::Answer(answer) => answer.message(),
-            Queued::Telemetry => {
-                self.telemetry_queued = false;
-                DeviceMessage::Telemetry(self.telemetry)
+        self.queued_bytes -= reserved;
+        // Its room was reserved at its frame's length, so it fits; were it ever not to,
+        // it would be counted as dropped and its `seq` would show the gap. Framed from the
+        // queue in place (no copy of the entry).
+        let entry = &self.queue[head];
+        self.telemetry_queued &= entry.message != Queued::Telemetry;
+        let n = match self.room(0) {
+            Some((tail, room)) => frame_into(
+                &mut self.ring,
+                tail,
+                room,
+                entry.seq,
+                &entry.message,
+                &mut self.telemetry,
+            ),
+            None => None,
+        };
+        let n = match n {
+            Some(n) => {
+                self.len += n;
+                n
+            }
+            None => {
+                self.dropped = self.dropped.saturating_add(1);
+                0
             }
         };
-        // Its room was reserved at its frame's length, so it fits; were it ever not to,
-        // it would be counted as dropped and its `seq` would show the gap.
-        let n = self.write(entry.seq, message, 0).unwrap_or_else(|| {
-            self.dropped = self.dropped.saturating_add(1);
-            0
-        });
         if of_this_tick {
             self.queued_this_tick -= 1;
-            self.this_tick = self.this_tick - entry.reserved as usize + n;
+            self.this_tick = self.this_tick - reserved + n;
         }
         true
     }
@@ -458,7 +475,7 @@ impl Outbox {
     /// Whether a telemetry frame would be queued now: a session is open, less than
     /// [`TELEMETRY_BACKLOG`] bytes of earlier ticks wait and the largest frame fits with the
     /// held answers' room and [`EVENT_RESERVE`] to spare. Checked before the frame is built
-    /// (framing costs ≈ 1.1 ms on the AVR).
+    /// (framing costs ≈ 0.3–0.8 ms on the AVR).
     pub fn telemetry_ready(&self) -> bool {
         self.open
             && self.backlog() < TELEMETRY_BACKLOG
@@ -492,6 +509,13 @@ impl Outbox {
     /// returns whether it was queued. A frame not queued in an open session is deferred:
     /// counted in [`Outbox::telemetry_deferred`], without a `seq` number or a drop.
     pub fn telemetry(&mut self, telemetry: Telemetry) -> bool {
+        self.telemetry_with(|slot| *slot = telemetry)
+    }
+
+    /// [`Outbox::telemetry`] with the frame's value written by `fill` straight into the
+    /// outbox's telemetry slot, and only if it is queued: on the ATmega2560 this spares the
+    /// step the copies of a 49-byte value (≈ 70 µs, `avr-probe`).
+    pub fn telemetry_with(&mut self, fill: impl FnOnce(&mut Telemetry)) -> bool {
         if !self.open {
             return false;
         }
@@ -501,7 +525,11 @@ impl Outbox {
             while self.telemetry_queued {
                 self.frame_pending();
             }
-            self.telemetry = telemetry;
+            // The slot only ever holds a telemetry frame.
+            let DeviceMessage::Telemetry(slot) = &mut self.telemetry.message else {
+                return false;
+            };
+            fill(slot);
             self.push(Queued::Telemetry, self.held_bytes + EVENT_RESERVE)
         };
         if !queued {
@@ -604,12 +632,7 @@ impl Outbox {
             self.telemetry_queued |= message == Queued::Telemetry;
             n
         } else {
-            let message = match message {
-                Queued::Event(event) => DeviceMessage::Event(event),
-                Queued::Answer(answer) => answer.message(),
-                Queued::Telemetry => DeviceMessage::Telemetry(self.telemetry),
-            };
-            match self.write(seq, message, reserve) {
+            match self.write(seq, &message, reserve) {
                 Some(n) => n,
                 None => return false,
             }
@@ -621,18 +644,65 @@ impl Outbox {
 
     /// Frames `message` with `seq` into the ring if it fits with `reserve` bytes to spare
     /// besides the reserved room; returns its length.
-    fn write(&mut self, seq: u16, message: DeviceMessage, reserve: usize) -> Option<usize> {
-        let mut bytes = [0u8; MAX_FRAME_LEN];
-        let n = match frame::encode(&DeviceToHost { seq, message }, &mut bytes) {
-            Ok(n) if self.used() + n + reserve <= TX_BUFFER_LEN => n,
-            _ => return None,
-        };
-        for &b in &bytes[..n] {
-            self.ring[(self.head + self.len) % TX_BUFFER_LEN] = b;
-            self.len += 1;
-        }
+    fn write(&mut self, seq: u16, message: &Queued, reserve: usize) -> Option<usize> {
+        let (tail, room) = self.room(reserve)?;
+        let n = frame_into(
+            &mut self.ring,
+            tail,
+            room,
+            seq,
+            message,
+            &mut self.telemetry,
+        )?;
+        self.len += n;
         Some(n)
     }
+
+    /// Where the next frame starts in the ring and how long it may be with `reserve` bytes
+    /// to spare besides the reserved room; `None` when nothing is left.
+    fn room(&self, reserve: usize) -> Option<(u8, usize)> {
+        let room = TX_BUFFER_LEN.checked_sub(self.used() + reserve)?;
+        Some((((self.head + self.len) % TX_BUFFER_LEN) as u8, room))
+    }
+}
+
+/// Frames `message` with `seq` into the ring from `tail` on, if it takes at most `room`
+/// bytes; returns its length. The frame is built straight in the ring's free room
+/// (`frame::encode_into_ring`), so it costs no buffer and no copy; a telemetry frame is
+/// serialized from its slot, by reference.
+fn frame_into(
+    ring: &mut [u8; TX_BUFFER_LEN],
+    tail: u8,
+    room: usize,
+    seq: u16,
+    message: &Queued,
+    telemetry: &mut DeviceToHost,
+) -> Option<usize> {
+    let result = match *message {
+        Queued::Event(event) => frame::encode_into_ring(
+            &DeviceToHost {
+                seq,
+                message: DeviceMessage::Event(event),
+            },
+            ring,
+            tail,
+            room,
+        ),
+        Queued::Answer(answer) => frame::encode_into_ring(
+            &DeviceToHost {
+                seq,
+                message: answer.message(),
+            },
+            ring,
+            tail,
+            room,
+        ),
+        Queued::Telemetry => {
+            telemetry.seq = seq;
+            frame::encode_into_ring(telemetry, ring, tail, room)
+        }
+    };
+    result.ok()
 }
 
 #[cfg(test)]
