@@ -202,6 +202,8 @@ pub fn confirm(port: &str, trace: &Path, interrupt: Interrupt) -> Result<HelloRe
         harness_version: env!("CARGO_PKG_VERSION").into(),
         protocol_version: PROTOCOL_VERSION,
         schema_id: SCHEMA_ID,
+        firmware_sha256: None,
+        emulator: None,
         started_unix_s: Some(
             std::time::SystemTime::now()
                 .duration_since(std::time::UNIX_EPOCH)

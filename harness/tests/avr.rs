@@ -294,3 +294,153 @@ fn the_same_scenario_and_seed_give_the_same_trace_bit_for_bit() {
     assert!(header.contains("\"firmware_sha256\":\""), "{header}");
     assert!(header.contains("simavr via avr-tester 0.6.4"), "{header}");
 }
+
+// ---- The board's watchdog: a hung firmware ends with every output off ----------------------
+
+/// The board crate's `hang-test` ELF (`build.sh` writes it beside the release ELF).
+fn hang_test_elf() -> PathBuf {
+    let elf = board_elf().with_file_name("kneexo-mega2560-hang-test.elf");
+    assert!(
+        elf.is_file(),
+        "no hang-test build at {}: bash firmware/boards/mega2560/build.sh",
+        elf.display()
+    );
+    elf
+}
+
+/// A minimal host on the emulated board's UART: frames requests, decodes what comes back.
+struct Host {
+    board: EmulatedBoard,
+    decoder: kneexo_protocol::Decoder<kneexo_protocol::DeviceToHost>,
+    next_id: u16,
+    heard: Vec<kneexo_protocol::DeviceMessage>,
+}
+
+impl Host {
+    fn new(elf: &Path) -> Host {
+        let board = EmulatedBoard::load(elf, Params::default(), 1).expect("the ELF loads");
+        Host {
+            board,
+            decoder: kneexo_protocol::Decoder::new(),
+            next_id: 1,
+            heard: Vec::new(),
+        }
+    }
+
+    fn send(&mut self, command: kneexo_protocol::Command) -> u16 {
+        let request_id = self.next_id;
+        self.next_id += 1;
+        let frame = kneexo_protocol::frame::Frame::new(&kneexo_protocol::HostToDevice {
+            request_id,
+            command,
+        })
+        .unwrap();
+        self.board.receive(frame.as_bytes());
+        request_id
+    }
+
+    /// One millisecond of board and plant; what the board sent is decoded into `heard`.
+    fn tick(&mut self) {
+        self.board.tick().expect("the board runs");
+        let mut out = Vec::new();
+        self.board.transmit_up_to(&mut out, usize::MAX);
+        let mut input = out.as_slice();
+        while !input.is_empty() {
+            match self.decoder.feed(input) {
+                kneexo_protocol::Feed::Message { message, rest } => {
+                    self.heard.push(message.message);
+                    input = rest;
+                }
+                kneexo_protocol::Feed::Error { rest, .. } => input = rest,
+                kneexo_protocol::Feed::Consumed => break,
+            }
+        }
+    }
+
+    /// Sends `command` and runs until its answer came (at most 100 ms).
+    fn request(&mut self, command: kneexo_protocol::Command) -> kneexo_protocol::DeviceMessage {
+        let id = self.send(command);
+        for _ in 0..100 {
+            self.tick();
+            if let Some(i) = self.heard.iter().position(|m| m.request_id() == Some(id)) {
+                return self.heard.remove(i);
+            }
+        }
+        panic!("no answer to request {id} ({command:?})");
+    }
+
+    fn hello(&mut self) -> kneexo_protocol::HelloReply {
+        let local = kneexo_protocol::handshake::Identity::LOCAL;
+        match self.request(kneexo_protocol::Command::Hello {
+            protocol_version: local.protocol_version,
+            schema_id: local.schema_id,
+        }) {
+            kneexo_protocol::DeviceMessage::HelloReply(h) => h,
+            other => panic!("a hello answered with {other:?}"),
+        }
+    }
+
+    fn ack(&mut self, command: kneexo_protocol::Command) {
+        let reply = self.request(command);
+        assert!(
+            matches!(reply, kneexo_protocol::DeviceMessage::Ack { .. }),
+            "{command:?} answered with {reply:?}"
+        );
+    }
+}
+
+/// In bench mode with valves energised, the hang-test build hangs on the magic ping (a loop
+/// that spins, or Timer1 stopped): the outputs stay as last driven until the 32 ms watchdog
+/// resets the chip, whose pins then go high-Z (every gate off); the rebooted board says
+/// in its next hello that the watchdog reset it.
+fn a_hung_board_is_reset_by_its_watchdog(nonce: u32) {
+    use kneexo_mega2560_map::WATCHDOG_PERIOD_US;
+    use kneexo_protocol::{Command, Mode, ResetCause};
+    let mut host = Host::new(&hang_test_elf());
+    for _ in 0..20 {
+        host.tick();
+    }
+    assert_eq!(host.hello().reset_cause, ResetCause::PowerOn);
+    host.ack(Command::ClearFault);
+    host.ack(Command::SetMode(Mode::Bench));
+    host.ack(Command::Arm);
+    let valves = Actuators::from_bits(0b0000_0101).unwrap();
+    host.ack(Command::Bench { actuators: valves });
+    for _ in 0..5 {
+        host.tick();
+    }
+    assert_eq!(host.board.outputs(), valves, "the bench valves are driven");
+
+    host.send(Command::Ping { nonce });
+    let sent_us = host.board.time_us();
+    let mut off_us = None;
+    for _ in 0..(2 * WATCHDOG_PERIOD_US / 1_000) {
+        host.tick();
+        if host.board.outputs() == Actuators::SAFE {
+            off_us = Some(host.board.time_us() - sent_us);
+            break;
+        }
+    }
+    let off_us = off_us.expect("the outputs went off");
+    // The ping reaches the firmware within ≈ 2 ms (its 11 B on the line, the next tick);
+    // the watchdog was fed last by the tick before.
+    assert!(
+        off_us + 3_000 >= WATCHDOG_PERIOD_US && off_us <= WATCHDOG_PERIOD_US + 3_000,
+        "outputs off {off_us} µs after the ping; the watchdog period is {WATCHDOG_PERIOD_US} µs"
+    );
+    for _ in 0..20 {
+        host.tick();
+    }
+    assert_eq!(host.board.outputs(), Actuators::SAFE);
+    assert_eq!(host.hello().reset_cause, ResetCause::Watchdog);
+}
+
+#[test]
+fn a_spinning_firmware_is_reset_by_the_watchdog_with_every_output_off() {
+    a_hung_board_is_reset_by_its_watchdog(0xDEAD_0001);
+}
+
+#[test]
+fn a_stopped_control_timer_is_reset_by_the_watchdog_with_every_output_off() {
+    a_hung_board_is_reset_by_its_watchdog(0xDEAD_0002);
+}

@@ -17,7 +17,8 @@
 //!        round), Timer1 started, watchdog armed (32 ms), interrupts on ──▶ Idle
 //!  Idle ──a tick is due (Timer1 counted a compare match not yet served)──▶ Control
 //!  Idle ──no tick due──▶ Between: bytes moved from the core's ring to the UART ring, then
-//!        one queued message framed, if any (Controller::frame_pending) ──▶ Idle
+//!        one queued message framed (Controller::frame_pending) if one is queued and the
+//!        worst framing seen still ends before the next compare match ──▶ Idle
 //!  Control: ≤ MAX_RX_PER_TICK received bytes → handle_rx; the last closed sensor round →
 //!           step (which queues its messages, deferred framing); PORTA written; bytes moved
 //!           to the UART ring; step time recorded; watchdog fed ──▶ Idle
@@ -25,9 +26,10 @@
 //! ```
 //!
 //! Framing is deferred (`Controller::set_deferred_framing`): the step only queues its
-//! events, telemetry and answers, and the loop frames them one at a time between ticks, so a
-//! frame's ≈ 1.1 ms of encoding and CRC delays the next tick instead of lengthening the one
-//! that produced it; a tick due while a frame is being encoded starts right after it.
+//! events, telemetry and answers, and the loop frames them one at a time between ticks. A
+//! frame is begun only if the longest framing seen so far (`Framer`, on Timer1) still ends
+//! before the next compare match, so framing never delays a tick; what does not fit waits
+//! for the next tick's slack, and the core's queue paces telemetry by it as by a slow link.
 //!
 //! The loop polls rather than sleeping in idle mode between ticks: avr-tester 0.6.4, which
 //! runs this ELF in simavr for the processor-in-the-loop tests, stops with a panic ("AVR went
@@ -93,6 +95,7 @@ fn main() -> ! {
     unsafe { avr_device::interrupt::enable() };
 
     let mut served_us: u64 = 0;
+    let mut framer = Framer::new();
     loop {
         let tick_us = clock::tick_us();
         if tick_us != served_us {
@@ -110,8 +113,45 @@ fn main() -> ! {
             watchdog::feed();
         } else {
             move_tx(controller);
-            controller.frame_pending();
+            framer.frame_if_time(controller, tick_us);
         }
+    }
+}
+
+/// Frames queued messages between ticks, one at a time and only when the worst framing
+/// seen so far still ends before the next compare match: a frame in progress never delays
+/// a tick. The first estimate is [`FIRST_FRAMING_ESTIMATE_US`]; every frame's own time (on
+/// Timer1) raises it if it took longer.
+struct Framer {
+    worst_us: u32,
+}
+
+/// The longest `frame_pending` expected before one was measured, µs: the worst measured on
+/// this chip (a telemetry frame, firmware/README.md "Step time"), with room to spare.
+const FIRST_FRAMING_ESTIMATE_US: u32 = 450;
+/// Kept free before the next compare match for the interrupts that run meanwhile, µs.
+const FRAMING_MARGIN_US: u32 = 50;
+
+impl Framer {
+    const fn new() -> Framer {
+        Framer {
+            worst_us: FIRST_FRAMING_ESTIMATE_US,
+        }
+    }
+
+    /// Frames one queued message if it fits before the tick after `tick_us`.
+    fn frame_if_time(&mut self, controller: &mut Controller, tick_us: u64) {
+        if controller.queued_messages() == 0 {
+            return;
+        }
+        let start_us = clock::now_us();
+        let into_tick_us = (start_us - tick_us).min(u32::MAX as u64) as u32;
+        if into_tick_us + self.worst_us + FRAMING_MARGIN_US > kneexo_firmware::CONTROL_PERIOD_US {
+            return;
+        }
+        controller.frame_pending();
+        let took_us = (clock::now_us() - start_us).min(u32::MAX as u64) as u32;
+        self.worst_us = self.worst_us.max(took_us);
     }
 }
 
