@@ -41,14 +41,6 @@ struct Shared {
     exchanging: bool,
 }
 
-/// What every leg's step reads besides its knee.
-struct LegStep<'a> {
-    now_us: u64,
-    shared: Shared,
-    band: &'a PressureBand,
-    settings: &'a Settings,
-}
-
 /// The valves of a leg in a phase, as (valve 1, valve 2) in the paper's numbering.
 pub const fn leg_valves(phase: Phase) -> LegValves {
     match phase {
@@ -147,11 +139,7 @@ impl Cycle {
         }
     }
 
-    /// One step of the assisted cycle. Out of line, with each leg's step inlined for that
-    /// leg (`update_leg`), so that its index and valve bits are constants: a loop
-    /// over the legs is not unrolled at `opt-level = "s"` (this and the knees' single call,
-    /// [`crate::detect::update_both`], saved ≈ 40 µs a step on the ATmega2560).
-    #[inline(never)]
+    /// One step of the assisted cycle.
     pub fn update(
         &mut self,
         now_us: u64,
@@ -161,55 +149,30 @@ impl Cycle {
         settings: &Settings,
         outbox: &mut Outbox,
     ) -> CycleOutput {
+        let mut valves = Actuators::SAFE;
+        let mut charging = false;
         // The PAMs share the manifold: while a leg's PAM feeds its cylinder (torque) or takes
         // air back (air return), the manifold pressure is that exchange, not a loss to top up.
         let exchanging = Leg::BOTH
             .iter()
             .any(|l| matches!(self.phase(*l), Phase::Torque | Phase::AirReturn));
-        let shared = Shared {
-            pressure_adc,
-            exchanging,
-        };
-        let step = LegStep {
-            now_us,
-            shared,
-            band,
-            settings,
-        };
-        let left = self.update_leg(Leg::Left, &knees[0], &step, outbox);
-        let right = self.update_leg(Leg::Right, &knees[1], &step, outbox);
-        CycleOutput {
-            valves: Actuators::SAFE
-                .with_leg(Leg::Left, leg_valves(left))
-                .with_leg(Leg::Right, leg_valves(right)),
-            charging: left == Phase::Charging || right == Phase::Charging,
+        for leg in Leg::BOTH {
+            let knee = &knees[leg.index()];
+            let shared = Shared {
+                pressure_adc,
+                exchanging,
+            };
+            if let Some((to, cause)) = self.next(leg, now_us, knee, shared, band, settings) {
+                self.set_phase(leg, to, cause, now_us, outbox);
+            }
+            let phase = self.phase(leg);
+            charging |= phase == Phase::Charging;
+            valves = valves.with_leg(leg, leg_valves(phase));
         }
-    }
-
-    /// One leg's transition, if it takes one; returns its phase after it.
-    #[inline(always)]
-    fn update_leg(
-        &mut self,
-        leg: Leg,
-        knee: &KneeState,
-        step: &LegStep<'_>,
-        outbox: &mut Outbox,
-    ) -> Phase {
-        if let Some((to, cause)) = self.next(
-            leg,
-            step.now_us,
-            knee,
-            step.shared,
-            step.band,
-            step.settings,
-        ) {
-            self.set_phase(leg, to, cause, step.now_us, outbox);
-        }
-        self.phase(leg)
+        CycleOutput { valves, charging }
     }
 
     /// The transition a leg takes this step, if any.
-    #[inline(always)]
     fn next(
         &self,
         leg: Leg,

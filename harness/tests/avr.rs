@@ -422,10 +422,14 @@ fn a_hung_board_is_reset_by_its_watchdog(nonce: u32) {
         }
     }
     let off_us = off_us.expect("the outputs went off");
-    // The ping reaches the firmware within ≈ 2 ms (its 11 B on the line, the next tick);
-    // the watchdog was fed last by the tick before.
+    let period_us = u64::from(WATCHDOG_PERIOD_US);
+    // From the ping's first byte: ≤ 1.1 ms on the line (11 B at simavr's 93.5 µs a byte),
+    // ≤ 1 ms to the tick that reads it; the last feed of the watchdog is the tick before
+    // (a spin inside that tick) or that tick itself (Timer1 stopped, the tick completes);
+    // then one watchdog period, seen at the end of a 1 ms plant period. Not before one
+    // period after the ping either: the outputs stay as driven until the reset.
     assert!(
-        off_us + 3_000 >= WATCHDOG_PERIOD_US && off_us <= WATCHDOG_PERIOD_US + 3_000,
+        off_us + 1_000 >= period_us && off_us <= period_us + 4_000,
         "outputs off {off_us} µs after the ping; the watchdog period is {WATCHDOG_PERIOD_US} µs"
     );
     for _ in 0..20 {
