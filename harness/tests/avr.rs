@@ -448,3 +448,60 @@ fn a_spinning_firmware_is_reset_by_the_watchdog_with_every_output_off() {
 fn a_stopped_control_timer_is_reset_by_the_watchdog_with_every_output_off() {
     a_hung_board_is_reset_by_its_watchdog(0xDEAD_0002);
 }
+
+/// The SRAM budget with the stack measured, not assumed: the hang-test build paints the free
+/// SRAM at boot and reports its deepest use on USART1 on a Ping with nonce 0xDEAD_0003. Run
+/// through every kind of tick first — the hello, assisted charging with telemetry, a phase
+/// change, a disarm, bench valve words, a configuration, a fault and its clearing — then
+/// static RAM (`.data` + `.bss` + `.noinit`) plus the deepest stack must stay within 6 KB of
+/// the 8 KB.
+#[test]
+fn the_static_ram_and_the_deepest_stack_fit_six_of_the_eight_kilobytes() {
+    use kneexo_protocol::{Command, Mode};
+    let mut host = Host::new(&hang_test_elf());
+    for _ in 0..20 {
+        host.tick();
+    }
+    host.hello();
+    host.ack(Command::ClearFault);
+    host.ack(Command::SetMode(Mode::Assisted));
+    host.ack(Command::Arm);
+    for i in 0..3_000 {
+        if i % 50 == 0 {
+            host.send(Command::Heartbeat);
+        }
+        host.tick();
+    }
+    host.ack(Command::Disarm);
+    host.ack(Command::Configure(kneexo_firmware::DEFAULT_CONFIG));
+    host.ack(Command::SetMode(Mode::Bench));
+    host.ack(Command::Arm);
+    for bits in 0..20u8 {
+        host.ack(Command::Bench {
+            actuators: Actuators::from_bits(bits & 0b0000_1111).unwrap(),
+        });
+    }
+    host.ack(Command::EmergencyStop);
+    host.ack(Command::Disarm);
+    host.send(Command::Ping { nonce: 0xDEAD_0003 });
+    let mut report = String::new();
+    for _ in 0..50 {
+        host.tick();
+        report.push_str(&String::from_utf8_lossy(&host.board.take_uart1()));
+        if report.ends_with('\n') {
+            break;
+        }
+    }
+    let field = |name: &str| -> u32 {
+        report
+            .split_whitespace()
+            .find_map(|kv| kv.strip_prefix(name)?.strip_prefix('='))
+            .unwrap_or_else(|| panic!("no {name} in the report {report:?}"))
+            .parse()
+            .unwrap()
+    };
+    let (stack, statics) = (field("stack_max"), field("static"));
+    println!("deepest stack {stack} B, static RAM {statics} B: {} B of 8192", stack + statics);
+    assert!(stack > 64, "the painted stack was read: {report}");
+    assert!(stack + statics <= 6_144, "{report}");
+}

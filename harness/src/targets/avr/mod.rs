@@ -230,6 +230,12 @@ impl EmulatedBoard {
         self.cycles
     }
 
+    /// What the firmware sent on USART1 since the last call (the board's test builds report
+    /// there; the device link is USART0).
+    pub fn take_uart1(&mut self) -> Vec<u8> {
+        self.avr.uart1().read()
+    }
+
     /// The actuator word the output pins drive now ([`driven_actuators`]).
     pub fn outputs(&mut self) -> Actuators {
         driven_actuators(&mut self.avr)
