@@ -501,7 +501,76 @@ fn the_static_ram_and_the_deepest_stack_fit_six_of_the_eight_kilobytes() {
             .unwrap()
     };
     let (stack, statics) = (field("stack_max"), field("static"));
-    println!("deepest stack {stack} B, static RAM {statics} B: {} B of 8192", stack + statics);
+    println!(
+        "deepest stack {stack} B, static RAM {statics} B: {} B of 8192",
+        stack + statics
+    );
     assert!(stack > 64, "the painted stack was read: {report}");
     assert!(stack + statics <= 6_144, "{report}");
+}
+
+/// `kneexo sim serve --firmware ELF` as a user runs it: the emulated board, paced to wall time
+/// on a pseudo-terminal, with the simulator's control channel on a second one; a scenario run
+/// against it from another process (power-cycled into the scenario's plant first) passes, and
+/// Ctrl-C stops the server with exit 0.
+#[test]
+fn the_served_board_runs_a_scenario_over_a_pty() {
+    use std::io::BufRead;
+    let dir = tmp("served-board");
+    std::fs::create_dir_all(&dir).unwrap();
+    let mut server = Command::new(env!("CARGO_BIN_EXE_kneexo"))
+        .args(["sim", "serve", "--pty", "--report-s", "0", "--firmware"])
+        .arg(board_elf())
+        .current_dir(&dir)
+        .env_remove("RUST_LOG")
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .expect("start the server");
+    let mut out = std::io::BufReader::new(server.stdout.take().unwrap());
+    let mut endpoint = |prefix: &str| {
+        let mut line = String::new();
+        while out.read_line(&mut line).expect("server output") > 0 {
+            if let Some(rest) = line.trim().strip_prefix(prefix) {
+                return rest.trim().to_string();
+            }
+            line.clear();
+        }
+        panic!("the server never printed `{prefix}`");
+    };
+    let device = endpoint("device link:");
+    let control = endpoint("control channel:");
+    let scenario = dir.join("one-rep.toml");
+    std::fs::write(&scenario, ONE_REP).unwrap();
+    let run = Command::new(env!("CARGO_BIN_EXE_kneexo"))
+        .arg("run")
+        .arg(&scenario)
+        .args(["--target", &device, "--sim-control", &control])
+        .current_dir(&dir)
+        .env_remove("RUST_LOG")
+        .output()
+        .expect("run the kneexo binary");
+    nix::sys::signal::kill(
+        nix::unistd::Pid::from_raw(server.id() as i32),
+        nix::sys::signal::Signal::SIGINT,
+    )
+    .expect("Ctrl-C");
+    let status = server.wait().expect("the server stops");
+    let said = format!(
+        "{}\n{}",
+        String::from_utf8_lossy(&run.stdout),
+        String::from_utf8_lossy(&run.stderr)
+    );
+    assert_eq!(run.status.code(), Some(0), "{said}");
+    assert!(said.contains("verdict: PASS"), "{said}");
+    let trace_line = said
+        .lines()
+        .find_map(|l| l.strip_prefix("trace: "))
+        .expect("the run names its trace");
+    let trace = std::fs::read_to_string(dir.join(trace_line.trim())).unwrap();
+    assert!(
+        trace.contains(r#""board":"Mega2560""#),
+        "the board firmware answered the hello"
+    );
+    assert!(status.success(), "{status:?}");
 }
