@@ -34,6 +34,19 @@ pub enum RunError {
     /// The trace could not be written.
     #[error(transparent)]
     Trace(#[from] TraceError),
+    /// The scenario's line is slower than the emulated board's UART, which runs at its own
+    /// fixed rate: the line cannot be emulated on that target.
+    #[error(
+        "{location}: [link] baud = {baud}: on --target avr the board's USART0 runs at {uart_baud} baud (its firmware's fixed rate), so a slower line cannot be emulated; run this scenario on --target sim, or leave `baud` out"
+    )]
+    LineSlowerThanBoard {
+        /// Where the scenario sets the baud rate.
+        location: String,
+        /// The scenario's line rate.
+        baud: u32,
+        /// The board's UART rate.
+        uart_baud: u32,
+    },
     /// The session failed.
     #[error("{scenario}: {source}")]
     Session {
@@ -125,6 +138,16 @@ pub fn run_scenario_with(
 ) -> Result<RunResult, RunError> {
     let scenario = Scenario::load(path, kneexo_firmware::DEFAULT_CONFIG)?;
     let source = std::fs::read_to_string(path).unwrap_or_default();
+    if let (TargetSpec::Avr { .. }, Some(link)) = (&options.target, &scenario.link) {
+        let uart_baud = kneexo_mega2560_map::ACTUAL_BAUD;
+        if link.setup.baud != 0 && link.setup.baud < uart_baud {
+            return Err(RunError::LineSlowerThanBoard {
+                location: link.location.to_string(),
+                baud: link.setup.baud,
+                uart_baud,
+            });
+        }
+    }
     let mut transport: Box<dyn Transport> = match &options.target {
         TargetSpec::Sim => Box::new(SimTarget::new(&scenario.sim, scenario.seed)?),
         TargetSpec::Avr { elf } => Box::new(SimTarget::with_exo(emulated_board(
