@@ -69,6 +69,11 @@ if command -v simavr >/dev/null; then
     fi
     line="$(steptime "$table/avr-none/release")"
     echo "$line"
+    # One tick per command path (handle_rx of the request frame + step, no interrupts), as
+    # the board's crc-table build decodes them.
+    timeout 300 simavr -m atmega2560 -f 16000000 "$table/avr-none/release/steptime.elf" 2>&1 \
+        | tr -d '\033' | grep -a -o 'path [a-z_]*=[0-9]*' | tr '\n' ' '
+    echo
     frame_t="$(sed -n 's/.*frame_telemetry_worst_us=\([0-9]*\).*/\1/p' <<<"$line")"
     frame_o="$(sed -n 's/.*frame_other_worst_us=\([0-9]*\).*/\1/p' <<<"$line")"
     # frame_pending in the main loop (measured 310 / 184 µs): a regression gate.

@@ -1,5 +1,9 @@
 //! Execution time of the control step and of framing on the ATmega2560, in cycles of Timer1
-//! (clk/8, 0.5 µs at 16 MHz), under simavr: deferred framing on, a session is opened,
+//! (clk/8, 0.5 µs at 16 MHz), under simavr, no interrupts. First every command path, one
+//! tick each (`handle_rx` of the request's whole frame plus the `step`, timed together), as
+//! `path <name>=<µs>` lines: the host's set-up (hello, disarm, clear fault, mode, configure,
+//! arm), then a heartbeat, a ping, a nack, an emergency stop and its clear, bench mode, a
+//! bench word, a refused configuration and a second hello. Then deferred framing on, a session is opened,
 //! assisted mode armed, and 4000 steps run on a synthetic charging trace with telemetry
 //! every 10 ms and a heartbeat every 100 ms; after each step every queued message is framed
 //! with `frame_pending`, each call timed. Reported on USART0 as text: the first step, the
@@ -18,7 +22,7 @@ use kneexo_firmware::Controller;
 use kneexo_protocol::handshake::Identity;
 use kneexo_protocol::plant::SensorSample;
 use kneexo_protocol::sensor::SensorCalibration;
-use kneexo_protocol::{Board as BoardKind, Command, HostToDevice, Mode, frame};
+use kneexo_protocol::{Actuators, Board as BoardKind, Command, HostToDevice, Mode, frame};
 
 static mut CONTROLLER: Controller =
     Controller::new(BoardKind::Mega2560Emulated, SensorCalibration::DEFAULT);
@@ -78,6 +82,101 @@ fn send(controller: &mut Controller, now_us: u64, request_id: u16, command: Comm
     }
 }
 
+/// One tick that carries out `command`: `handle_rx` of its whole frame and the `step`,
+/// timed together (the frame is encoded before the clock starts), then everything queued
+/// framed and sent. Prints a line `path <name>=<µs>` with the tick's time.
+fn command_tick(
+    controller: &mut Controller,
+    now_us: u64,
+    request_id: u16,
+    command: Command,
+    name: &str,
+) {
+    let mut buf = [0u8; frame::MAX_FRAME_LEN];
+    let n = frame::encode(
+        &HostToDevice {
+            request_id,
+            command,
+        },
+        &mut buf,
+    )
+    .unwrap_or(0);
+    let start = timer1();
+    controller.handle_rx(now_us, &buf[..n]);
+    let out = controller.step(now_us, &quiet_sample());
+    let cycles8 = timer1().wrapping_sub(start) as u32;
+    // SAFETY: keeps the output alive.
+    unsafe { write_volatile(addr_of_mut!(SINK), out.bits()) };
+    while controller.frame_pending() {}
+    let n = controller.pending_tx().len();
+    controller.consume_tx(n);
+    put_str("path ");
+    put_str(name);
+    put(b'=');
+    put_u32(cycles8 / 2);
+    put(b'\n');
+}
+
+/// A seated knee, the manifold at the setpoint, no load: no phase changes by itself.
+fn quiet_sample() -> SensorSample {
+    SensorSample {
+        angle_counts: [2_162, 2_162],
+        pressure_adc: SensorCalibration::DEFAULT.adc_from_pressure_pa(421_325.0),
+        force_adc: [512, 512],
+    }
+}
+
+/// Every command path in the order a host session takes them (the harness's set-up:
+/// hello, disarm, clear fault, mode, configure, arm), then the other answers: a ping, a
+/// nack, an emergency stop and its clear, bench mode with a valve word, a refused
+/// configuration and a hello into the open session. Each in its own tick, 1 ms apart from
+/// `*now_us`, with a quiet step between them.
+fn command_paths(controller: &mut Controller, now_us: &mut u64) {
+    let hello = Command::Hello {
+        protocol_version: Identity::LOCAL.protocol_version,
+        schema_id: Identity::LOCAL.schema_id,
+    };
+    let mut configured = kneexo_firmware::DEFAULT_CONFIG;
+    configured.thresholds.seated_angle_mrad = 1_536;
+    let mut invalid = configured;
+    invalid.thresholds.dwell_ms = 0;
+    let paths: [(Command, &str); 16] = [
+        (hello, "hello_us"),
+        (Command::Disarm, "disarm_us"),
+        (Command::ClearFault, "clear_fault_us"),
+        (Command::SetMode(Mode::Assisted), "set_mode_us"),
+        (Command::Configure(configured), "configure_us"),
+        (Command::Arm, "arm_us"),
+        (Command::Heartbeat, "heartbeat_us"),
+        (Command::Ping { nonce: 7 }, "ping_us"),
+        (Command::SetMode(Mode::Bench), "nack_us"),
+        (Command::EmergencyStop, "emergency_stop_us"),
+        (Command::ClearFault, "clear_estop_us"),
+        (Command::SetMode(Mode::Bench), "bench_mode_us"),
+        (Command::Arm, "arm_bench_us"),
+        (
+            Command::Bench {
+                actuators: Actuators::SAFE.with_pump(true),
+            },
+            "bench_us",
+        ),
+        (Command::Configure(invalid), "configure_invalid_us"),
+        (hello, "hello_again_us"),
+    ];
+    for (i, (command, name)) in paths.into_iter().enumerate() {
+        command_tick(controller, *now_us, 10 + i as u16, command, name);
+        *now_us += 1_000;
+        controller.step(*now_us, &quiet_sample());
+        while controller.frame_pending() {}
+        let n = controller.pending_tx().len();
+        controller.consume_tx(n);
+        *now_us += 1_000;
+    }
+    put_str("path faults=");
+    put_u32(controller.faults().0 as u32);
+    put(b'\n');
+}
+
 #[unsafe(no_mangle)]
 extern "C" fn main() -> ! {
     // SAFETY: Timer1 at clk/8, USART0 transmitter on; the only reference to CONTROLLER.
@@ -92,9 +191,11 @@ extern "C" fn main() -> ! {
     };
     controller.prepare();
     controller.set_deferred_framing(true);
-    send(controller, 0, 1, hello);
-    send(controller, 0, 2, Command::SetMode(Mode::Assisted));
-    send(controller, 0, 3, Command::Arm);
+    let mut base_us = 1_000;
+    command_paths(controller, &mut base_us);
+    send(controller, base_us, 1, hello);
+    send(controller, base_us, 2, Command::SetMode(Mode::Assisted));
+    send(controller, base_us, 3, Command::Arm);
     let cal = SensorCalibration::DEFAULT;
     let mut first: u32 = 0;
     let mut step_worst: u32 = 0;
@@ -111,7 +212,7 @@ extern "C" fn main() -> ! {
     let mut frames: u32 = 0;
     const STEPS: u32 = 4_000;
     for i in 0..STEPS {
-        let now_us = 1_000 * (i as u64 + 1);
+        let now_us = base_us + 1_000 * (i as u64 + 1);
         if i % 100 == 0 {
             send(controller, now_us, 4, Command::Heartbeat);
         }
