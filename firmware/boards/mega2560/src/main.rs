@@ -42,6 +42,15 @@
 //! records more than 1 000 µs and counts as an overrun in the core's timing. If the loop
 //! falls more than a tick behind, it serves the latest due tick once (a missed tick is not
 //! replayed: the core is driven by the time it is given).
+//!
+//! Measured in the processor-in-the-loop paper session (firmware/README.md, "A tick that
+//! carries out a request"): the set-up's ticks overrun — the `Configure` tick takes
+//! 1 839 µs (its frame's decoding and the soft-float derivations, in the tick), the `Arm`
+//! tick over 1 ms — 3 overruns in all; after the first armed tick none, worst 915 µs (a
+//! tick with both legs' phase transitions). A tick here takes ≈ 0.2 ms more than the
+//! core's step under simavr (before the hello: worst 434 µs, against a quiet step's 213 µs
+//! there): the interrupts (≈ 20 TWI a tick, the USART, the ADC, Timer1), the loop's
+//! latency to the compare match and the tick's own driver work.
 #![no_std]
 #![no_main]
 #![feature(abi_avr_interrupt, asm_experimental_arch)]
