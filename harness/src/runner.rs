@@ -37,7 +37,7 @@ pub enum RunError {
     /// The scenario's line is slower than the emulated board's UART, which runs at its own
     /// fixed rate: the line cannot be emulated on that target.
     #[error(
-        "{location}: [link] baud = {baud}: on --target avr the board's USART0 runs at {uart_baud} baud (its firmware's fixed rate), so a slower line cannot be emulated; run this scenario on --target sim, or leave `baud` out"
+        "{location}: [link] baud = {baud}: on --target avr the board's USART0 runs at {uart_baud} baud (its firmware's fixed rate), so a slower line cannot be emulated; run this scenario on --target sim"
     )]
     LineSlowerThanBoard {
         /// Where the scenario sets the baud rate.
@@ -139,7 +139,9 @@ pub fn run_scenario_with(
     let scenario = Scenario::load(path, kneexo_firmware::DEFAULT_CONFIG)?;
     let source = std::fs::read_to_string(path).unwrap_or_default();
     if let (TargetSpec::Avr { .. }, Some(link)) = (&options.target, &scenario.link) {
-        let uart_baud = kneexo_mega2560_map::ACTUAL_BAUD;
+        // The board's nominal rate; its USART really runs 2.1 % faster (ACTUAL_BAUD), within
+        // what an 8N1 receiver takes, as every Arduino at 115 200 baud does.
+        let uart_baud = kneexo_mega2560_map::BAUD;
         if link.setup.baud != 0 && link.setup.baud < uart_baud {
             return Err(RunError::LineSlowerThanBoard {
                 location: link.location.to_string(),

@@ -574,3 +574,30 @@ fn the_served_board_runs_a_scenario_over_a_pty() {
     );
     assert!(status.success(), "{status:?}");
 }
+
+/// A scenario whose line is slower than the board's UART cannot be emulated there: it is
+/// refused before the board is even loaded, naming the `[link]` section's line.
+#[test]
+fn a_line_slower_than_the_boards_uart_is_refused_naming_its_section() {
+    use kneexo_harness::runner::{RunError, RunOptions, run_scenario};
+    use kneexo_harness::session::Interrupt;
+    use kneexo_harness::transport::TargetSpec;
+    let path = scenario("scenarios/link/slow-line.toml");
+    let err = run_scenario(
+        &path,
+        &RunOptions {
+            target: TargetSpec::Avr {
+                elf: Some(PathBuf::from("/nonexistent/never-loaded.elf")),
+            },
+            trace: Some(tmp("never-written.jsonl")),
+            interrupt: Interrupt::new(),
+        },
+    )
+    .expect_err("refused");
+    assert!(
+        matches!(err, RunError::LineSlowerThanBoard { baud: 9_600, .. }),
+        "{err}"
+    );
+    assert!(err.to_string().contains("slow-line.toml:31:1"), "{err}");
+    assert!(!tmp("never-written.jsonl").exists());
+}
