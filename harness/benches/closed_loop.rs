@@ -10,7 +10,7 @@ use std::path::PathBuf;
 use criterion::{Criterion, Throughput};
 use kneexo_harness::runner::{RunOptions, run_scenario};
 use kneexo_harness::session::Interrupt;
-use kneexo_harness::transport::TargetSpec;
+use kneexo_harness::targets::transport::TargetSpec;
 
 fn main() {
     let scenario =

@@ -11,7 +11,7 @@ use std::time::Instant;
 
 use kneexo_harness::runner::{RunOptions, run_scenario};
 use kneexo_harness::session::Interrupt;
-use kneexo_harness::transport::TargetSpec;
+use kneexo_harness::targets::transport::TargetSpec;
 
 fn main() -> anyhow::Result<()> {
     let mut args = std::env::args_os().skip(1);

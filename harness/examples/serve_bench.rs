@@ -21,9 +21,9 @@
 
 use std::time::{Duration, Instant};
 
-use kneexo_harness::link::{BITS_PER_BYTE, Impairments};
 use kneexo_harness::serve::{Listen, ServeHandle, ServeOptions, ServeReport, Server};
-use kneexo_harness::transport::{SerialTransport, TargetSpec, Transport};
+use kneexo_harness::targets::line::{BITS_PER_BYTE, Impairments};
+use kneexo_harness::targets::transport::{SerialTransport, TargetSpec, Transport};
 use kneexo_plant_sim::Params;
 use kneexo_plant_sim::rng::Rng;
 use kneexo_protocol::{

@@ -874,8 +874,8 @@ mod tests {
     use crate::session::Timed;
     use kneexo_protocol::{LegTelemetry, LinkCounters, Mode};
 
-    fn model() -> crate::sim::PlantModel {
-        crate::sim::PlantModel::new(kneexo_plant_sim::Params::default()).unwrap()
+    fn model() -> crate::targets::sim::PlantModel {
+        crate::targets::sim::PlantModel::new(kneexo_plant_sim::Params::default()).unwrap()
     }
 
     fn sample(time_us: u64, phase: Phase, faults: FaultFlags) -> Timed<Telemetry> {

@@ -88,7 +88,7 @@ pub struct ServeArgs {
     #[arg(long)]
     pub seed: Option<u64>,
     /// Line rate of the device link, baud 8N1; 0: unlimited.
-    #[arg(long, default_value_t = crate::transport::DEFAULT_BAUD)]
+    #[arg(long, default_value_t = crate::targets::transport::DEFAULT_BAUD)]
     pub baud: u32,
     /// Probability that a bit on the device link flips.
     #[arg(long, default_value_t = 0.0)]

@@ -17,8 +17,8 @@ use kneexo_protocol::{HelloReply, PROTOCOL_VERSION, SCHEMA_ID};
 
 use crate::ports::{ARDUINO_VID, MEGA_2560_PIDS};
 use crate::session::{Interrupt, Session, SessionError};
+use crate::targets::transport::{DEFAULT_BAUD, SerialTransport, Transport, TransportError};
 use crate::trace::{FORMAT, FORMAT_VERSION, Header, Record, TraceError, TraceWriter};
-use crate::transport::{DEFAULT_BAUD, SerialTransport, Transport, TransportError};
 
 /// The HEX the board's build script writes, relative to the workspace root.
 pub const DEFAULT_HEX: &str =

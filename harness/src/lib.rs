@@ -4,22 +4,24 @@
 //! against the real exo over USB serial or against the simulated plant, checked against the
 //! model, traced, and compared by snapshot.
 //!
-//! Where things live:
+//! Where things live, by concept:
 //! - [`scenario`]: the scenario file format (TOML) — parse raw, then resolve and validate,
 //!   with `file:line:col` errors.
-//! - [`transport`]: one trait for every target; the serial port. [`sim`]: the virtual exo
-//!   (firmware core and plant in lock-step) and the `sim` target; the plant model the
-//!   analysis uses. [`targets`]: the board firmware in an emulator against the plant
-//!   (`--target avr`, cargo feature `avr`).
+//! - [`targets`]: what a session runs against. [`targets::transport`]: one trait for every
+//!   target, the serial port, the target names; [`targets::sim`]: the virtual exo (a device
+//!   under test and the plant in lock-step on its serial line) and the `sim` target, the
+//!   plant model the analysis uses; [`targets::avr`] (cargo feature `avr`): the board
+//!   firmware's ELF in an emulator against the plant; [`targets::line`]: the serial line
+//!   model and its impairments; [`targets::remote`]: the TCP target and a served
+//!   simulator's control channel.
 //! - [`session`]: handshake, configuration, the timeline of cues and actions, heartbeats,
 //!   the safe ending. [`runner`]: a scenario file from start to verdict.
 //! - [`analysis`]: repetitions, key figures, expectations checked. [`report`]: the table and
 //!   verdict a run prints. [`suite`]: a folder of scenarios, JUnit XML.
-//! - [`trace`]: the JSON Lines trace (written as the session goes); [`trace_tools`]: summary
-//!   and diff; [`snapshot`]: the discrete outcome the snapshot tests hold.
+//! - [`trace`]: the JSON Lines trace (written as the session goes); [`trace::tools`]:
+//!   summary and diff; [`trace::snapshot`]: the discrete outcome the snapshot tests hold.
 //! - [`serve`]: `kneexo sim serve`, the virtual exo on wall-clock time behind a pty or TCP
-//!   port, paced by [`pace`], its link impaired by [`link`]; [`remote`]: the TCP target and
-//!   the served simulator's control channel.
+//!   port, paced by [`serve::pace`].
 //! - [`cli`]: the `kneexo` command line; [`ports`]: serial port listing; [`flash`]: writing
 //!   the board firmware with avrdude and confirming its handshake.
 #![deny(unsafe_code)]
@@ -28,22 +30,15 @@
 pub mod analysis;
 pub mod cli;
 pub mod flash;
-pub mod link;
-pub mod pace;
 pub mod ports;
-pub mod remote;
 pub mod report;
 pub mod runner;
 pub mod scenario;
 pub mod serve;
 pub mod session;
-pub mod sim;
-pub mod snapshot;
 pub mod suite;
 pub mod targets;
 pub mod trace;
-pub mod trace_tools;
-pub mod transport;
 
 /// Exit code: every expectation held.
 pub const EXIT_PASSED: u8 = 0;

@@ -10,17 +10,17 @@ use clap::Parser;
 use kneexo_harness::cli::{
     Cli, Command, FlashArgs, ModelArgs, RunArgs, ServeArgs, SimSubcommand, SuiteArgs, TraceCommand,
 };
-use kneexo_harness::link::Impairments;
 use kneexo_harness::runner::{RunOptions, run_scenario_with};
 use kneexo_harness::scenario::Scenario;
 use kneexo_harness::serve::{Listen, ServeOptions, Server};
 use kneexo_harness::session::Interrupt;
-use kneexo_harness::sim::Exo;
-use kneexo_harness::sim::{plant_params, plant_setup};
 use kneexo_harness::targets::emulated_board;
+use kneexo_harness::targets::line::Impairments;
+use kneexo_harness::targets::sim::Exo;
+use kneexo_harness::targets::sim::{plant_params, plant_setup};
+use kneexo_harness::targets::transport::TargetSpec;
 use kneexo_harness::trace::Trace;
-use kneexo_harness::trace_tools::{self, Tolerances};
-use kneexo_harness::transport::TargetSpec;
+use kneexo_harness::trace::tools::{self as trace_tools, Tolerances};
 use kneexo_harness::{EXIT_COULD_NOT_RUN, EXIT_FAILED, EXIT_PASSED, ports, report, suite};
 use kneexo_plant_sim::{ModelReport, Params};
 

@@ -8,7 +8,7 @@ use kneexo_protocol::units::bar_gauge_from_pa;
 
 use crate::analysis::{Analysis, Outcome};
 use crate::scenario::{Scenario, phase_name};
-use crate::transport::EmulatedFirmware;
+use crate::targets::transport::EmulatedFirmware;
 
 /// Width of the phase column: the paper's whole repetition,
 /// "torque damper air_return holding charging charged", fits.

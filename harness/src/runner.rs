@@ -7,13 +7,15 @@ use std::path::{Path, PathBuf};
 use kneexo_protocol::{PROTOCOL_VERSION, SCHEMA_ID};
 
 use crate::analysis::{Analysis, Outcome};
-use crate::remote::{RemoteSimulator, TcpTransport, WithSimulator};
 use crate::scenario::{LoadError, Scenario};
 use crate::session::{Interrupt, Recording, Session, SessionError};
-use crate::sim::{PlantModel, SimTarget, plant_params, plant_setup};
+use crate::targets::remote::{RemoteSimulator, TcpTransport, WithSimulator};
+use crate::targets::sim::{PlantModel, SimTarget, plant_params, plant_setup};
+use crate::targets::transport::{
+    EmulatedFirmware, SerialTransport, TargetSpec, Transport, TransportError,
+};
 use crate::targets::{TargetError, emulated_board};
 use crate::trace::{FORMAT, FORMAT_VERSION, Header, Record, TraceError, TraceWriter};
-use crate::transport::{EmulatedFirmware, SerialTransport, TargetSpec, Transport, TransportError};
 
 /// Errors that keep a scenario from running (exit code 2), as opposed to a failed
 /// expectation (exit code 1).

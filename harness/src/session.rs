@@ -16,9 +16,9 @@ use kneexo_protocol::{
 };
 
 use crate::scenario::{Action, Scenario};
-use crate::sim::plant_setup;
+use crate::targets::sim::plant_setup;
+use crate::targets::transport::{Transport, TransportError};
 use crate::trace::{self, Direction, Record, TraceError, TraceWriter};
-use crate::transport::{Transport, TransportError};
 
 /// How long the harness waits for an answer before it sends the request again, s.
 pub const REPLY_TIMEOUT_S: f64 = 0.2;
@@ -633,9 +633,9 @@ pub fn motion_name(m: Motion) -> &'static str {
 mod tests {
     use super::*;
     use crate::scenario::Scenario;
-    use crate::sim::SimTarget;
+    use crate::targets::sim::SimTarget;
+    use crate::targets::transport::SimulatorChannel;
     use crate::trace::{Header, Trace};
-    use crate::transport::SimulatorChannel;
 
     /// The simulator, with Ctrl-C pressed once its clock passes `at_s`.
     struct InterruptAt {

@@ -10,7 +10,7 @@ use quick_junit::{NonSuccessKind, Report, TestCase, TestCaseStatus, TestSuite};
 
 use crate::runner::{RunError, RunOptions, RunResult, run_scenario_with};
 use crate::session::Interrupt;
-use crate::transport::TargetSpec;
+use crate::targets::transport::TargetSpec;
 
 /// Errors of the suite itself (not of its scenarios).
 #[derive(Debug, thiserror::Error)]

@@ -9,13 +9,13 @@ use std::process::Command;
 use std::sync::OnceLock;
 
 use avr_tester::AvrTester;
-use kneexo_harness::sim::Exo;
 use kneexo_harness::targets::avr::adc::{
     SIMAVR_DEFAULT_VREF_MV, emulated_mv_for_counts, simavr_avcc_mv,
 };
 use kneexo_harness::targets::avr::{
     EmulatedBoard, attach_sensor_bus, driven_actuators, set_adc_mv,
 };
+use kneexo_harness::targets::sim::Exo;
 use kneexo_mega2560_map::{
     ADC_FORCE, ADC_PRESSURE, ADC_REFERENCE_MV, AS5600_ADDRESS, AS5600_RAW_ANGLE, MUX_ADDRESS,
     MUX_CHANNEL, OUTPUT_MASK, TWBR, UBRR0, adc_mv_for_counts,
@@ -172,7 +172,7 @@ fn scenario(rel: &str) -> PathBuf {
 fn run_on_board(path: &Path, trace: &Path) -> kneexo_harness::runner::RunResult {
     use kneexo_harness::runner::{RunOptions, run_scenario};
     use kneexo_harness::session::Interrupt;
-    use kneexo_harness::transport::TargetSpec;
+    use kneexo_harness::targets::transport::TargetSpec;
     run_scenario(
         path,
         &RunOptions {
@@ -581,7 +581,7 @@ fn the_served_board_runs_a_scenario_over_a_pty() {
 fn a_line_slower_than_the_boards_uart_is_refused_naming_its_section() {
     use kneexo_harness::runner::{RunError, RunOptions, run_scenario};
     use kneexo_harness::session::Interrupt;
-    use kneexo_harness::transport::TargetSpec;
+    use kneexo_harness::targets::transport::TargetSpec;
     let path = scenario("scenarios/link/slow-line.toml");
     let err = run_scenario(
         &path,

@@ -13,13 +13,13 @@ use std::path::{Path, PathBuf};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
-use kneexo_harness::link::Impairments;
 use kneexo_harness::runner::{RunOptions, RunResult, run_scenario, run_scenario_with};
 use kneexo_harness::serve::{Listen, ServeHandle, ServeOptions, ServeReport, Server};
 use kneexo_harness::session::{Interrupt, Session};
 use kneexo_harness::suite::run_suite;
+use kneexo_harness::targets::line::Impairments;
+use kneexo_harness::targets::transport::{SerialTransport, TargetSpec};
 use kneexo_harness::trace::{self, Header, Record, Trace, TraceWriter};
-use kneexo_harness::transport::{SerialTransport, TargetSpec};
 use kneexo_plant_sim::Params;
 use kneexo_protocol::{Command, DeviceMessage, Fault, Mode};
 

@@ -7,7 +7,7 @@ mod common;
 
 use std::panic::{AssertUnwindSafe, catch_unwind};
 
-use kneexo_harness::snapshot;
+use kneexo_harness::trace::snapshot;
 
 #[test]
 fn every_shipped_scenario_matches_its_snapshot() {

@@ -374,7 +374,7 @@ struct Resolver<'a> {
     file: &'a str,
 }
 
-use crate::link::{MAX_BAUD, MAX_DELAY_MS, MAX_LINK_RATE, MIN_BAUD};
+use crate::targets::line::{MAX_BAUD, MAX_DELAY_MS, MAX_LINK_RATE, MIN_BAUD};
 
 /// Deepest nesting of repeat blocks.
 const MAX_REPEAT_DEPTH: usize = 4;
@@ -446,7 +446,7 @@ impl Resolver<'_> {
     fn link(&self, l: &Spanned<raw::Link>, seed: u64) -> Result<LinkImpairments, ScenarioError> {
         let r = l.get_ref();
         let baud = match &r.baud {
-            None => crate::transport::DEFAULT_BAUD,
+            None => crate::targets::transport::DEFAULT_BAUD,
             Some(b) => {
                 let v = *b.get_ref();
                 if v != 0 && !(MIN_BAUD..=MAX_BAUD).contains(&v) {
@@ -472,7 +472,7 @@ impl Resolver<'_> {
                 self.finite_in(v, 0.0, MAX_DELAY_MS, "link.delay_ms", "milliseconds")? * 1e-3
             }
         };
-        let impairments = crate::link::Impairments {
+        let impairments = crate::targets::line::Impairments {
             baud: (baud > 0).then_some(baud),
             flip_rate: rate(&r.flip_rate, "link.flip_rate")?,
             drop_rate: rate(&r.drop_rate, "link.drop_rate")?,

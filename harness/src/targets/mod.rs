@@ -1,16 +1,23 @@
-//! Targets that run a device under test in process beside the plant, other than the host
-//! core of [`crate::sim`]: the board firmware in an emulator ([`avr`], behind the cargo
-//! feature `avr`). [`emulated_board`] is the one way in, with or without the feature, so
-//! that a build without it says in one line how to get it.
+//! What a session runs against: one [`transport::Transport`] trait for every target — the
+//! in-process virtual exo ([`sim`]: the host core and the plant on a modelled serial
+//! [`line`]), the board firmware in an emulator beside the plant ([`avr`], behind the cargo
+//! feature `avr`), a serial port (the exo, or a served virtual exo) and TCP ([`remote`], with
+//! a served simulator's control channel). [`emulated_board`] is the one way into the
+//! emulator, with or without the feature, so that a build without it says in one line how
+//! to get it.
 
 #[cfg(feature = "avr")]
 pub mod avr;
+pub mod line;
+pub mod remote;
+pub mod sim;
+pub mod transport;
 
 use std::path::{Path, PathBuf};
 
 use kneexo_plant_sim::Params;
 
-use crate::sim::Exo;
+use crate::targets::sim::Exo;
 
 /// Errors of opening a target.
 #[derive(Debug, thiserror::Error)]
@@ -29,7 +36,7 @@ pub enum TargetError {
     /// The emulated board could not start.
     #[cfg(feature = "avr")]
     #[error(transparent)]
-    Board(#[from] crate::sim::ExoError),
+    Board(#[from] crate::targets::sim::ExoError),
 }
 
 /// The board crate's release ELF in this workspace.

@@ -8,7 +8,7 @@ use std::sync::atomic::{AtomicUsize, Ordering};
 
 use kneexo_harness::runner::{RunError, RunOptions, RunResult, run_scenario};
 use kneexo_harness::session::Interrupt;
-use kneexo_harness::transport::TargetSpec;
+use kneexo_harness::targets::transport::TargetSpec;
 
 /// The repository's `scenarios/` folder.
 pub fn scenarios_dir() -> PathBuf {

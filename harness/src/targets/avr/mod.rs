@@ -1,6 +1,6 @@
 //! Processor in the loop: the board firmware (the ATmega2560 ELF of
 //! `firmware/boards/mega2560`) runs in simavr through avr-tester, cycle by cycle at 16 MHz,
-//! against the plant simulator, and the [`Rig`](crate::sim::Rig) puts it on the same serial
+//! against the plant simulator, and the [`Rig`](crate::targets::sim::Rig) puts it on the same serial
 //! line as the host core, so every scenario and the whole simulator channel run on it.
 //!
 //! One control period of [`EmulatedBoard::tick`], all in AVR time:
@@ -35,9 +35,9 @@ use kneexo_protocol::Actuators;
 use kneexo_protocol::plant::SensorSample;
 use sha2::{Digest, Sha256};
 
-use crate::link::BITS_PER_BYTE;
-use crate::sim::{Exo, ExoError};
-use crate::transport::EmulatedFirmware;
+use crate::targets::line::BITS_PER_BYTE;
+use crate::targets::sim::{Exo, ExoError};
+use crate::targets::transport::EmulatedFirmware;
 
 use self::twi::{Answer, Condition, SensorBus};
 

@@ -33,7 +33,7 @@ impl Default for Impairments {
     /// The real USB serial: 115 200 baud, nothing else.
     fn default() -> Self {
         Impairments {
-            baud: Some(crate::transport::DEFAULT_BAUD),
+            baud: Some(crate::targets::transport::DEFAULT_BAUD),
             flip_rate: 0.0,
             drop_rate: 0.0,
             dup_rate: 0.0,

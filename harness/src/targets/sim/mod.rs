@@ -22,9 +22,9 @@ use kneexo_protocol::sim::{
 };
 use kneexo_protocol::{Board, Decoder, Feed, Leg, ResetCause, frame};
 
-use crate::link::{IDEAL_LINK, Line};
 use crate::scenario::SimSettings;
-use crate::transport::{EmulatedFirmware, SimulatorChannel, Transport, TransportError};
+use crate::targets::line::{IDEAL_LINK, Line};
+use crate::targets::transport::{EmulatedFirmware, SimulatorChannel, Transport, TransportError};
 
 /// Why a device under test could not run a period.
 #[derive(Debug, thiserror::Error)]

@@ -17,6 +17,8 @@
 //! With `--firmware ELF` the device under test is the board firmware in the emulator
 //! (`crate::targets::avr`) instead of the host core, on the same line and control channel.
 
+pub mod pace;
+
 use std::fs::File;
 use std::io::{ErrorKind, Read, Write};
 use std::net::{SocketAddr, TcpListener, TcpStream};
@@ -31,9 +33,9 @@ use kneexo_plant_sim::{Params, PlantError};
 use kneexo_protocol::sim::{SimCommand, SimReply, SimRequest};
 use kneexo_protocol::{Decoder, Feed, frame};
 
-use crate::link::{Impairments, LinkStats};
-use crate::pace::{LoopStats, Pacer};
-use crate::sim::{Exo, ExoError, Rig, VirtualExo};
+use crate::serve::pace::{LoopStats, Pacer};
+use crate::targets::line::{Impairments, LinkStats};
+use crate::targets::sim::{Exo, ExoError, Rig, VirtualExo};
 
 /// The last part of each control period the loop spins by default, µs: on this 2-core VM a
 /// sleep often wakes hundreds of µs late (over 60 s a 200 µs spin gave p99 lateness 5.3 ms,

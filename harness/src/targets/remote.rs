@@ -10,7 +10,7 @@ use std::time::{Duration, Instant};
 use kneexo_protocol::sim::{SimCommand, SimReply, SimRequest};
 use kneexo_protocol::{Decoder, Feed, frame};
 
-use crate::transport::{SimulatorChannel, TargetSpec, Transport, TransportError};
+use crate::targets::transport::{SimulatorChannel, TargetSpec, Transport, TransportError};
 
 /// How long the harness waits for a simulator reply, s. The control channel is not impaired,
 /// so a request is not repeated.

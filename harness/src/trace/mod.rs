@@ -9,6 +9,9 @@
 //! or SIGKILL loses at most the last 100 ms; the reader accepts a trace whose last line was
 //! cut short and says so.
 
+pub mod snapshot;
+pub mod tools;
+
 use std::fs::File;
 use std::io::{BufRead, BufReader, BufWriter, Write};
 use std::path::{Path, PathBuf};
