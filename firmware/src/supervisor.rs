@@ -396,6 +396,7 @@ struct LegFindings<'a> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::pump;
     use kneexo_protocol::sensor::SensorCalibration;
 
     #[test]
@@ -409,5 +410,147 @@ mod tests {
         assert!(l.pressure_jump_adc as f32 * s.pressure_pa_per_count() > PRESSURE_JUMP_PA);
         assert!(l.force_jump_adc as f32 * s.force_n_per_count() > FORCE_JUMP_N);
         assert!(ANGLE_JUMP_COUNTS as f32 * ANGLE_LSB_RAD > KNEE_RATE_MAX_RAD_S * 1e-3);
+    }
+
+    /// Believable readings: both knees at 60°, the manifold near 1 bar gauge, both load
+    /// cells near zero force.
+    fn calm(scaling: &Scaling) -> SensorSample {
+        let cal = scaling.calibration();
+        let knee = cal.counts_from_angle_rad(60f32.to_radians());
+        SensorSample {
+            angle_counts: [knee, knee],
+            pressure_adc: cal.adc_from_pressure_pa(201_325.0),
+            force_adc: [cal.adc_from_force_n(0.0); 2],
+        }
+    }
+
+    fn setup() -> (Supervisor, Scaling, SensorSample) {
+        let scaling = Scaling::new(&SensorCalibration::DEFAULT);
+        let sample = calm(&scaling);
+        let mut sup = Supervisor::new();
+        assert_eq!(
+            sup.check(1_000, &sample, Actuators::SAFE, &scaling),
+            FaultFlags::NONE
+        );
+        (sup, scaling, sample)
+    }
+
+    /// The left knee moves by `periods_of_jump` allowances of one period, `dt_us` after the
+    /// first sample; whether that faults the left encoder.
+    fn knee_jump_faults(dt_us: u64, periods_of_jump: u16) -> bool {
+        let (mut sup, scaling, mut sample) = setup();
+        sample.angle_counts[0] += periods_of_jump * ANGLE_JUMP_COUNTS;
+        sup.check(1_000 + dt_us, &sample, Actuators::SAFE, &scaling)
+            .contains(Fault::AngleSensorLeft)
+    }
+
+    #[test]
+    fn the_knee_jump_allowance_grows_with_the_time_since_the_last_sample() {
+        // One period: one allowance.
+        assert!(!knee_jump_faults(1_000, 1));
+        assert!(knee_jump_faults(1_000, 2));
+        // 10 ms after the last sample (ten periods missed, eleven started): eleven allowances.
+        assert!(!knee_jump_faults(10_000, 11));
+        assert!(knee_jump_faults(10_000, 12));
+        // 2.5 ms: three periods started.
+        assert!(!knee_jump_faults(2_500, 3));
+        assert!(knee_jump_faults(2_500, 4));
+    }
+
+    #[test]
+    fn after_a_long_gap_the_allowance_saturates_instead_of_wrapping() {
+        // 70 s without a sample (65 535 periods at most, far more than any jump): the knee
+        // may have moved across its whole range, −8° to 132°.
+        let scaling = Scaling::new(&SensorCalibration::DEFAULT);
+        let cal = *scaling.calibration();
+        let mut sample = calm(&scaling);
+        sample.angle_counts[0] = cal.counts_from_angle_rad((-8f32).to_radians());
+        let mut sup = Supervisor::new();
+        assert_eq!(
+            sup.check(1_000, &sample, Actuators::SAFE, &scaling),
+            FaultFlags::NONE
+        );
+        let jump = 100 * ANGLE_JUMP_COUNTS;
+        sample.angle_counts[0] += jump;
+        assert!(scaling.angle_counts(sample.angle_counts[0]) < ANGLE_MAX_COUNTS);
+        let found = sup.check(70_001_000, &sample, Actuators::SAFE, &scaling);
+        assert_eq!(found, FaultFlags::NONE, "{jump} counts after 70 s");
+    }
+
+    #[test]
+    fn an_encoder_reading_beyond_twelve_bits_faults_even_if_not_the_failed_marker() {
+        let (mut sup, scaling, mut sample) = setup();
+        for counts in [
+            AS5600_COUNTS_PER_REV,
+            AS5600_COUNTS_PER_REV + 1000,
+            READ_FAILED,
+        ] {
+            sample.angle_counts[1] = counts;
+            let found = sup.check(2_000, &sample, Actuators::SAFE, &scaling);
+            assert!(
+                found.contains(Fault::AngleSensorRight),
+                "{counts}: {found:?}"
+            );
+        }
+    }
+
+    /// The pump runs for 4 s on a pressure that does not rise, with `driven` valves.
+    fn flat_pressure_while_pumping(driven: Actuators) -> FaultFlags {
+        let (mut sup, scaling, sample) = setup();
+        let mut found = FaultFlags::NONE;
+        for ms in 2..4_002u64 {
+            found = FaultFlags(found.0 | sup.check(ms * 1_000, &sample, driven, &scaling).0);
+        }
+        found
+    }
+
+    #[test]
+    fn a_flat_pressure_is_stuck_only_while_the_pump_feeds_a_closed_manifold() {
+        let holding = Actuators::SAFE
+            .with_leg(Leg::Left, LegValves::HOLD_AIR)
+            .with_leg(Leg::Right, LegValves::HOLD_AIR);
+        let closed = pump::drive(holding, true);
+        assert!(closed.pump() && closed.energised(Valve::Pump));
+        assert!(flat_pressure_while_pumping(closed).contains(Fault::PressureSensor));
+        // Valve P open: the pump vents, the pressure need not rise.
+        let vented = closed.with_valve(Valve::Pump, kneexo_protocol::ValvePosition::One);
+        assert!(!flat_pressure_while_pumping(vented).contains(Fault::PressureSensor));
+        // A leg releasing all: the manifold vents through it.
+        let releasing = closed.with_leg(Leg::Right, LegValves::RELEASE_ALL);
+        assert!(!flat_pressure_while_pumping(releasing).contains(Fault::PressureSensor));
+    }
+
+    /// The left load cell's force rises by `rise_n` over 1 s with the encoder unmoved and
+    /// the left leg's valves at `valves`; whether the left encoder is found stuck.
+    fn force_rises_with_the_knee_unmoved(valves: LegValves, rise_n: f32) -> bool {
+        let (mut sup, scaling, mut sample) = setup();
+        let driven = Actuators::SAFE.with_leg(Leg::Left, valves);
+        let cal = *scaling.calibration();
+        let mut stuck = false;
+        for ms in 2..1_002u64 {
+            let f = rise_n * (ms - 2) as f32 / 1_000.0;
+            sample.force_adc[0] = cal.adc_from_force_n(f);
+            stuck |= sup
+                .check(ms * 1_000, &sample, driven, &scaling)
+                .contains(Fault::AngleSensorLeft);
+        }
+        stuck
+    }
+
+    #[test]
+    fn an_unmoving_encoder_is_stuck_only_in_the_sealed_damper() {
+        assert!(force_rises_with_the_knee_unmoved(LegValves::DAMPER, 150.0));
+        for valves in [
+            LegValves::HOLD_AIR,
+            LegValves::TORQUE,
+            LegValves::RELEASE_ALL,
+        ] {
+            assert!(
+                !force_rises_with_the_knee_unmoved(valves, 150.0),
+                "{valves:?} is not sealed"
+            );
+        }
+        // Sealed, but the force rose less than the rule's threshold.
+        assert!(!force_rises_with_the_knee_unmoved(LegValves::DAMPER, 50.0));
     }
 }
