@@ -295,12 +295,13 @@ fn a_link_scenario_on_hardware_exits_2_naming_the_link_section() {
     );
 }
 
-/// `kneexo sim serve` as a user runs it: it prints the two endpoints, a scenario run against
-/// them from another process passes, and Ctrl-C (SIGINT) stops it with its report and exit 0.
-#[test]
-fn sim_serve_prints_its_endpoints_serves_a_run_and_reports_at_ctrl_c() {
-    use std::io::BufRead;
-    let d = TempDir::new("serve");
+/// Starts `kneexo sim serve --pty` in `dir`; returns the server and its standard output.
+fn serve_on_a_pty(
+    dir: &Path,
+) -> (
+    std::process::Child,
+    std::io::BufReader<std::process::ChildStdout>,
+) {
     let mut server = Command::new(env!("CARGO_BIN_EXE_kneexo"))
         .args([
             "sim",
@@ -311,13 +312,23 @@ fn sim_serve_prints_its_endpoints_serves_a_run_and_reports_at_ctrl_c() {
             "--spin-us",
             "200",
         ])
-        .current_dir(&d.0)
+        .current_dir(dir)
         .env_remove("RUST_LOG")
         .stdout(std::process::Stdio::piped())
         .stderr(std::process::Stdio::null())
         .spawn()
         .expect("start the server");
-    let mut out = std::io::BufReader::new(server.stdout.take().unwrap());
+    let out = std::io::BufReader::new(server.stdout.take().unwrap());
+    (server, out)
+}
+
+/// `kneexo sim serve` as a user runs it: it prints the two endpoints, a scenario run against
+/// them from another process passes, and Ctrl-C (SIGINT) stops it with its report and exit 0.
+#[test]
+fn sim_serve_prints_its_endpoints_serves_a_run_and_reports_at_ctrl_c() {
+    use std::io::BufRead;
+    let d = TempDir::new("serve");
+    let (mut server, mut out) = serve_on_a_pty(&d.0);
     let mut endpoint = |prefix: &str| {
         let mut line = String::new();
         while out.read_line(&mut line).expect("server output") > 0 {
@@ -627,23 +638,7 @@ fn flash_runs_avrdude_with_the_bootloader_arguments_then_confirms_the_handshake(
     let failing = d.write("avrdude-fails", "#!/bin/sh\nexit 3\n");
     std::fs::set_permissions(&failing, std::fs::Permissions::from_mode(0o755)).unwrap();
 
-    let mut server = Command::new(env!("CARGO_BIN_EXE_kneexo"))
-        .args([
-            "sim",
-            "serve",
-            "--pty",
-            "--report-s",
-            "0",
-            "--spin-us",
-            "200",
-        ])
-        .current_dir(&d.0)
-        .env_remove("RUST_LOG")
-        .stdout(std::process::Stdio::piped())
-        .stderr(std::process::Stdio::null())
-        .spawn()
-        .expect("start the server");
-    let mut out = std::io::BufReader::new(server.stdout.take().unwrap());
+    let (mut server, mut out) = serve_on_a_pty(&d.0);
     let mut line = String::new();
     let port = loop {
         line.clear();
