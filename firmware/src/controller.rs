@@ -274,6 +274,14 @@ impl Controller {
         self.outbox.queued()
     }
 
+    /// The room reserved for the message [`Controller::frame_pending`] frames next, bytes:
+    /// its exact frame length for an event or an answer, the longest telemetry frame
+    /// (74 B) for a telemetry frame; `None` when nothing is queued. The board estimates a
+    /// framing's time from it.
+    pub fn next_queued_frame_len(&self) -> Option<usize> {
+        self.outbox.next_queued_len()
+    }
+
     /// Reports the execution time of the last tick, measured with the board's clock.
     pub fn record_step_time(&mut self, elapsed_us: u32) {
         self.timing.record(elapsed_us);

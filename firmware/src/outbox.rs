@@ -427,6 +427,14 @@ impl Outbox {
         self.queue_len
     }
 
+    /// The room reserved for the message [`Outbox::frame_pending`] frames next, bytes
+    /// ([`queued_frame_len`]: its exact frame length for an event or an answer,
+    /// [`MAX_TELEMETRY_FRAME_LEN`] for a telemetry frame); `None` when nothing is queued. A
+    /// board that frames between ticks can estimate the framing's time from it.
+    pub fn next_queued_len(&self) -> Option<usize> {
+        (self.queue_len > 0).then(|| self.queue[self.queue_head].reserved as usize)
+    }
+
     /// Opens or closes the stream of events and telemetry.
     pub fn set_open(&mut self, open: bool) {
         self.open = open;
@@ -1169,6 +1177,40 @@ mod tests {
         want.extend([1, 2]);
         assert_eq!(times, want);
         assert_eq!(outbox.dropped(), 0);
+    }
+
+    #[test]
+    fn the_next_queued_length_is_what_the_next_framing_writes_or_the_telemetry_bound() {
+        let mut outbox = Outbox::new();
+        outbox.set_deferred_framing(true);
+        outbox.set_open(true);
+        assert_eq!(outbox.next_queued_len(), None);
+        outbox.event(
+            1_234_567,
+            EventKind::PumpChanged {
+                on: true,
+                pump_on_total_ms: 70_000,
+            },
+        );
+        assert!(outbox.telemetry(telemetry(2)));
+        outbox.answer(Answer::Ack { request_id: 300 });
+        outbox.end_tick();
+        assert_eq!(outbox.queued(), 3);
+        let mut framed = Vec::new();
+        while let Some(next) = outbox.next_queued_len() {
+            let before = outbox.len();
+            assert!(outbox.frame_pending());
+            framed.push((next, outbox.len() - before));
+        }
+        assert_eq!(framed.len(), 3);
+        assert_eq!(framed[0].0, framed[0].1, "the event, exact");
+        assert_eq!(
+            framed[1].0, MAX_TELEMETRY_FRAME_LEN,
+            "the telemetry, its bound"
+        );
+        assert!(framed[1].1 < MAX_TELEMETRY_FRAME_LEN);
+        assert_eq!(framed[2].0, framed[2].1, "the answer, exact");
+        assert_eq!(kinds(&drain(&mut outbox)), ['E', 'T', 'A']);
     }
 
     #[test]

@@ -127,40 +127,74 @@ fn main() -> ! {
     }
 }
 
-/// Frames queued messages between ticks, one at a time and only when the worst framing
-/// seen so far still ends before the next compare match: a frame in progress never delays
-/// a tick. The first estimate is [`FIRST_FRAMING_ESTIMATE_US`]; every frame's own time (on
-/// Timer1) raises it if it took longer.
+/// Frames queued messages between ticks, as many as fit: each one only if its estimated
+/// framing time still ends [`FRAMING_MARGIN_US`] before the next compare match, so a frame
+/// in progress never delays a tick.
+///
+/// The estimate is linear in the room the core reserved for the message
+/// (`Controller::next_queued_frame_len`: an event's or answer's exact frame length, 74 B
+/// for any telemetry frame): `fixed_us + len × per_byte`. Each frame's own time (on Timer1)
+/// is checked against its estimate; one that took longer raises the model until it
+/// matches — the per-byte cost for a long frame (≥ [`LONG_FRAME_LEN`]), the fixed cost for
+/// a short one — so no framing measured so far is ever estimated short, and a slow
+/// telemetry frame does not make the short events wait for its slack.
 struct Framer {
-    worst_us: u32,
+    fixed_us: u32,
+    /// Per byte, 1/256 µs.
+    per_byte_q8: u32,
 }
 
-/// The longest `frame_pending` expected before one was measured, µs: the worst measured on
-/// this chip (a telemetry frame, firmware/README.md "Step time"), with room to spare.
-const FIRST_FRAMING_ESTIMATE_US: u32 = 450;
+/// The first fixed cost, µs: the probe's event or answer framing (185 µs for 12–15 B,
+/// `crc-table`, no interrupts, firmware/README.md "Step time") less its bytes at
+/// [`FIRST_PER_BYTE_Q8`], with room for the interrupts.
+const FIRST_FIXED_US: u32 = 150;
+/// The first per-byte cost, 1/256 µs (4 µs): the probe's telemetry frame (310 µs for
+/// 35–48 B) against its events, ≈ 4 µs a byte; estimated at the 74 B reserved for any
+/// telemetry frame, it gives 446 µs, above the 310 µs measured.
+const FIRST_PER_BYTE_Q8: u32 = 4 * 256;
+/// A frame this long or longer raises the per-byte cost when it took longer than
+/// estimated, a shorter one the fixed cost, bytes: events and acks are 8–18 B, a
+/// telemetry frame is reserved at 74 B.
+const LONG_FRAME_LEN: u32 = 32;
 /// Kept free before the next compare match for the interrupts that run meanwhile, µs.
 const FRAMING_MARGIN_US: u32 = 50;
 
 impl Framer {
     const fn new() -> Framer {
         Framer {
-            worst_us: FIRST_FRAMING_ESTIMATE_US,
+            fixed_us: FIRST_FIXED_US,
+            per_byte_q8: FIRST_PER_BYTE_Q8,
         }
     }
 
-    /// Frames one queued message if it fits before the tick after `tick_us`.
+    /// The estimated time to frame a message of `len` reserved bytes, µs.
+    fn estimate_us(&self, len: u32) -> u32 {
+        self.fixed_us + (self.per_byte_q8 * len).div_ceil(256)
+    }
+
+    /// Frames the next queued message if its estimate ends before the tick after
+    /// `tick_us`.
     fn frame_if_time(&mut self, controller: &mut Controller, tick_us: u64) {
-        if controller.queued_messages() == 0 {
+        let Some(len) = controller.next_queued_frame_len() else {
             return;
-        }
+        };
+        let len = len as u32;
         let start_us = clock::now_us();
         let into_tick_us = (start_us - tick_us).min(u32::MAX as u64) as u32;
-        if into_tick_us + self.worst_us + FRAMING_MARGIN_US > kneexo_firmware::CONTROL_PERIOD_US {
+        let estimate_us = self.estimate_us(len);
+        if into_tick_us + estimate_us + FRAMING_MARGIN_US > kneexo_firmware::CONTROL_PERIOD_US
+        {
             return;
         }
         controller.frame_pending();
         let took_us = (clock::now_us() - start_us).min(u32::MAX as u64) as u32;
-        self.worst_us = self.worst_us.max(took_us);
+        if took_us > estimate_us {
+            if len >= LONG_FRAME_LEN {
+                self.per_byte_q8 = ((took_us - self.fixed_us) * 256).div_ceil(len);
+            } else {
+                self.fixed_us += took_us - estimate_us;
+            }
+        }
     }
 }
 

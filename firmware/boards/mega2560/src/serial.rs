@@ -130,8 +130,11 @@ const DOR0: u8 = 1 << 3;
 /// and queues the boot delimiter. Interrupts must still be off.
 pub fn init() {
     let u = usart();
-    u.ubrr0().write(|w| w.set(UBRR0));
+    // U2X0 before the rate: the chip takes both whenever written, but simavr derives its
+    // byte time from U2X0 as it stands when UBRR0 is written, and with U2X0 still clear
+    // it ran this UART at half the rate (187 µs a byte instead of 93.5 µs).
     u.ucsr0a().write(|w| w.u2x0().set_bit());
+    u.ubrr0().write(|w| w.set(UBRR0));
     u.ucsr0c().write(|w| {
         w.umsel0()
             .usart_async()
