@@ -17,8 +17,8 @@
 //!        round), Timer1 started, watchdog armed (32 ms), interrupts on ──▶ Idle
 //!  Idle ──a tick is due (Timer1 counted a compare match not yet served)──▶ Control
 //!  Idle ──no tick due──▶ Between: bytes moved from the core's ring to the UART ring, then
-//!        one queued message framed (Controller::frame_pending) if one is queued and the
-//!        worst framing seen still ends before the next compare match ──▶ Idle
+//!        the next queued message framed (Controller::frame_pending) if its estimated
+//!        framing time still ends before the next compare match ──▶ Idle (so several a tick)
 //!  Control: ≤ MAX_RX_PER_TICK received bytes → handle_rx; the last closed sensor round →
 //!           step (which queues its messages, deferred framing); PORTA written; bytes moved
 //!           to the UART ring; step time recorded; watchdog fed ──▶ Idle
@@ -27,9 +27,12 @@
 //!
 //! Framing is deferred (`Controller::set_deferred_framing`): the step only queues its
 //! events, telemetry and answers, and the loop frames them one at a time between ticks. A
-//! frame is begun only if the longest framing seen so far (`Framer`, on Timer1) still ends
+//! frame is begun only if its estimated framing time (`Framer`: linear in the room the core
+//! reserved for it, raised by every frame measured on Timer1 that took longer) still ends
 //! before the next compare match, so framing never delays a tick; what does not fit waits
 //! for the next tick's slack, and the core's queue paces telemetry by it as by a slow link.
+//! A fault's events (8–18 B) go two or three a tick; before, every message waited for the
+//! slack of the longest framing seen (a telemetry frame), so one a tick at best.
 //!
 //! The loop polls rather than sleeping in idle mode between ticks: avr-tester 0.6.4, which
 //! runs this ELF in simavr for the processor-in-the-loop tests, stops with a panic ("AVR went
@@ -45,12 +48,15 @@
 //!
 //! Measured in the processor-in-the-loop paper session (firmware/README.md, "A tick that
 //! carries out a request"): the set-up's ticks overrun — the `Configure` tick takes
-//! 1 839 µs (its frame's decoding and the soft-float derivations, in the tick), the `Arm`
-//! tick over 1 ms — 3 overruns in all; after the first armed tick none, worst 915 µs (a
+//! 1 844 µs (its frame's decoding and the soft-float derivations, in the tick) — 2 overruns
+//! in all, both by 0.25 s; after the first armed tick none, worst 915 µs (a
 //! tick with both legs' phase transitions). A tick here takes ≈ 0.2 ms more than the
 //! core's step under simavr (before the hello: worst 434 µs, against a quiet step's 213 µs
 //! there): the interrupts (≈ 20 TWI a tick, the USART, the ADC, Timer1), the loop's
 //! latency to the compare match and the tick's own driver work.
+//!
+//! Fault reports (firmware/README.md, "A fault's report on the board"): the six shipped
+//! scenarios bounded at 22 ms show the safe state at the host 14–18 ms after the action.
 #![no_std]
 #![no_main]
 #![feature(abi_avr_interrupt, asm_experimental_arch)]
