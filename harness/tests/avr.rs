@@ -224,20 +224,15 @@ fn a_two_repetition_paper_session_passes_on_the_board() {
     assert_eq!(r.analysis.legs[0].len(), 2, "two repetitions seen");
 }
 
-/// The shipped scenario with its reaction bound re-derived for the board (its 22 ms assume
-/// the host core's instant framing and 10-bit bytes): the fault's sample (1 ms), the step
-/// that latches it (1 ms), the next telemetry frame (≤ 10 ms), the board framing the two
-/// events and that frame between ticks (≈ 1.1 ms each on the AVR, bitwise CRC: 3.3 ms), and
-/// their ≈ 120 bytes at simavr's 93.5 µs a byte (11.2 ms): 26.5 ms, rounded up to 27.
+/// The shipped scenario, unchanged: its 22 ms bound (the fault's sample, the latching step,
+/// the fault's frames on a 115 200 baud line) holds on the board too, which frames the
+/// fault's events and its telemetry frame between ticks as fast as each still fits.
 #[test]
 fn a_disconnected_angle_encoder_nacks_and_the_board_latches_its_fault() {
-    let shipped =
-        std::fs::read_to_string(scenario("scenarios/faults/angle-encoder-disconnected.toml"))
-            .unwrap();
-    assert_eq!(shipped.matches("within_ms = 22").count(), 1);
-    let path = tmp("angle-encoder-disconnected.toml");
-    std::fs::write(&path, shipped.replace("within_ms = 22", "within_ms = 27")).unwrap();
-    let r = run_on_board(&path, &tmp("angle-encoder-disconnected.avr.jsonl"));
+    let r = run_on_board(
+        &scenario("scenarios/faults/angle-encoder-disconnected.toml"),
+        &tmp("angle-encoder-disconnected.avr.jsonl"),
+    );
     assert_passed(&r);
 }
 
