@@ -26,7 +26,7 @@ use core::marker::PhantomData;
 use serde::de::DeserializeOwned;
 
 use crate::error::DecodeError;
-use crate::frame::{CRC_LEN, DELIMITER, MAX_ENCODED_BODY_LEN, checksum};
+use crate::frame::{CRC_LEN, Channel, DELIMITER, MAX_ENCODED_BODY_LEN, frame_check};
 
 /// What one call to [`Decoder::feed`] produced.
 #[derive(Debug, PartialEq, Eq)]
@@ -127,7 +127,7 @@ impl<T> Decoder<T> {
     }
 }
 
-impl<T: DeserializeOwned> Decoder<T> {
+impl<T: DeserializeOwned + Channel> Decoder<T> {
     /// Feeds bytes until a frame ends or the input is used up.
     pub fn feed<'a>(&mut self, input: &'a [u8]) -> Feed<'a, T> {
         for (i, &byte) in input.iter().enumerate() {
@@ -178,7 +178,7 @@ impl<T: DeserializeOwned> Decoder<T> {
         }
         let (payload, crc) = body[..n].split_at(n - CRC_LEN);
         let sent = u32::from_le_bytes([crc[0], crc[1], crc[2], crc[3]]);
-        if checksum(payload) != sent {
+        if frame_check(T::LINK_BYTE, payload) != sent {
             self.stats.crc_errors += 1;
             return Err(DecodeError::Crc);
         }

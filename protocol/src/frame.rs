@@ -43,11 +43,30 @@ type CrcTable = crc::Table<16>;
 /// The frame check: CRC-32C. A `static`, so its table exists once.
 pub static CRC32C: crc::Crc<u32, CrcTable> = crc::Crc::<u32, CrcTable>::new(&crc::CRC_32_ISCSI);
 
-/// The CRC-32C of a payload. Never inlined: one copy of the table loop, and on AVR a
-/// firmware's long control function stays within the reach of relative branches.
+/// The CRC-32C of bytes, the plain check (its value over `123456789` is `0xE3069283`).
+pub fn checksum(bytes: &[u8]) -> u32 {
+    CRC32C.checksum(bytes)
+}
+
+/// The link and direction a message type travels on: a byte that the CRC of every frame of
+/// that type covers but no frame carries (WIRE.md §2, in the spirit of MAVLink's
+/// CRC_EXTRA). A frame is then valid only where it was meant to go: one sent on another
+/// link, or the other way, fails the receiver's CRC check like a damaged frame (with
+/// probability 1 − 2⁻³²) instead of decoding as a message of the receiver's type.
+pub trait Channel {
+    /// The link byte (WIRE.md §1).
+    const LINK_BYTE: u8;
+}
+
+/// The frame check of a payload on the link `link_byte`: CRC-32C over the link byte, then
+/// the payload. Never inlined: one copy of the table loop, and on AVR a firmware's long
+/// control function stays within the reach of relative branches.
 #[inline(never)]
-pub fn checksum(payload: &[u8]) -> u32 {
-    CRC32C.checksum(payload)
+pub fn frame_check(link_byte: u8, payload: &[u8]) -> u32 {
+    let mut digest = CRC32C.digest();
+    digest.update(&[link_byte]);
+    digest.update(payload);
+    digest.finalize()
 }
 
 /// Serializes `message` and frames it into `out`; returns the number of bytes written,
@@ -58,7 +77,7 @@ pub fn checksum(payload: &[u8]) -> u32 {
 /// where it stands (a body of at most [`MAX_BODY_LEN`] < 254 bytes grows by exactly its
 /// one overhead byte, `out[0]`); on the ATmega2560 this is several times faster than a
 /// separate body buffer and `cobs::try_encode` (firmware/README.md, "Step time").
-pub fn encode<T: Serialize>(message: &T, out: &mut [u8]) -> Result<usize, EncodeError> {
+pub fn encode<T: Serialize + Channel>(message: &T, out: &mut [u8]) -> Result<usize, EncodeError> {
     let room = out.len().min(MAX_FRAME_LEN);
     let payload_len = match out.get_mut(1..room.saturating_sub(CRC_LEN + 1)) {
         Some(window) => match postcard::to_slice(message, window) {
@@ -68,7 +87,7 @@ pub fn encode<T: Serialize>(message: &T, out: &mut [u8]) -> Result<usize, Encode
         None => return Err(too_long_or_small(message, room)),
     };
     let body_len = payload_len + CRC_LEN;
-    let crc = checksum(&out[1..=payload_len]).to_le_bytes();
+    let crc = frame_check(T::LINK_BYTE, &out[1..=payload_len]).to_le_bytes();
     out[1 + payload_len..=body_len].copy_from_slice(&crc);
     cobs_in_place(out, body_len)
 }
@@ -92,7 +111,7 @@ fn too_long_or_small<T: Serialize>(message: &T, room: usize) -> EncodeError {
 ///
 /// Errors: [`EncodeError::PayloadTooLong`] if the payload exceeds [`MAX_PAYLOAD_LEN`] with
 /// room for the longest frame, else [`EncodeError::BufferTooSmall`] if the frame does not fit.
-pub fn encode_into_ring<T: Serialize>(
+pub fn encode_into_ring<T: Serialize + Channel>(
     message: &T,
     ring: &mut [u8; RING_LEN],
     start: u8,
@@ -114,9 +133,10 @@ pub fn encode_into_ring<T: Serialize>(
     let pos = |i: u8| start.wrapping_add(i) as usize;
     let from = start.wrapping_add(1) as usize;
     let crc = if from + payload_len <= RING_LEN {
-        checksum(&ring[from..from + payload_len])
+        frame_check(T::LINK_BYTE, &ring[from..from + payload_len])
     } else {
         let mut digest = CRC32C.digest();
+        digest.update(&[T::LINK_BYTE]);
         digest.update(&ring[from..]);
         digest.update(&ring[..from + payload_len - RING_LEN]);
         digest.finalize()
@@ -229,7 +249,7 @@ pub struct Frame {
 
 impl Frame {
     /// Frames `message`.
-    pub fn new<T: Serialize>(message: &T) -> Result<Frame, EncodeError> {
+    pub fn new<T: Serialize + Channel>(message: &T) -> Result<Frame, EncodeError> {
         let mut bytes = [0u8; MAX_FRAME_LEN];
         let len = encode(message, &mut bytes)?;
         Ok(Frame {
@@ -288,10 +308,13 @@ mod tests {
         messages
     }
 
-    /// The frame of `encode` as the old way built it: a body buffer, then `cobs::encode`.
+    /// The frame of `encode` built the plain way: a body buffer, the CRC over the link byte
+    /// and the payload, then `cobs::encode`.
     fn reference_frame(message: &DeviceToHost) -> Vec<u8> {
         let mut body = postcard::to_allocvec(message).unwrap();
-        let crc = CRC32C.checksum(&body);
+        let mut covered = vec![DeviceToHost::LINK_BYTE];
+        covered.extend_from_slice(&body);
+        let crc = CRC32C.checksum(&covered);
         body.extend_from_slice(&crc.to_le_bytes());
         let mut frame = vec![0u8; cobs::max_encoding_length(body.len())];
         let n = cobs::encode(&body, &mut frame);
@@ -340,7 +363,12 @@ mod tests {
             assert_eq!(encode(&message, &mut out), Err(EncodeError::BufferTooSmall));
         }
         // A byte slice of 80 bytes: a one-byte length and 80 bytes of payload.
-        let long = &[7u8; MAX_PAYLOAD_LEN][..];
+        #[derive(serde::Serialize)]
+        struct Long<'a>(&'a [u8]);
+        impl Channel for Long<'_> {
+            const LINK_BYTE: u8 = 0;
+        }
+        let long = Long(&[7u8; MAX_PAYLOAD_LEN][..]);
         let mut ring = [0u8; RING_LEN];
         assert_eq!(
             encode_into_ring(&long, &mut ring, 0, RING_LEN),

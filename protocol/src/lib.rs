@@ -27,6 +27,7 @@ pub mod units;
 
 pub use decoder::{Decoder, DecoderStats, Feed};
 pub use error::{DecodeError, EncodeError};
+pub use frame::Channel;
 pub use message::{
     Command, Config, DeviceMessage, DeviceToHost, Event, EventKind, FirmwareVersion, HelloReply,
     HostToDevice, LegTelemetry, LinkCounters, NackReason, Telemetry, Thresholds,
@@ -40,7 +41,7 @@ use postcard_schema::Schema;
 
 /// The protocol version. Moves when the meaning of a message changes, or when the layout
 /// changes (see `WIRE.md`, "Stability").
-pub const PROTOCOL_VERSION: u16 = 1;
+pub const PROTOCOL_VERSION: u16 = 2;
 
 /// Every top-level message set, so that the schema id covers all of them. Never sent.
 #[derive(Schema)]

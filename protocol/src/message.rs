@@ -25,6 +25,11 @@ pub struct HostToDevice {
     pub command: Command,
 }
 
+impl crate::frame::Channel for HostToDevice {
+    /// Device link, host → device.
+    const LINK_BYTE: u8 = 0x01;
+}
+
 /// What the host asks of the device.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Schema)]
 #[cfg_attr(feature = "proptest", derive(proptest_derive::Arbitrary))]
@@ -108,6 +113,11 @@ pub struct DeviceToHost {
     pub seq: u16,
     /// The message.
     pub message: DeviceMessage,
+}
+
+impl crate::frame::Channel for DeviceToHost {
+    /// Device link, device → host.
+    const LINK_BYTE: u8 = 0x02;
 }
 
 /// What the device sends.

@@ -40,6 +40,11 @@ pub enum PlantToBoard {
     },
 }
 
+impl crate::frame::Channel for PlantToBoard {
+    /// Plant link, plant → board.
+    const LINK_BYTE: u8 = 0x05;
+}
+
 /// Board → plant.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Schema)]
 #[cfg_attr(feature = "proptest", derive(proptest_derive::Arbitrary))]
@@ -51,4 +56,9 @@ pub enum BoardToPlant {
         /// Valves and pump.
         actuators: Actuators,
     },
+}
+
+impl crate::frame::Channel for BoardToPlant {
+    /// Plant link, board → plant.
+    const LINK_BYTE: u8 = 0x06;
 }

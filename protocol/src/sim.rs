@@ -218,6 +218,11 @@ pub struct SimRequest {
     pub command: SimCommand,
 }
 
+impl crate::frame::Channel for SimRequest {
+    /// Simulator control channel, host → simulator.
+    const LINK_BYTE: u8 = 0x03;
+}
+
 /// Why the simulator refused a request.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize, Schema)]
 #[cfg_attr(feature = "proptest", derive(proptest_derive::Arbitrary))]
@@ -272,6 +277,11 @@ pub enum SimReply {
         /// Device → host since the last reset.
         to_host: LinkDamage,
     },
+}
+
+impl crate::frame::Channel for SimReply {
+    /// Simulator control channel, simulator → host.
+    const LINK_BYTE: u8 = 0x04;
 }
 
 impl SimReply {

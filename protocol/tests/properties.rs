@@ -5,13 +5,13 @@
 use kneexo_protocol::plant::{BoardToPlant, PlantToBoard};
 use kneexo_protocol::sim::{SimReply, SimRequest};
 use kneexo_protocol::{
-    Decoder, DeviceToHost, Feed, HostToDevice,
+    Channel, DecodeError, Decoder, DeviceToHost, Feed, HostToDevice,
     frame::{self, MAX_FRAME_LEN},
 };
 use proptest::prelude::*;
 use serde::{Serialize, de::DeserializeOwned};
 
-fn round_trip<T: Serialize + DeserializeOwned + PartialEq + core::fmt::Debug>(msg: &T) {
+fn round_trip<T: Serialize + DeserializeOwned + Channel + PartialEq + core::fmt::Debug>(msg: &T) {
     let mut wire = [0u8; MAX_FRAME_LEN];
     let n = frame::encode(msg, &mut wire).expect("every message fits a frame");
     assert!(n <= MAX_FRAME_LEN);
@@ -30,8 +30,91 @@ fn round_trip<T: Serialize + DeserializeOwned + PartialEq + core::fmt::Debug>(ms
     }
 }
 
+/// The frame of `msg` fed to every receiver of the six link directions: the receiver of its
+/// own type gives it back; every other one rejects it as a CRC mismatch, counts it, and
+/// yields nothing.
+fn only_its_own_link_takes<T: Serialize + Channel>(msg: &T) {
+    let mut wire = [0u8; MAX_FRAME_LEN];
+    let n = frame::encode(msg, &mut wire).expect("every message fits a frame");
+    let frame = &wire[..n];
+    fn receive<R: DeserializeOwned + Channel>(frame: &[u8]) -> (bool, u32) {
+        let mut decoder = Decoder::<R>::new();
+        let taken = match decoder.feed(frame) {
+            Feed::Message { .. } => true,
+            Feed::Error { error, .. } => {
+                assert_eq!(error, DecodeError::Crc);
+                false
+            }
+            Feed::Consumed => panic!("a whole frame was fed"),
+        };
+        (taken, decoder.stats().crc_errors)
+    }
+    let results = [
+        (HostToDevice::LINK_BYTE, receive::<HostToDevice>(frame)),
+        (DeviceToHost::LINK_BYTE, receive::<DeviceToHost>(frame)),
+        (SimRequest::LINK_BYTE, receive::<SimRequest>(frame)),
+        (SimReply::LINK_BYTE, receive::<SimReply>(frame)),
+        (PlantToBoard::LINK_BYTE, receive::<PlantToBoard>(frame)),
+        (BoardToPlant::LINK_BYTE, receive::<BoardToPlant>(frame)),
+    ];
+    for (link, (taken, crc_errors)) in results {
+        let own = link == T::LINK_BYTE;
+        assert_eq!(
+            taken,
+            own,
+            "link {link:#04x} of a {:#04x} frame",
+            T::LINK_BYTE
+        );
+        assert_eq!(crc_errors, u32::from(!own), "counted on link {link:#04x}");
+    }
+}
+
+#[test]
+fn the_six_link_bytes_differ() {
+    let mut bytes = [
+        HostToDevice::LINK_BYTE,
+        DeviceToHost::LINK_BYTE,
+        SimRequest::LINK_BYTE,
+        SimReply::LINK_BYTE,
+        PlantToBoard::LINK_BYTE,
+        BoardToPlant::LINK_BYTE,
+    ];
+    bytes.sort_unstable();
+    assert!(bytes.windows(2).all(|w| w[0] != w[1]), "{bytes:?}");
+}
+
 proptest! {
     #![proptest_config(ProptestConfig::with_cases(512))]
+
+    // Every message of every link is rejected and counted on every other link.
+    #[test]
+    fn a_host_message_is_taken_on_the_device_link_towards_the_device_only(m: HostToDevice) {
+        only_its_own_link_takes(&m);
+    }
+
+    #[test]
+    fn a_device_message_is_taken_on_the_device_link_towards_the_host_only(m: DeviceToHost) {
+        only_its_own_link_takes(&m);
+    }
+
+    #[test]
+    fn a_simulator_request_is_taken_by_the_simulator_only(m: SimRequest) {
+        only_its_own_link_takes(&m);
+    }
+
+    #[test]
+    fn a_simulator_reply_is_taken_by_the_harness_only(m: SimReply) {
+        only_its_own_link_takes(&m);
+    }
+
+    #[test]
+    fn plant_link_messages_are_taken_in_their_own_direction_only(
+        down: PlantToBoard,
+        up: BoardToPlant,
+    ) {
+        only_its_own_link_takes(&down);
+        only_its_own_link_takes(&up);
+    }
 
     #[test]
     fn host_messages_round_trip(msg: HostToDevice) { round_trip(&msg); }

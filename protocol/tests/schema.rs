@@ -4,7 +4,8 @@
 
 use kneexo_protocol::{PROTOCOL_VERSION, SCHEMA_ID};
 
-/// The schema id of protocol version 1 as documented in WIRE.md.
+/// The schema id of protocol version 2 as documented in WIRE.md (version 2 changed the
+/// framing, not the layout: the link byte under the CRC).
 const PINNED_SCHEMA_ID: u32 = 0xa183_cfcd;
 
 #[test]
@@ -15,7 +16,7 @@ fn schema_id_is_pinned_to_the_documented_layout() {
          update WIRE.md's vectors and schema id, bump PROTOCOL_VERSION if this layout was \
          released, then move the pin"
     );
-    assert_eq!(PROTOCOL_VERSION, 1);
+    assert_eq!(PROTOCOL_VERSION, 2);
 }
 
 #[test]

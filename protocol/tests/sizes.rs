@@ -4,7 +4,7 @@
 
 use kneexo_protocol::*;
 
-fn frame_len<T: serde::Serialize>(msg: &T) -> usize {
+fn frame_len<T: serde::Serialize + Channel>(msg: &T) -> usize {
     let mut buf = [0u8; frame::MAX_FRAME_LEN];
     frame::encode(msg, &mut buf).expect("fits")
 }

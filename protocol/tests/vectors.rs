@@ -454,7 +454,7 @@ fn wire_md_vectors() -> BTreeMap<String, Vector> {
 
 fn check<T>(name: &str, msg: &T, v: &Vector)
 where
-    T: Serialize + DeserializeOwned + PartialEq + core::fmt::Debug,
+    T: Serialize + DeserializeOwned + kneexo_protocol::Channel + PartialEq + core::fmt::Debug,
 {
     let payload = postcard::to_allocvec(msg).unwrap();
     assert_eq!(

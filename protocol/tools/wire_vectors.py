@@ -8,6 +8,7 @@ encoder and decoder. Run: python3 protocol/tools/wire_vectors.py > /tmp/vectors.
 """
 import sys
 
+PROTOCOL_VERSION = 2
 SCHEMA_ID = int(sys.argv[1], 16) if len(sys.argv) > 1 else 0xA183CFCD
 
 
@@ -65,8 +66,27 @@ def cobs(data):
     return bytes(out)
 
 
-def frame(payload):
-    return cobs(payload + crc32c(payload).to_bytes(4, "little")) + b"\x00"
+# The link byte of each link and direction (WIRE.md §1): covered by the CRC, never sent.
+LINK_BYTE = {
+    "host": 0x01,
+    "device": 0x02,
+    "sim": 0x03,
+    "sim.reply": 0x04,
+    "plant.sample": 0x05,
+    "plant.outputs": 0x06,
+}
+
+
+def link_byte(name):
+    for prefix in ("sim.reply", "plant.sample", "plant.outputs", "host", "device", "sim"):
+        if name == prefix or name.startswith(prefix + "."):
+            return LINK_BYTE[prefix]
+    raise ValueError(f"no link for vector {name}")
+
+
+def frame(payload, link):
+    crc = crc32c(bytes([link]) + payload)
+    return cobs(payload + crc.to_bytes(4, "little")) + b"\x00"
 
 
 def cat(*parts):
@@ -118,7 +138,7 @@ CONFIG = cat(varint(421_325), varint(10_000),
              varint(250), varint(10))
 
 VECTORS = [
-    ("host.hello", host(1, 0, varint(1), varint(SCHEMA_ID))),
+    ("host.hello", host(1, 0, varint(PROTOCOL_VERSION), varint(SCHEMA_ID))),
     ("host.heartbeat", host(2, 1)),
     ("host.set_mode", host(3, 2, varint(MODE["Assisted"]))),
     ("host.configure", host(4, 3, CONFIG)),
@@ -128,7 +148,7 @@ VECTORS = [
     ("host.clear_fault", host(8, 7)),
     ("host.ping", host(9, 8, varint(0xDEADBEEF))),
     ("host.bench", host(10, 9, u8(0b10_0011))),
-    ("device.hello_reply", device(0, 0, varint(1), varint(1), varint(SCHEMA_ID), boolean(True),
+    ("device.hello_reply", device(0, 0, varint(1), varint(PROTOCOL_VERSION), varint(SCHEMA_ID), boolean(True),
                                   u8(0), u8(1), u8(0), varint(BOARD["HostSimulator"]),
                                   varint(1000), varint(RESET_CAUSE["Watchdog"]))),
     ("device.ack", device(1, 1, varint(3))),
@@ -195,7 +215,7 @@ def main():
     for name, payload in VECTORS:
         print(f"vector:  {name}")
         print(f"payload: {hexs(payload)}")
-        print(f"frame:   {hexs(frame(payload))}")
+        print(f"frame:   {hexs(frame(payload, link_byte(name)))}")
         print()
 
 

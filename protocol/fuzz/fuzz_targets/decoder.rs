@@ -12,7 +12,7 @@ use libfuzzer_sys::fuzz_target;
 
 fn run<T>(data: &[u8], piece: usize)
 where
-    T: serde::de::DeserializeOwned + serde::Serialize + PartialEq + core::fmt::Debug,
+    T: serde::de::DeserializeOwned + serde::Serialize + kneexo_protocol::Channel + PartialEq + core::fmt::Debug,
 {
     let mut decoder = Decoder::<T>::new();
     for chunk in data.chunks(piece.max(1)) {

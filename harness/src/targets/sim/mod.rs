@@ -509,7 +509,7 @@ impl<E: Exo> SimulatorChannel for SimTarget<E> {
 /// Encodes a message into a frame and decodes it again, as a link would carry it.
 fn through_wire<T>(msg: &T) -> Result<T, TransportError>
 where
-    T: serde::Serialize + serde::de::DeserializeOwned,
+    T: serde::Serialize + serde::de::DeserializeOwned + kneexo_protocol::Channel,
 {
     let wire = frame::Frame::new(msg).map_err(|e| TransportError::Simulator(e.to_string()))?;
     match Decoder::<T>::new().feed(wire.as_bytes()) {
