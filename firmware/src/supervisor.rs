@@ -479,17 +479,20 @@ mod tests {
 
     #[test]
     fn an_encoder_reading_beyond_twelve_bits_faults_even_if_not_the_failed_marker() {
-        let (mut sup, scaling, mut sample) = setup();
+        // On the first sample, so that no jump rule can see it instead.
+        let scaling = Scaling::new(&SensorCalibration::DEFAULT);
         for counts in [
             AS5600_COUNTS_PER_REV,
-            AS5600_COUNTS_PER_REV + 1000,
+            AS5600_COUNTS_PER_REV + 1024,
             READ_FAILED,
         ] {
+            let mut sample = calm(&scaling);
             sample.angle_counts[1] = counts;
-            let found = sup.check(2_000, &sample, Actuators::SAFE, &scaling);
-            assert!(
-                found.contains(Fault::AngleSensorRight),
-                "{counts}: {found:?}"
+            let found = Supervisor::new().check(1_000, &sample, Actuators::SAFE, &scaling);
+            assert_eq!(
+                found,
+                FaultFlags::NONE.with(Fault::AngleSensorRight),
+                "{counts}"
             );
         }
     }
@@ -506,10 +509,7 @@ mod tests {
 
     #[test]
     fn a_flat_pressure_is_stuck_only_while_the_pump_feeds_a_closed_manifold() {
-        let holding = Actuators::SAFE
-            .with_leg(Leg::Left, LegValves::HOLD_AIR)
-            .with_leg(Leg::Right, LegValves::HOLD_AIR);
-        let closed = pump::drive(holding, true);
+        let closed = closed_manifold();
         assert!(closed.pump() && closed.energised(Valve::Pump));
         assert!(flat_pressure_while_pumping(closed).contains(Fault::PressureSensor));
         // Valve P open: the pump vents, the pressure need not rise.
@@ -518,6 +518,72 @@ mod tests {
         // A leg releasing all: the manifold vents through it.
         let releasing = closed.with_leg(Leg::Right, LegValves::RELEASE_ALL);
         assert!(!flat_pressure_while_pumping(releasing).contains(Fault::PressureSensor));
+    }
+
+    fn closed_manifold() -> Actuators {
+        let holding = Actuators::SAFE
+            .with_leg(Leg::Left, LegValves::HOLD_AIR)
+            .with_leg(Leg::Right, LegValves::HOLD_AIR);
+        pump::drive(holding, true)
+    }
+
+    #[test]
+    fn a_pressure_window_started_on_a_closed_manifold_ends_when_it_opens() {
+        let (mut sup, scaling, sample) = setup();
+        let closed = closed_manifold();
+        let vented = closed.with_valve(Valve::Pump, kneexo_protocol::ValvePosition::One);
+        let mut found = FaultFlags::NONE;
+        for ms in 2..4_002u64 {
+            // Closed for the first second, then valve P vents for the rest.
+            let driven = if ms < 1_000 { closed } else { vented };
+            found = FaultFlags(found.0 | sup.check(ms * 1_000, &sample, driven, &scaling).0);
+        }
+        assert_eq!(found, FaultFlags::NONE);
+    }
+
+    /// The pump feeds a closed manifold for 3.5 s; after 1 s the reading steps up by
+    /// `rise_counts` and stays. Whether the pressure sensor is found stuck.
+    fn stuck_after_a_rise_of(rise_counts: u16) -> bool {
+        let (mut sup, scaling, mut sample) = setup();
+        let closed = closed_manifold();
+        let start = sample.pressure_adc;
+        let mut found = FaultFlags::NONE;
+        for ms in 2..3_502u64 {
+            if ms == 1_000 {
+                sample.pressure_adc = start + rise_counts;
+            }
+            found = FaultFlags(found.0 | sup.check(ms * 1_000, &sample, closed, &scaling).0);
+        }
+        found.contains(Fault::PressureSensor)
+    }
+
+    #[test]
+    fn a_rise_of_more_than_the_stuck_threshold_restarts_the_pressure_window() {
+        // 3.5 s in all: stuck unless the rise at 1 s restarted the 3 s window.
+        assert!(stuck_after_a_rise_of(0));
+        assert!(stuck_after_a_rise_of(STUCK_PRESSURE_RISE_COUNTS));
+        assert!(!stuck_after_a_rise_of(STUCK_PRESSURE_RISE_COUNTS + 1));
+    }
+
+    #[test]
+    fn a_damper_anchor_ends_when_the_leg_leaves_the_damper() {
+        let (mut sup, scaling, mut sample) = setup();
+        let cal = *scaling.calibration();
+        let damper = Actuators::SAFE.with_leg(Leg::Left, LegValves::DAMPER);
+        let holding = Actuators::SAFE.with_leg(Leg::Left, LegValves::HOLD_AIR);
+        let mut found = FaultFlags::NONE;
+        for ms in 2..1_102u64 {
+            // 100 ms sealed at rest (the anchor is taken), then holding while the force rises.
+            let driven = if ms < 102 { damper } else { holding };
+            let f = if ms < 102 {
+                0.0
+            } else {
+                150.0 * (ms - 102) as f32 / 1_000.0
+            };
+            sample.force_adc[0] = cal.adc_from_force_n(f);
+            found = FaultFlags(found.0 | sup.check(ms * 1_000, &sample, driven, &scaling).0);
+        }
+        assert!(!found.contains(Fault::AngleSensorLeft), "{found:?}");
     }
 
     /// The left load cell's force rises by `rise_n` over 1 s with the encoder unmoved and
