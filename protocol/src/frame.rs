@@ -351,6 +351,21 @@ mod tests {
     }
 
     #[test]
+    fn encode_into_ring_with_more_room_than_the_frame_needs_gives_the_same_frame() {
+        for message in messages() {
+            let want = reference_frame(&message);
+            for room in [want.len() + 1, MAX_FRAME_LEN, RING_LEN] {
+                let mut ring = [0x55u8; RING_LEN];
+                let n = encode_into_ring(&message, &mut ring, 200, room).unwrap();
+                let got: Vec<u8> = (0..n)
+                    .map(|i| ring[200u8.wrapping_add(i as u8) as usize])
+                    .collect();
+                assert_eq!(got, want, "{message:?} with room {room}");
+            }
+        }
+    }
+
+    #[test]
     fn a_frame_longer_than_the_room_is_refused() {
         for message in messages() {
             let len = reference_frame(&message).len();
