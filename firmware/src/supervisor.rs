@@ -586,6 +586,91 @@ mod tests {
         assert!(!found.contains(Fault::AngleSensorLeft), "{found:?}");
     }
 
+    /// A fresh supervisor's first check of `sample`: no jump rule can fire on it.
+    fn first_check(sample: &SensorSample, driven: Actuators) -> FaultFlags {
+        let scaling = Scaling::new(&SensorCalibration::DEFAULT);
+        Supervisor::new().check(1_000, sample, driven, &scaling)
+    }
+
+    #[test]
+    fn a_reading_at_a_trip_limit_is_not_over_it_and_one_count_more_is() {
+        let scaling = Scaling::new(&SensorCalibration::DEFAULT);
+        let limits = CountLimits::new(&scaling);
+        let mut sample = calm(&scaling);
+        sample.pressure_adc = limits.pressure_trip_adc;
+        assert_eq!(first_check(&sample, Actuators::SAFE), FaultFlags::NONE);
+        sample.pressure_adc += 1;
+        let found = first_check(&sample, Actuators::SAFE);
+        assert_eq!(found, FaultFlags::NONE.with(Fault::ManifoldOverPressure));
+        let mut sample = calm(&scaling);
+        sample.force_adc[1] = limits.force_trip_adc;
+        assert_eq!(first_check(&sample, Actuators::SAFE), FaultFlags::NONE);
+        sample.force_adc[1] += 1;
+        let found = first_check(&sample, Actuators::SAFE);
+        assert_eq!(found, FaultFlags::NONE.with(Fault::CylinderOverPressure));
+    }
+
+    #[test]
+    fn a_jump_of_exactly_the_allowance_is_believed_and_one_count_more_is_not() {
+        let scaling = Scaling::new(&SensorCalibration::DEFAULT);
+        let limits = CountLimits::new(&scaling);
+        for (step, fault) in [
+            (limits.pressure_jump_adc, Fault::PressureSensor),
+            (limits.force_jump_adc, Fault::ForceSensorLeft),
+        ] {
+            for (by, faults) in [(step, false), (step + 1, true)] {
+                let (mut sup, scaling, mut sample) = setup();
+                if fault == Fault::PressureSensor {
+                    sample.pressure_adc += by;
+                } else {
+                    sample.force_adc[0] += by;
+                }
+                let found = sup.check(2_000, &sample, Actuators::SAFE, &scaling);
+                assert_eq!(found.contains(fault), faults, "{fault:?} by {by}");
+            }
+        }
+    }
+
+    #[test]
+    fn the_sealed_damper_counts_its_force_rise_from_the_tick_it_sealed() {
+        // At rest for 100 ms with the valves holding, then sealed with a force already
+        // 150 N higher (a step within the jump allowance), then steady: the rise is counted
+        // from the sealed tick, so nothing rose while sealed.
+        let (mut sup, scaling, mut sample) = setup();
+        let cal = *scaling.calibration();
+        let holding = Actuators::SAFE.with_leg(Leg::Left, LegValves::HOLD_AIR);
+        let damper = Actuators::SAFE.with_leg(Leg::Left, LegValves::DAMPER);
+        let mut found = FaultFlags::NONE;
+        for ms in 2..400u64 {
+            let (driven, force_n) = if ms < 102 {
+                (holding, 0.0)
+            } else {
+                (damper, 150.0)
+            };
+            sample.force_adc[0] = cal.adc_from_force_n(force_n);
+            found = FaultFlags(found.0 | sup.check(ms * 1_000, &sample, driven, &scaling).0);
+        }
+        assert_eq!(found, FaultFlags::NONE);
+    }
+
+    #[test]
+    fn a_sealed_force_rise_of_exactly_the_threshold_is_not_stuck_and_one_count_more_is() {
+        let scaling = Scaling::new(&SensorCalibration::DEFAULT);
+        let rise = CountLimits::new(&scaling).stuck_force_rise_adc;
+        for (by, stuck) in [(rise, false), (rise + 1, true)] {
+            let (mut sup, scaling, mut sample) = setup();
+            let damper = Actuators::SAFE.with_leg(Leg::Left, LegValves::DAMPER);
+            let start = sample.force_adc[0];
+            let mut found = FaultFlags::NONE;
+            for ms in 2..200u64 {
+                // Anchored at the first sealed tick, then one count a tick up to `by`.
+                sample.force_adc[0] = start + by.min((ms - 2) as u16);
+                found = FaultFlags(found.0 | sup.check(ms * 1_000, &sample, damper, &scaling).0);
+            }
+            assert_eq!(found.contains(Fault::AngleSensorLeft), stuck, "rise {by}");
+        }
+    }
+
     /// The left load cell's force rises by `rise_n` over 1 s with the encoder unmoved and
     /// the left leg's valves at `valves`; whether the left encoder is found stuck.
     fn force_rises_with_the_knee_unmoved(valves: LegValves, rise_n: f32) -> bool {
