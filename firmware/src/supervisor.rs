@@ -586,6 +586,37 @@ mod tests {
         assert!(!found.contains(Fault::AngleSensorLeft), "{found:?}");
     }
 
+    #[test]
+    fn an_encoder_reading_past_twelve_bits_faults_whatever_the_mounting() {
+        // With the magnet's zero at count 0, 4096 would read as 0° once masked to 12 bits.
+        let calibration = SensorCalibration {
+            angle_zero_counts: 0,
+            ..SensorCalibration::DEFAULT
+        };
+        let scaling = Scaling::new(&calibration);
+        let mut sample = calm(&scaling);
+        sample.angle_counts[0] = AS5600_COUNTS_PER_REV;
+        let found = Supervisor::new().check(1_000, &sample, Actuators::SAFE, &scaling);
+        assert_eq!(found, FaultFlags::NONE.with(Fault::AngleSensorLeft));
+    }
+
+    #[test]
+    fn the_stuck_pressure_window_counts_from_the_first_tick_of_a_closed_manifold() {
+        // Holding (not closed: valve P vents) until 100 ms, then pumping into a closed
+        // manifold on a flat reading: stuck exactly the window after the first closed tick.
+        let (mut sup, scaling, sample) = setup();
+        let closed = closed_manifold();
+        let vented = closed.with_valve(Valve::Pump, kneexo_protocol::ValvePosition::One);
+        let first_closed_ms = 100u64;
+        let window_ms = STUCK_PRESSURE_WINDOW_US / 1_000;
+        for ms in 2..first_closed_ms + window_ms + 1 {
+            let driven = if ms < first_closed_ms { vented } else { closed };
+            let found = sup.check(ms * 1_000, &sample, driven, &scaling);
+            let due = ms >= first_closed_ms + window_ms;
+            assert_eq!(found.contains(Fault::PressureSensor), due, "at {ms} ms");
+        }
+    }
+
     /// A fresh supervisor's first check of `sample`: no jump rule can fire on it.
     fn first_check(sample: &SensorSample, driven: Actuators) -> FaultFlags {
         let scaling = Scaling::new(&SensorCalibration::DEFAULT);
