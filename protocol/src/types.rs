@@ -458,7 +458,8 @@ pub enum Sensor {
 pub enum Board {
     /// Arduino Mega 2560 (ATmega2560), the paper's controller.
     Mega2560,
-    /// The Mega 2560 firmware under QEMU, against the simulated plant (processor in the loop).
+    /// Not reported by any firmware today: the board ELF reports [`Board::Mega2560`] wherever it
+    /// runs, and a processor-in-the-loop trace names its emulator in the header instead.
     Mega2560Emulated,
     /// A Cortex-M build (portability check, QEMU self-tests).
     CortexM,
