@@ -15,8 +15,13 @@
 //! Commands (WIRE.md §5): `SetMode` and `Configure` only while disarmed; `Arm` refused while
 //! a fault is latched; a fault, the watchdog and the emergency stop disarm; `ClearFault`
 //! clears the latched faults whose condition is gone and nacks `FaultPersists` if any
-//! remain; `Bench` only armed in bench mode, and its pump is refused (and cut) at the
-//! setpoint ceiling. A new hello disarms.
+//! remain (`HeartbeatNotResumed` when only `HeartbeatLost` remains because no frame came
+//! between the host's silence and the `ClearFault`); `Bench` only armed in bench mode, and
+//! its pump is refused (and cut) at the setpoint ceiling; `ReadConfig` answers the
+//! configuration in force. A hello, accepted or refused, ends the running session: the
+//! device disarms (its `ArmChanged` and `PhaseChanged` events go out in the old session,
+//! before the hello reply); an accepted hello starts the new one from the default
+//! configuration ([`crate::DEFAULT_CONFIG`]) in the mode that was selected.
 //!
 //! Telemetry (WIRE.md §5): every `telemetry_period_ms`, and besides in the tick in which
 //! anything a state-transition check reads changes against the last frame queued — the
@@ -37,7 +42,7 @@ use kneexo_protocol::plant::SensorSample;
 use kneexo_protocol::sensor::SensorCalibration;
 use kneexo_protocol::{
     Actuators, Board as BoardKind, Cause, Command, EventKind, Fault, FaultFlags, Leg, LegTelemetry,
-    Mode, NackReason, Phase, ResetCause, Telemetry,
+    Mode, NO_READING, NO_READING_PA, NackReason, Phase, ResetCause, Telemetry,
 };
 
 use crate::cycle::Cycle;
@@ -45,10 +50,10 @@ use crate::detect::{Knee, KneeState};
 use crate::endpoint::{Admission, Endpoint, Session};
 use crate::limits::SETPOINT_CEILING_PA;
 use crate::measure::{Measurements, Scaling};
-use crate::outbox::{Answer, Outbox};
+use crate::outbox::{Answer, Outbox, config_len};
 use crate::pump::{self, PressureBand, Pump};
 use crate::settings::Settings;
-use crate::supervisor::{Supervisor, angle_fault};
+use crate::supervisor::{Supervisor, angle_fault, force_fault};
 use crate::timing::StepTiming;
 
 /// What the step needs from the calibration and the settings in ADC counts. Computed on
@@ -119,7 +124,7 @@ impl Controller {
             derived: None,
             settings: Settings::DEFAULT,
             endpoint: Endpoint::new(board),
-            outbox: Outbox::new(),
+            outbox: Outbox::booted(),
             supervisor: Supervisor::new(),
             faults: FaultFlags::NONE,
             mode: Mode::Unassisted,
@@ -169,13 +174,16 @@ impl Controller {
         while let Some((request, rest)) = self.endpoint.receive(input) {
             input = rest;
             self.supervisor.host_frame(now_us);
+            // A hello ends the running session: disarm while its stream is still open, so
+            // that the old session sees its end.
+            if self.armed && matches!(request.command, Command::Hello { .. }) {
+                self.disarm(now_us, Cause::Command);
+            }
             match self.endpoint.admit(request, &mut self.outbox) {
                 Admission::Hello { accepted } => {
-                    if self.armed {
-                        self.disarm(now_us, Cause::Command);
-                    }
                     if accepted {
                         self.supervisor.open_session(now_us);
+                        self.apply_settings(Settings::DEFAULT);
                         self.next_telemetry_us = now_us;
                     } else {
                         self.supervisor.close_session();
@@ -431,6 +439,11 @@ impl Controller {
             }
             Command::ClearFault => self.clear_faults(now_us),
             Command::Bench { actuators } => self.bench_command(actuators),
+            Command::ReadConfig => {
+                let len = config_len(&self.settings.config()) as u8;
+                self.outbox.answer(Answer::Config { request_id, len });
+                return;
+            }
         };
         self.outbox.answer(match result {
             Ok(()) => Answer::Ack { request_id },
@@ -458,12 +471,19 @@ impl Controller {
         if self.armed {
             return Err(NackReason::NotDisarmed);
         }
-        self.settings = Settings::new(config)?;
+        self.apply_settings(Settings::new(config)?);
+        self.next_telemetry_us = now_us;
+        Ok(())
+    }
+
+    /// Puts validated settings in force (the pressure band follows; configuration answers
+    /// carry them).
+    fn apply_settings(&mut self, settings: Settings) {
+        self.settings = settings;
         if let Some(derived) = &mut self.derived {
             derived.band = PressureBand::new(&self.settings, &derived.scaling);
         }
-        self.next_telemetry_us = now_us;
-        Ok(())
+        self.outbox.set_config(settings.config());
     }
 
     fn arm(&mut self, now_us: u64) -> Result<(), NackReason> {
@@ -489,6 +509,10 @@ impl Controller {
         }
         if self.faults.is_empty() {
             Ok(())
+        } else if self.faults == FaultFlags::NONE.with(Fault::HeartbeatLost)
+            && self.supervisor.heartbeat_not_resumed()
+        {
+            Err(NackReason::HeartbeatNotResumed)
         } else {
             Err(NackReason::FaultPersists)
         }
@@ -529,6 +553,11 @@ impl Controller {
         }
         let scaling = &derived(&mut self.derived, &self.calibration, &self.settings).scaling;
         let link = self.endpoint.counters(&self.outbox);
+        // A sensor whose reading is unusable (the supervisor's present sensor faults:
+        // encoder not answering or out of range, ADC outside the electrical window) shows
+        // as "no reading".
+        let unread = self.supervisor.present();
+        let mean_step_us = self.timing.mean_us().min(u16::MAX as u32) as u16;
         // Written in place into the outbox's slot (no copy of the 49-byte value); the
         // pattern names every field, so none can be left stale.
         let fill = |t: &mut Telemetry| {
@@ -541,30 +570,49 @@ impl Controller {
                 armed,
                 faults,
                 worst_step_us,
+                mean_step_us: mean,
                 overruns,
                 link: link_counters,
             } = t;
             for (i, leg) in legs.iter_mut().enumerate() {
+                let side = Leg::BOTH[i];
+                let angle_read = !unread.contains(angle_fault(side));
                 *leg = LegTelemetry {
-                    knee_angle_mrad: crate::measure::mrad_from_counts(
-                        self.knee_states[i].angle_counts,
-                    ),
-                    knee_velocity_mrad_s: self.knee_states[i].velocity_mrad_s(),
-                    cylinder_force_dn: scaling.force_wire_dn(self.sample.force_adc[i]),
-                    phase: self.cycle.phase(Leg::BOTH[i]),
+                    knee_angle_mrad: if angle_read {
+                        crate::measure::mrad_from_counts(self.knee_states[i].angle_counts)
+                    } else {
+                        NO_READING
+                    },
+                    knee_velocity_mrad_s: if angle_read {
+                        self.knee_states[i].velocity_mrad_s()
+                    } else {
+                        NO_READING
+                    },
+                    cylinder_force_dn: if unread.contains(force_fault(side)) {
+                        NO_READING
+                    } else {
+                        scaling.force_wire_dn(self.sample.force_adc[i])
+                    },
+                    phase: self.cycle.phase(side),
                 };
             }
             *time_us = now_us;
-            *manifold_pressure_pa = scaling.pressure_wire_pa(self.sample.pressure_adc);
+            *manifold_pressure_pa = if unread.contains(Fault::PressureSensor) {
+                NO_READING_PA
+            } else {
+                scaling.pressure_wire_pa(self.sample.pressure_adc)
+            };
             *actuators = self.output;
             *mode = self.mode;
             *armed = self.armed;
             *faults = self.faults;
             *worst_step_us = self.timing.worst_us().min(u16::MAX as u32) as u16;
+            *mean = mean_step_us;
             *overruns = self.timing.overruns();
             *link_counters = link;
         };
         if self.outbox.telemetry_with(fill) {
+            self.timing.restart_mean();
             self.shown_actuators = self.output;
             self.change_due = false;
             self.next_telemetry_us = now_us + period;

@@ -23,11 +23,29 @@
 //! drop is that exchange, not a loss), and a rise takes precedence over a top-up. A rise during ② gets no torque: the leg stays transparent
 //! until charged. The paper's cycle has no ④→⑥ edge; it is the way back when a user sits
 //! down again without standing up, so the leg does not stay in torque while seated.
+//!
+//! **Valve order.** A phase names its leg's valve pair ([`leg_valves`]); the pair driven
+//! moves towards it one valve at a time ([`next_valves`]), the second valve
+//! [`VALVE_SWITCH_US`] after the first (the valves' ≈ 2 ms switching time), and a leg
+//! *closes before it opens*: of two valves that both change, the one going to position '2'
+//! moves first. Position '2' of valve 1 seals the cylinder from the atmosphere and position
+//! '2' of valve 2 isolates the PAM, so every intermediate pair is the damper (2,2), which
+//! vents nothing. The two edges where it matters, from the paper's valve table:
+//!
+//! | edge | pairs | order | the other order would pass through |
+//! | --- | --- | --- | --- |
+//! | ③/⑦ → ④ (rise) | (1,2) → (2,1) | valve 1 to '2', then valve 2 to '1' | (1,1): the PAM's air out through the open clutch |
+//! | ⑥ → ⑦ (air returned) | (2,1) → (1,2) | valve 2 to '2', then valve 1 to '1' | (1,1): the recovered air out of the PAM |
+//!
+//! This is the paper's "crucial" remark for the torque state: valve 1 back to '2' before
+//! valve 2 lets the PAM's air into the cylinder. Every other edge changes one valve. The
+//! safe state is not sequenced: it vents everything on purpose, at once (the controller's
+//! gate drives [`Actuators::SAFE`] in the tick it is decided).
 
-use kneexo_protocol::{Actuators, Cause, EventKind, Leg, LegValves, Mode, Phase};
+use kneexo_protocol::{Actuators, Cause, EventKind, Leg, LegValves, Mode, Phase, ValvePosition};
 
 use crate::detect::{KneeState, Posture};
-use crate::limits::RELEASE_ALL_US;
+use crate::limits::{RELEASE_ALL_US, VALVE_SWITCH_US};
 use crate::outbox::Outbox;
 use crate::pump::PressureBand;
 use crate::settings::Settings;
@@ -51,6 +69,42 @@ pub const fn leg_valves(phase: Phase) -> LegValves {
     }
 }
 
+/// The valve pair a leg drives next, on its way from `driven` (last changed at
+/// `switched_us`) to `target`: unchanged until the last change is [`VALVE_SWITCH_US`] old,
+/// then one valve, the one that closes first (see the module notes).
+pub const fn next_valves(
+    driven: LegValves,
+    switched_us: u64,
+    target: LegValves,
+    now_us: u64,
+) -> LegValves {
+    let clutch_moves = driven.clutch as u8 != target.clutch as u8;
+    let transfer_moves = driven.transfer as u8 != target.transfer as u8;
+    if !clutch_moves && !transfer_moves {
+        return driven;
+    }
+    if now_us.saturating_sub(switched_us) < VALVE_SWITCH_US {
+        return driven;
+    }
+    if clutch_moves && transfer_moves {
+        // Close before open: the valve going to '2' first (the clutch when both do).
+        return if matches!(target.clutch, ValvePosition::Two)
+            || matches!(target.transfer, ValvePosition::One)
+        {
+            LegValves {
+                clutch: target.clutch,
+                transfer: driven.transfer,
+            }
+        } else {
+            LegValves {
+                clutch: driven.clutch,
+                transfer: target.transfer,
+            }
+        };
+    }
+    target
+}
+
 /// What the cycle asks of the outputs this step.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct CycleOutput {
@@ -64,6 +118,10 @@ pub struct CycleOutput {
 struct LegCycle {
     phase: Phase,
     since_us: u64,
+    /// The valve pair driven, on its way to the phase's ([`next_valves`]).
+    driven: LegValves,
+    /// When `driven` last changed.
+    switched_us: u64,
 }
 
 /// Both legs' state machines.
@@ -84,6 +142,8 @@ impl Cycle {
         let leg = LegCycle {
             phase: Phase::Safe,
             since_us: 0,
+            driven: LegValves::RELEASE_ALL,
+            switched_us: 0,
         };
         Cycle { legs: [leg; 2] }
     }
@@ -132,10 +192,16 @@ impl Cycle {
         }
     }
 
-    /// Both legs to the safe phase.
+    /// Both legs to the safe phase; their valves are de-energised at once (the controller
+    /// drives the safe state in this tick).
     pub fn to_safe(&mut self, cause: Cause, now_us: u64, outbox: &mut Outbox) {
         for leg in Leg::BOTH {
             self.set_phase(leg, Phase::Safe, cause, now_us, outbox);
+            let state = &mut self.legs[leg.index()];
+            if state.driven != LegValves::RELEASE_ALL {
+                state.driven = LegValves::RELEASE_ALL;
+                state.switched_us = now_us;
+            }
         }
     }
 
@@ -165,9 +231,19 @@ impl Cycle {
             if let Some((to, cause)) = self.next(leg, now_us, knee, shared, band, settings) {
                 self.set_phase(leg, to, cause, now_us, outbox);
             }
-            let phase = self.phase(leg);
-            charging |= phase == Phase::Charging;
-            valves = valves.with_leg(leg, leg_valves(phase));
+            let state = &mut self.legs[leg.index()];
+            charging |= state.phase == Phase::Charging;
+            let next = next_valves(
+                state.driven,
+                state.switched_us,
+                leg_valves(state.phase),
+                now_us,
+            );
+            if next != state.driven {
+                state.driven = next;
+                state.switched_us = now_us;
+            }
+            valves = valves.with_leg(leg, next);
         }
         CycleOutput { valves, charging }
     }
@@ -212,5 +288,102 @@ impl Cycle {
             }
             _ => None,
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const PAIRS: [LegValves; 4] = [
+        LegValves::RELEASE_ALL,
+        LegValves::HOLD_AIR,
+        LegValves::TORQUE,
+        LegValves::DAMPER,
+    ];
+
+    fn changed(a: LegValves, b: LegValves) -> usize {
+        usize::from(a.clutch != b.clutch) + usize::from(a.transfer != b.transfer)
+    }
+
+    /// Every transition between two valve pairs, on both legs, tick by tick at the 1 kHz
+    /// control rate on the actuator word: one valve at a time, the second at least the
+    /// switching time after the first, never through "release all" (which vents the PAM)
+    /// unless it is an end of the transition, there within two switching times, the other
+    /// leg's bits untouched.
+    #[test]
+    fn every_leg_transition_moves_one_valve_at_a_time_and_never_vents_on_the_way() {
+        let tick_us = crate::CONTROL_PERIOD_US as u64;
+        for leg in Leg::BOTH {
+            let other = match leg {
+                Leg::Left => Leg::Right,
+                Leg::Right => Leg::Left,
+            };
+            for from in PAIRS {
+                for to in PAIRS {
+                    let t0 = 10_000_000;
+                    let mut driven = from;
+                    let mut switched_us = 0;
+                    let mut word = Actuators::SAFE
+                        .with_leg(other, LegValves::DAMPER)
+                        .with_leg(leg, from);
+                    let mut changes = Vec::new();
+                    for tick in 0..10 {
+                        let now_us = t0 + tick * tick_us;
+                        let next = next_valves(driven, switched_us, to, now_us);
+                        let next_word = word.with_leg(leg, next);
+                        assert_eq!(next_word.leg(other), LegValves::DAMPER);
+                        let n = changed(word.leg(leg), next_word.leg(leg));
+                        assert!(n <= 1, "{from:?} → {to:?}: two valves in one tick");
+                        if n == 1 {
+                            changes.push(now_us);
+                            switched_us = now_us;
+                        }
+                        if next == LegValves::RELEASE_ALL {
+                            assert!(
+                                from == LegValves::RELEASE_ALL || to == LegValves::RELEASE_ALL,
+                                "{from:?} → {to:?} passes through release all"
+                            );
+                        }
+                        driven = next;
+                        word = next_word;
+                    }
+                    assert_eq!(word.leg(leg), to, "{from:?} → {to:?} arrives");
+                    assert_eq!(changes.len(), changed(from, to), "{from:?} → {to:?}");
+                    if let [first, second] = changes[..] {
+                        assert_eq!(first, t0, "the first valve moves at once");
+                        assert_eq!(second - first, VALVE_SWITCH_US, "{from:?} → {to:?}");
+                    } else if let [first] = changes[..] {
+                        assert_eq!(first, t0);
+                    }
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn the_rise_closes_the_clutch_first_and_the_air_return_isolates_the_pam_first() {
+        let one_step = |from, to| next_valves(from, 0, to, VALVE_SWITCH_US);
+        assert_eq!(
+            one_step(LegValves::HOLD_AIR, LegValves::TORQUE),
+            LegValves::DAMPER,
+            "valve 1 to '2' before valve 2 lets the PAM's air into the cylinder"
+        );
+        assert_eq!(
+            one_step(LegValves::TORQUE, LegValves::HOLD_AIR),
+            LegValves::DAMPER,
+            "valve 2 to '2' before valve 1 vents the cylinder"
+        );
+    }
+
+    #[test]
+    fn a_valve_waits_until_the_last_change_is_a_switching_time_old() {
+        let from = LegValves::DAMPER;
+        let to = LegValves::TORQUE;
+        assert_eq!(
+            next_valves(from, 5_000, to, 5_000 + VALVE_SWITCH_US - 1),
+            from
+        );
+        assert_eq!(next_valves(from, 5_000, to, 5_000 + VALVE_SWITCH_US), to);
     }
 }

@@ -137,8 +137,8 @@ impl Endpoint {
         let stats = self.decoder.stats();
         LinkCounters {
             rx_frames: stats.frames,
-            rx_errors: stats.errors(),
-            tx_dropped: outbox.dropped(),
+            rx_errors: stats.rx_errors(),
+            tx_dropped: outbox.dropped().min(u16::MAX as u32) as u16,
         }
     }
 }

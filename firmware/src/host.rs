@@ -87,6 +87,11 @@ impl HostBoard {
         n
     }
 
+    /// Host bytes queued and not yet read by the core.
+    pub fn rx_waiting(&self) -> usize {
+        self.rx_len
+    }
+
     /// How many bytes the transmit queue takes at most (at most [`HOST_TX_LEN`]); 0: none,
     /// the caller drains the core's ring itself.
     pub fn set_tx_capacity(&mut self, bytes: usize) {

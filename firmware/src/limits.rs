@@ -69,6 +69,11 @@ pub const PUMP_TIMEOUT_US: u64 = 30_000_000;
 /// Time valve P vents the pump line before the pump may restart, µs (250 ms, assumed; the
 /// paper: a pump restarting against back-pressure stalls).
 pub const PUMP_VENT_US: u64 = 250_000;
+/// Switching time of a leg valve, µs: the paper's five solenoid valves are identical and
+/// monostable and move between '1' and '2' in about 2 ms ("Pneumatic circuit"). A leg moves
+/// its second valve only this long after its first (`crate::cycle`), so that the first has
+/// arrived.
+pub const VALVE_SWITCH_US: u64 = 2_000;
 /// Time of the "release all" phase at arming, µs (1 s, assumed: the PAMs vent through two
 /// MHE2 valves in well under a second).
 pub const RELEASE_ALL_US: u64 = 1_000_000;

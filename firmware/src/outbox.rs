@@ -49,11 +49,13 @@
 use kneexo_protocol::frame::{self, CRC_LEN, MAX_FRAME_LEN, RING_LEN};
 use kneexo_protocol::handshake::Identity;
 use kneexo_protocol::{
-    Actuators, Board as BoardKind, DeviceMessage, DeviceToHost, Event, EventKind, FaultFlags,
-    HelloReply, LegTelemetry, LinkCounters, Mode, NackReason, Phase, ResetCause, Telemetry,
+    Actuators, Board as BoardKind, Config, DeviceMessage, DeviceToHost, Event, EventKind,
+    FaultFlags, HelloReply, LegTelemetry, LinkCounters, Mode, NackReason, Phase, ResetCause,
+    RxErrors, Telemetry,
 };
 
 use crate::board::MAX_RX_PER_TICK;
+use crate::settings::DEFAULT_CONFIG;
 use crate::{CONTROL_RATE_HZ, FIRMWARE_VERSION};
 
 /// Size of the transmit ring, bytes: the protocol's ring length, whose `u8` indices wrap
@@ -125,10 +127,23 @@ const U64: usize = 10;
 
 /// Longest telemetry frame, bytes: every field at its longest varint — `seq`, the message's
 /// variant, `time_us`, per leg three `i16` and the phase, the pressure, the actuator byte,
-/// mode, armed, the fault word, `worst_step_us`, `overruns` and the three link counters
-/// (checked in the tests against an encoded frame).
-pub const MAX_TELEMETRY_FRAME_LEN: usize =
-    frame_len(SEQ + TAG + U64 + 2 * (3 * U16 + TAG) + U32 + 1 + TAG + TAG + U16 + U16 + 4 * U32);
+/// mode, armed, the fault word, `worst_step_us`, `mean_step_us`, `overruns`, `rx_frames`,
+/// the five receive-error counters and `tx_dropped` (checked in the tests against an
+/// encoded frame): 85 bytes, within the protocol's 86.
+pub const MAX_TELEMETRY_FRAME_LEN: usize = frame_len(
+    SEQ + TAG
+        + U64
+        + 2 * (3 * U16 + TAG)
+        + U32
+        + 1
+        + TAG
+        + TAG
+        + U16
+        + 2 * U16
+        + U32
+        + U32
+        + 6 * U16,
+);
 
 /// Entries of the deferred-framing queue: a tick queues its events, its telemetry frame and
 /// its answers (a phase transition: two events, the pump's, the frame; a command: an event
@@ -180,11 +195,38 @@ pub enum Answer {
         /// Echoed.
         nonce: u32,
     },
+    /// [`DeviceMessage::Config`] with the outbox's configuration ([`Outbox::set_config`]).
+    Config {
+        /// Echoed.
+        request_id: u16,
+        /// The encoded length of that configuration, bytes ([`config_len`]).
+        len: u8,
+    },
+}
+
+/// Postcard's length of a configuration, bytes (at most 34).
+pub const fn config_len(config: &Config) -> usize {
+    let t = &config.thresholds;
+    varint_len(config.pressure_setpoint_pa)
+        + varint_len(config.pressure_hysteresis_pa)
+        + varint_len(zigzag(t.seated_angle_mrad))
+        + varint_len(zigzag(t.standing_angle_mrad))
+        + varint_len(zigzag(t.rise_velocity_mrad_s))
+        + varint_len(t.dwell_ms as u32)
+        + varint_len(t.air_return_ms as u32)
+        + varint_len(t.velocity_filter_ms as u32)
+        + varint_len(config.heartbeat_timeout_ms as u32)
+        + varint_len(config.telemetry_period_ms as u32)
+}
+
+/// Postcard's zigzag of an `i16`, as the varint it is sent as.
+const fn zigzag(n: i16) -> u32 {
+    (((n as i32) << 1) ^ ((n as i32) >> 15)) as u16 as u32
 }
 
 impl Answer {
-    /// The message sent.
-    pub fn message(self) -> DeviceMessage {
+    /// The message sent, a configuration answer with `config`.
+    pub fn message(self, config: &Config) -> DeviceMessage {
         match self {
             Answer::HelloReply {
                 request_id,
@@ -204,6 +246,10 @@ impl Answer {
             Answer::Ack { request_id } => DeviceMessage::Ack { request_id },
             Answer::Nack { request_id, reason } => DeviceMessage::Nack { request_id, reason },
             Answer::Pong { request_id, nonce } => DeviceMessage::Pong { request_id, nonce },
+            Answer::Config { request_id, .. } => DeviceMessage::Config {
+                request_id,
+                config: *config,
+            },
         }
     }
 
@@ -224,6 +270,7 @@ impl Answer {
             Answer::Ack { request_id } => (request_id, 0),
             Answer::Nack { request_id, .. } => (request_id, TAG),
             Answer::Pong { request_id, nonce } => (request_id, varint_len(nonce)),
+            Answer::Config { request_id, len } => (request_id, len as usize),
         };
         TAG + varint_len(request_id as u32) + rest
     }
@@ -306,6 +353,8 @@ pub struct Outbox {
     /// [`Queued::Telemetry`] in the queue refers to it (`telemetry_queued`).
     telemetry: DeviceToHost,
     telemetry_queued: bool,
+    /// The configuration a [`Answer::Config`] carries.
+    config: Config,
 }
 
 impl Default for Outbox {
@@ -356,16 +405,42 @@ impl Outbox {
                     armed: false,
                     faults: FaultFlags::NONE,
                     worst_step_us: 0,
+                    mean_step_us: 0,
                     overruns: 0,
                     link: LinkCounters {
                         rx_frames: 0,
-                        rx_errors: 0,
+                        rx_errors: RxErrors {
+                            too_long: 0,
+                            cobs: 0,
+                            too_short: 0,
+                            crc: 0,
+                            payload: 0,
+                        },
                         tx_dropped: 0,
                     },
                 }),
             },
             telemetry_queued: false,
+            config: DEFAULT_CONFIG,
         }
+    }
+
+    /// Empty but for the boot delimiter, a lone 0x00 (WIRE.md §2): the first byte a device
+    /// sends after any reset, so that a frame the reset cut short ends there instead of
+    /// merging with the first frame after it. The controller starts with this outbox.
+    pub const fn booted() -> Outbox {
+        let mut outbox = Outbox::new();
+        // The ring is all zeros: its first byte is the delimiter.
+        outbox.len = 1;
+        outbox
+    }
+
+    /// The configuration that configuration answers carry from now on. What is still
+    /// queued is framed first, so an answer queued earlier carries the configuration of
+    /// its own tick.
+    pub fn set_config(&mut self, config: Config) {
+        while self.frame_pending() {}
+        self.config = config;
     }
 
     /// Switches deferred framing on or off (see the module notes). Switched off, what is
@@ -402,6 +477,7 @@ impl Outbox {
                 entry.seq,
                 &entry.message,
                 &mut self.telemetry,
+                &self.config,
             ),
             None => None,
         };
@@ -661,6 +737,7 @@ impl Outbox {
             seq,
             message,
             &mut self.telemetry,
+            &self.config,
         )?;
         self.len += n;
         Some(n)
@@ -685,6 +762,7 @@ fn frame_into(
     seq: u16,
     message: &Queued,
     telemetry: &mut DeviceToHost,
+    config: &Config,
 ) -> Option<usize> {
     let result = match *message {
         Queued::Event(event) => frame::encode_into_ring(
@@ -699,7 +777,7 @@ fn frame_into(
         Queued::Answer(answer) => frame::encode_into_ring(
             &DeviceToHost {
                 seq,
-                message: answer.message(),
+                message: answer.message(config),
             },
             ring,
             tail,
@@ -787,6 +865,7 @@ mod tests {
             armed: false,
             faults: kneexo_protocol::FaultFlags::NONE,
             worst_step_us: 0,
+            mean_step_us: 0,
             overruns: 0,
             link: kneexo_protocol::LinkCounters::default(),
         }
@@ -850,6 +929,7 @@ mod tests {
                 DeviceMessage::Pong { .. } => 'P',
                 DeviceMessage::Nack { .. } => 'N',
                 DeviceMessage::HelloReply(_) => 'H',
+                DeviceMessage::Config { .. } => 'C',
             })
             .collect()
     }
@@ -974,32 +1054,49 @@ mod tests {
 
     #[test]
     fn max_frame_len_is_the_frame_length_at_the_longest_seq() {
-        let check = |answer: Answer| {
+        let check = |answer: Answer, config: Config| {
             for (seq, slack) in [(u16::MAX, 0), (16_384, 0), (16_383, 1), (127, 2), (0, 2)] {
                 let mut bytes = [0u8; MAX_FRAME_LEN];
-                let message = answer.message();
+                let message = answer.message(&config);
                 let n = frame::encode(&DeviceToHost { seq, message }, &mut bytes).unwrap();
                 assert_eq!(n + slack, answer.max_frame_len(), "{answer:?} at seq {seq}");
                 assert_eq!(n, answer.frame_len(seq), "{answer:?} at seq {seq}");
             }
         };
         for request_id in [0, 127, 128, 16_383, 16_384, u16::MAX] {
-            check(Answer::Ack { request_id });
+            let d = DEFAULT_CONFIG;
+            check(Answer::Ack { request_id }, d);
             for reason in [NackReason::NotConnected, NackReason::FaultPersists] {
-                check(Answer::Nack { request_id, reason });
+                check(Answer::Nack { request_id, reason }, d);
             }
             for nonce in [0, 127, 128, 1 << 21, 1 << 28, u32::MAX] {
-                check(Answer::Pong { request_id, nonce });
+                check(Answer::Pong { request_id, nonce }, d);
+            }
+            let mut longest = DEFAULT_CONFIG;
+            longest.pressure_setpoint_pa = u32::MAX;
+            longest.pressure_hysteresis_pa = 1 << 28;
+            longest.thresholds.seated_angle_mrad = i16::MIN;
+            longest.thresholds.standing_angle_mrad = i16::MAX;
+            longest.thresholds.rise_velocity_mrad_s = -64;
+            longest.thresholds.dwell_ms = u16::MAX;
+            longest.heartbeat_timeout_ms = 127;
+            longest.telemetry_period_ms = 0;
+            for config in [DEFAULT_CONFIG, longest] {
+                let len = config_len(&config) as u8;
+                check(Answer::Config { request_id, len }, config);
             }
             for board in [BoardKind::Mega2560, BoardKind::HostSimulator] {
                 for accepted in [false, true] {
                     for reset_cause in [ResetCause::PowerOn, ResetCause::Unknown] {
-                        check(Answer::HelloReply {
-                            request_id,
-                            accepted,
-                            board,
-                            reset_cause,
-                        });
+                        check(
+                            Answer::HelloReply {
+                                request_id,
+                                accepted,
+                                board,
+                                reset_cause,
+                            },
+                            d,
+                        );
                     }
                 }
             }
@@ -1068,14 +1165,25 @@ mod tests {
         longest.actuators = Actuators::from_bits(Actuators::VALID_BITS).unwrap();
         longest.faults = FaultFlags(u16::MAX);
         longest.worst_step_us = u16::MAX;
+        longest.mean_step_us = u16::MAX;
         longest.overruns = u32::MAX;
         longest.link = LinkCounters {
             rx_frames: u32::MAX,
-            rx_errors: u32::MAX,
-            tx_dropped: u32::MAX,
+            rx_errors: RxErrors {
+                too_long: u16::MAX,
+                cobs: u16::MAX,
+                too_short: u16::MAX,
+                crc: u16::MAX,
+                payload: u16::MAX,
+            },
+            tx_dropped: u16::MAX,
         };
         let n = encoded_len(u16::MAX, DeviceMessage::Telemetry(longest));
         assert_eq!(n, MAX_TELEMETRY_FRAME_LEN);
+        assert!(
+            n <= MAX_FRAME_LEN,
+            "the longest telemetry frame is a valid frame"
+        );
         assert!(
             n >= TELEMETRY_BACKLOG,
             "one waiting frame holds the next back"

@@ -15,7 +15,7 @@
 //! | pump running into a closed manifold, pressure not rising for 3 s (stuck) | `PressureSensor` | — |
 //! | damper sealed, load cell up by 100 N, encoder unmoved (stuck) | `AngleSensor*` | — |
 //! | pump on longer than [`PUMP_TIMEOUT_US`] | `PumpTimeout` | while on |
-//! | no valid host frame for the heartbeat timeout | `HeartbeatLost` | until a frame arrives |
+//! | no valid host frame for the heartbeat timeout | `HeartbeatLost` | until a frame arrived before the `ClearFault` frame |
 //!
 //! A dead pump also trips the pressure-stuck rule: the two are indistinguishable from the
 //! sensors, and either way the device must stop. The emergency stop and the ceilings on
@@ -107,6 +107,9 @@ fn floor_count(x: f32) -> u16 {
 struct Watchdog {
     last_frame_us: Option<u64>,
     expired: bool,
+    /// The frame that ended an expired silence was the only one since: the heartbeats have
+    /// not yet resumed (a lone `ClearFault` after the silence does not clear the fault).
+    resuming: bool,
 }
 
 /// The readings of the previous step, for the jump rules; only the believable ones count
@@ -177,6 +180,7 @@ impl Supervisor {
             watchdog: Watchdog {
                 last_frame_us: None,
                 expired: false,
+                resuming: false,
             },
             present: FaultFlags::NONE,
         }
@@ -188,12 +192,20 @@ impl Supervisor {
     }
 
     /// The faults whose condition held at the last check: these cannot be cleared.
+    /// `HeartbeatLost` is present while the host is silent and until a second valid frame
+    /// arrived after the silence.
     pub fn present(&self) -> FaultFlags {
         let mut present = self.present;
-        if self.watchdog.expired {
+        if self.heartbeat_not_resumed() {
             present = present.with(Fault::HeartbeatLost);
         }
         present
+    }
+
+    /// Whether the host's heartbeats have not resumed since the watchdog expired: still
+    /// silent, or only one frame since (the one being handled).
+    pub fn heartbeat_not_resumed(&self) -> bool {
+        self.watchdog.expired || self.watchdog.resuming
     }
 
     /// Starts the watchdog (a hello was accepted).
@@ -201,6 +213,7 @@ impl Supervisor {
         self.watchdog = Watchdog {
             last_frame_us: Some(now_us),
             expired: false,
+            resuming: false,
         };
     }
 
@@ -209,12 +222,14 @@ impl Supervisor {
         self.watchdog = Watchdog::default();
     }
 
-    /// A valid host frame arrived: feeds the watchdog.
+    /// A valid host frame arrived: feeds the watchdog. The first frame after an expired
+    /// silence leaves the heartbeats "resuming"; the next one resumes them.
     pub fn host_frame(&mut self, now_us: u64) {
         if self.watchdog.last_frame_us.is_some() {
             self.watchdog = Watchdog {
                 last_frame_us: Some(now_us),
                 expired: false,
+                resuming: self.watchdog.expired,
             };
         }
     }

@@ -164,7 +164,40 @@ fn seated_detected_switches_the_damper_to_air_return_then_holding_after_the_time
         rig.phase_changes(Leg::Right).last(),
         Some(&(Phase::AirReturn, Phase::Holding, Cause::AirReturned))
     );
-    assert_eq!(legs(rig.tick()), [LegValves::HOLD_AIR; 2]);
+    // Valve 2 isolates the PAM first; valve 1 vents the cylinder only once valve 2 has
+    // switched (2 ms), so the recovered air never sees the atmosphere.
+    assert_eq!(legs(rig.ctl.actuators()), [LegValves::DAMPER; 2]);
+    assert_eq!(legs(rig.tick()), [LegValves::DAMPER; 2], "1 ms later");
+    assert_eq!(legs(rig.tick()), [LegValves::HOLD_AIR; 2], "2 ms later");
+}
+
+#[test]
+fn a_rise_closes_the_clutch_before_the_pam_feeds_the_cylinder() {
+    let mut rig = charged();
+    hold(&mut rig, 500);
+    // Rising at the rate of `a_charged_seated_leg_gets_torque_when_the_rise_is_detected`,
+    // the actuator word of every tick from the rise on.
+    let mut words = Vec::new();
+    for _ in 0..300 {
+        if words.len() == 3 {
+            break;
+        }
+        let angle = rig.si.angle_deg[0] - 85.0 / 250.0;
+        rig.set_angles(angle);
+        let out = rig.tick();
+        if rig.phases() == BOTH(Phase::Torque) {
+            words.push(legs(out));
+        }
+    }
+    assert_eq!(
+        words[..3],
+        [
+            [LegValves::DAMPER; 2],
+            [LegValves::DAMPER; 2],
+            [LegValves::TORQUE; 2]
+        ],
+        "valve 1 to '2' in the tick of the rise, valve 2 to '1' 2 ms later"
+    );
 }
 
 #[test]

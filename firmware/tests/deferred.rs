@@ -143,6 +143,12 @@ fn under_deferred_framing_the_step_frames_nothing() {
     let mut ctl = Controller::new(HostBoard::KIND, common::CAL);
     ctl.set_deferred_framing(true);
     board.set_sample(common::Si::SEATED_AMBIENT.sample());
+    assert_eq!(
+        ctl.pending_tx(),
+        [0x00],
+        "the boot delimiter waits from the start"
+    );
+    ctl.consume_tx(1);
     let mut wire = Vec::new();
     for (i, command) in [HELLO, Command::SetMode(Mode::Bench), Command::Arm]
         .into_iter()

@@ -116,7 +116,9 @@ fn telemetry_streams_at_the_period_with_gapless_seq() {
     assert_eq!(last.mode, Mode::Unassisted);
     assert!(!last.armed && last.faults.is_empty());
     assert_eq!(last.legs[0].knee_angle_mrad, 1_745, "100° seated");
-    assert!(last.link.rx_frames >= 20 && last.link.rx_errors == 0 && last.link.tx_dropped == 0);
+    assert!(
+        last.link.rx_frames >= 20 && last.link.rx_errors.total() == 0 && last.link.tx_dropped == 0
+    );
 
     let mut config = DEFAULT_CONFIG;
     config.telemetry_period_ms = 0;
@@ -181,7 +183,15 @@ fn damaged_frames_are_counted_and_not_answered() {
     hold(&mut rig, 20);
     assert_eq!(rig.answer(999), None);
     assert!(!rig.ctl.armed());
-    assert_eq!(rig.last_telemetry().link.rx_errors, 1);
+    let errors = rig.last_telemetry().link.rx_errors;
+    assert_eq!(
+        errors,
+        kneexo_protocol::RxErrors {
+            crc: 1,
+            ..Default::default()
+        },
+        "a flipped bit is a CRC mismatch"
+    );
 }
 
 /// A host board whose clock advances by a fixed amount on every read, so each tick

@@ -201,8 +201,43 @@ fn host_silence_beyond_the_timeout_reaches_the_safe_state_within_one_period() {
         }
     );
     assert_tripped(&mut rig, Fault::HeartbeatLost, Cause::Watchdog);
-    rig.keepalive = true;
+    // A lone ClearFault after the silence is the first frame since: the heartbeats have
+    // not resumed, and the fault stays (else the watchdog would expire again 250 ms on).
+    rig.refused(Command::ClearFault, NackReason::HeartbeatNotResumed);
+    assert!(rig.ctl.faults().contains(Fault::HeartbeatLost));
+    rig.refused(Command::Arm, NackReason::FaultLatched);
+    // The refused ClearFault was a frame after the silence: the next one clears it.
     rig.ok(Command::ClearFault);
+    assert!(rig.ctl.faults().is_empty());
+    rig.keepalive = true;
+    rig.ok(Command::Arm);
+}
+
+#[test]
+fn heartbeat_lost_clears_once_a_heartbeat_came_before_the_clear_fault() {
+    let mut rig = charging();
+    rig.keepalive = false;
+    rig.send(Command::Heartbeat);
+    rig.ticks(300);
+    assert!(rig.ctl.faults().contains(Fault::HeartbeatLost));
+    rig.send(Command::Heartbeat);
+    rig.tick();
+    rig.ok(Command::ClearFault);
+    assert!(rig.ctl.faults().is_empty());
+}
+
+#[test]
+fn heartbeat_not_resumed_gives_way_to_fault_persists_when_another_fault_remains() {
+    let mut rig = charging();
+    rig.keepalive = false;
+    rig.send(Command::Heartbeat);
+    rig.ticks(300);
+    let mut raw = rig.si.sample();
+    raw.force_adc[0] = 1023;
+    rig.set_raw(raw);
+    rig.tick();
+    assert!(rig.ctl.faults().contains(Fault::ForceSensorLeft));
+    rig.refused(Command::ClearFault, NackReason::FaultPersists);
 }
 
 #[test]

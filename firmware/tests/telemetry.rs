@@ -36,7 +36,8 @@ fn tick_output(rig: &mut Rig) -> Vec<DeviceToHost> {
     rig.inbox.clone()
 }
 
-/// A message as one letter (T telemetry, E event, H hello reply, A ack, N nack, P pong) and,
+/// A message as one letter (T telemetry, E event, H hello reply, A ack, N nack, P pong,
+/// C configuration) and,
 /// for an answer, the request id.
 fn shape(m: &DeviceToHost) -> (char, Option<u16>) {
     match m.message {
@@ -46,6 +47,7 @@ fn shape(m: &DeviceToHost) -> (char, Option<u16>) {
         DeviceMessage::Ack { request_id } => ('A', Some(request_id)),
         DeviceMessage::Nack { request_id, .. } => ('N', Some(request_id)),
         DeviceMessage::Pong { request_id, .. } => ('P', Some(request_id)),
+        DeviceMessage::Config { request_id, .. } => ('C', Some(request_id)),
     }
 }
 

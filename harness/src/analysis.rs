@@ -407,7 +407,7 @@ impl Analysis {
                 let device_rx_errors = rec
                     .telemetry
                     .last()
-                    .map(|s| s.value.link.rx_errors)
+                    .map(|s| s.value.link.rx_errors.total())
                     .unwrap_or(0);
                 let dropped = rec
                     .telemetry
@@ -436,7 +436,7 @@ impl Analysis {
                 device_rejected,
             } => {
                 let last_link = rec.telemetry.last().map(|s| s.value.link);
-                let device_rx_errors = last_link.map_or(0, |l| l.rx_errors);
+                let device_rx_errors = last_link.map_or(0, |l| l.rx_errors.total());
                 let within =
                     |n: u64, (lo, hi): (u32, u32)| (u64::from(lo)..=u64::from(hi)).contains(&n);
                 let ok = within(rec.rejected_frames, *rejected)
@@ -896,6 +896,7 @@ mod tests {
                 armed: true,
                 faults,
                 worst_step_us: 0,
+                mean_step_us: 0,
                 overruns: 0,
                 link: LinkCounters::default(),
             },

@@ -292,7 +292,10 @@ fn flipped_bits_are_rejected_and_counted_on_both_sides() {
         "the harness rejected frames"
     );
     assert!(r.recording.lost_frames > 0, "and saw their gaps");
-    assert!(device_link(&r).rx_errors > 0, "the device rejected frames");
+    assert!(
+        device_link(&r).rx_errors.total() > 0,
+        "the device rejected frames"
+    );
 }
 
 #[test]
@@ -305,7 +308,7 @@ fn dropped_bytes_lose_frames_that_are_counted() {
     assert!(report.to_host.dropped > 0 && report.to_device.dropped > 0);
     assert!(r.recording.lost_frames > 0);
     assert!(r.recording.rejected_frames > 0);
-    assert!(device_link(&r).rx_errors > 0);
+    assert!(device_link(&r).rx_errors.total() > 0);
 }
 
 #[test]
@@ -313,7 +316,7 @@ fn duplicated_bytes_are_rejected_and_counted() {
     let (r, report) = survive("dups", "[link]\ndup_rate = 1e-3\n", Impairments::default());
     assert!(report.to_host.duplicated > 0 && report.to_device.duplicated > 0);
     assert!(r.recording.rejected_frames > 0);
-    assert!(device_link(&r).rx_errors > 0);
+    assert!(device_link(&r).rx_errors.total() > 0);
 }
 
 #[test]
@@ -321,7 +324,7 @@ fn delayed_bytes_lose_nothing() {
     let (r, _) = survive("delay", "[link]\ndelay_ms = 30\n", Impairments::default());
     assert_eq!(r.recording.lost_frames, 0);
     assert_eq!(r.recording.rejected_frames, 0);
-    assert_eq!(device_link(&r).rx_errors, 0);
+    assert_eq!(device_link(&r).rx_errors.total(), 0);
     assert_eq!(device_link(&r).tx_dropped, 0);
 }
 
@@ -336,7 +339,7 @@ fn the_servers_own_impairments_apply_when_the_scenario_names_none() {
         },
     );
     assert!(report.to_host.flipped_bits > 0 && report.to_device.flipped_bits > 0);
-    assert!(r.recording.rejected_frames > 0 && device_link(&r).rx_errors > 0);
+    assert!(r.recording.rejected_frames > 0 && device_link(&r).rx_errors.total() > 0);
     let link = r
         .recording
         .link

@@ -28,10 +28,11 @@ fn telemetry() -> DeviceToHost {
             armed: true,
             faults: FaultFlags::NONE,
             worst_step_us: 212,
+            mean_step_us: 87,
             overruns: 0,
             link: LinkCounters {
                 rx_frames: 1523,
-                rx_errors: 0,
+                rx_errors: RxErrors::default(),
                 tx_dropped: 0,
             },
         }),

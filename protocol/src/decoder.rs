@@ -23,10 +23,12 @@
 
 use core::marker::PhantomData;
 
+use serde::Serialize;
 use serde::de::DeserializeOwned;
 
 use crate::error::DecodeError;
 use crate::frame::{CRC_LEN, Channel, DELIMITER, MAX_ENCODED_BODY_LEN, frame_check};
+use crate::message::RxErrors;
 
 /// What one call to [`Decoder::feed`] produced.
 #[derive(Debug, PartialEq, Eq)]
@@ -77,6 +79,59 @@ impl DecoderStats {
             + self.payload_errors
             + self.overlong_frames
     }
+
+    /// The rejected frames per kind, as the device reports them in
+    /// [`crate::LinkCounters::rx_errors`] (each saturated at 65 535).
+    pub fn rx_errors(&self) -> RxErrors {
+        let sat = |n: u32| n.min(u16::MAX as u32) as u16;
+        RxErrors {
+            too_long: sat(self.overlong_frames),
+            cobs: sat(self.cobs_errors),
+            too_short: sat(self.short_frames),
+            crc: sat(self.crc_errors),
+            payload: sat(self.payload_errors),
+        }
+    }
+}
+
+/// Postcard output that only compares each byte with `expected`: serializing a decoded
+/// message through it tells whether the payload was that message's one encoding.
+struct SameBytes<'a> {
+    expected: &'a [u8],
+    at: usize,
+}
+
+impl postcard::ser_flavors::Flavor for SameBytes<'_> {
+    /// Whether every expected byte was produced.
+    type Output = bool;
+
+    fn try_push(&mut self, byte: u8) -> postcard::Result<()> {
+        match self.expected.get(self.at) {
+            Some(&b) if b == byte => {
+                self.at += 1;
+                Ok(())
+            }
+            _ => Err(postcard::Error::SerializeBufferFull),
+        }
+    }
+
+    fn finalize(self) -> postcard::Result<bool> {
+        Ok(self.at == self.expected.len())
+    }
+}
+
+/// Whether `payload` is exactly the encoding of `message`: postcard's decoder also takes
+/// varints that are not in their shortest form (`88 00` for 8), which WIRE.md §3 makes
+/// invalid, so that every message has one encoding.
+fn canonical<T: Serialize>(message: &T, payload: &[u8]) -> bool {
+    postcard::serialize_with_flavor(
+        message,
+        SameBytes {
+            expected: payload,
+            at: 0,
+        },
+    )
+    .unwrap_or(false)
 }
 
 /// A streaming decoder of frames carrying messages of type `T`.
@@ -127,7 +182,7 @@ impl<T> Decoder<T> {
     }
 }
 
-impl<T: DeserializeOwned + Channel> Decoder<T> {
+impl<T: DeserializeOwned + Serialize + Channel> Decoder<T> {
     /// Feeds bytes until a frame ends or the input is used up.
     pub fn feed<'a>(&mut self, input: &'a [u8]) -> Feed<'a, T> {
         for (i, &byte) in input.iter().enumerate() {
@@ -183,9 +238,9 @@ impl<T: DeserializeOwned + Channel> Decoder<T> {
             return Err(DecodeError::Crc);
         }
         // A complete message followed by unread bytes means the sender's layout differs:
-        // refuse it rather than guess.
+        // refuse it rather than guess; so is one in another than its shortest encoding.
         match postcard::take_from_bytes::<T>(payload) {
-            Ok((message, [])) => {
+            Ok((message, [])) if canonical(&message, payload) => {
                 self.stats.frames += 1;
                 Ok(message)
             }

@@ -30,7 +30,8 @@ pub use error::{DecodeError, EncodeError};
 pub use frame::Channel;
 pub use message::{
     Command, Config, DeviceMessage, DeviceToHost, Event, EventKind, FirmwareVersion, HelloReply,
-    HostToDevice, LegTelemetry, LinkCounters, NackReason, Telemetry, Thresholds,
+    HostToDevice, LegTelemetry, LinkCounters, NO_READING, NO_READING_PA, NackReason, RxErrors,
+    Telemetry, Thresholds,
 };
 pub use types::{
     Actuators, Board, Cause, Fault, FaultFlags, Leg, LegValves, Mode, Phase, ResetCause, Sensor,
@@ -41,7 +42,7 @@ use postcard_schema::Schema;
 
 /// The protocol version. Moves when the meaning of a message changes, or when the layout
 /// changes (see `WIRE.md`, "Stability").
-pub const PROTOCOL_VERSION: u16 = 2;
+pub const PROTOCOL_VERSION: u16 = 3;
 
 /// Every top-level message set, so that the schema id covers all of them. Never sent.
 #[derive(Schema)]

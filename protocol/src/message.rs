@@ -69,6 +69,8 @@ pub enum Command {
         /// The actuator word to drive.
         actuators: Actuators,
     },
+    /// Reads the configuration in force back; answered by [`DeviceMessage::Config`].
+    ReadConfig,
 }
 
 /// The controller's parameters.
@@ -149,6 +151,13 @@ pub enum DeviceMessage {
         /// The ping's nonce.
         nonce: u32,
     },
+    /// Answer to [`Command::ReadConfig`]: the configuration in force.
+    Config {
+        /// The request answered.
+        request_id: u16,
+        /// The active configuration (the defaults until a `Configure` in this session).
+        config: Config,
+    },
 }
 
 impl DeviceMessage {
@@ -159,7 +168,8 @@ impl DeviceMessage {
             DeviceMessage::HelloReply(h) => Some(h.request_id),
             DeviceMessage::Ack { request_id }
             | DeviceMessage::Nack { request_id, .. }
-            | DeviceMessage::Pong { request_id, .. } => Some(request_id),
+            | DeviceMessage::Pong { request_id, .. }
+            | DeviceMessage::Config { request_id, .. } => Some(request_id),
             DeviceMessage::Telemetry(_) | DeviceMessage::Event(_) => None,
         }
     }
@@ -221,32 +231,86 @@ pub enum NackReason {
     FaultLatched,
     /// The condition behind a latched fault is still present.
     FaultPersists,
+    /// `HeartbeatLost` stays latched: no valid host frame arrived between the silence and
+    /// this `ClearFault` (the heartbeats have not resumed).
+    HeartbeatNotResumed,
 }
+
+/// "No reading" in a telemetry field of type `i16` (knee angle, knee velocity, cylinder
+/// force): the sensor gave no usable value (encoder not answering, ADC outside the
+/// sensor's electrical window). No measurement has this value.
+pub const NO_READING: i16 = i16::MIN;
+
+/// "No reading" in [`Telemetry::manifold_pressure_pa`]: 0 Pa absolute, which no sensor
+/// reading gives (the transducer's range starts at the atmosphere).
+pub const NO_READING_PA: u32 = 0;
 
 /// One leg's share of the telemetry.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, Schema)]
 #[cfg_attr(feature = "proptest", derive(proptest_derive::Arbitrary))]
 pub struct LegTelemetry {
-    /// Knee angle, flexion positive, mrad.
+    /// Knee angle, flexion positive, mrad; [`NO_READING`] without a usable encoder reading.
     pub knee_angle_mrad: i16,
-    /// Filtered knee angular velocity, mrad/s.
+    /// Filtered knee angular velocity, mrad/s; [`NO_READING`] without a usable encoder
+    /// reading.
     pub knee_velocity_mrad_s: i16,
-    /// Cylinder force from the load cell, pushing positive, dN (0.1 N).
+    /// Cylinder force from the load cell, pushing positive, dN (0.1 N); [`NO_READING`]
+    /// without a usable load-cell reading.
     pub cylinder_force_dn: i16,
     /// The controller's phase.
     pub phase: Phase,
 }
 
-/// Link statistics the device keeps.
+/// Link statistics the device keeps, since boot.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, Schema)]
 #[cfg_attr(feature = "proptest", derive(proptest_derive::Arbitrary))]
 pub struct LinkCounters {
     /// Frames received and decoded.
     pub rx_frames: u32,
-    /// Frames rejected (CRC, COBS, payload, over-long).
-    pub rx_errors: u32,
-    /// Frames the device could not send (transmit buffer full).
-    pub tx_dropped: u32,
+    /// Frames rejected, per kind (WIRE.md §2).
+    pub rx_errors: RxErrors,
+    /// Frames the device could not send (transmit buffer full); saturates at 65 535.
+    pub tx_dropped: u16,
+}
+
+/// Received frames rejected, one counter per kind of receive error (WIRE.md §2), each
+/// saturating at 65 535. Displayed as their total.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, Schema)]
+#[cfg_attr(feature = "proptest", derive(proptest_derive::Arbitrary))]
+pub struct RxErrors {
+    /// No delimiter within the longest frame (*frame too long*).
+    pub too_long: u16,
+    /// Not valid COBS (*invalid COBS*).
+    pub cobs: u16,
+    /// Four bytes or fewer after COBS (*too short*).
+    pub too_short: u16,
+    /// CRC mismatch: damage, or a frame of another link or direction (*CRC mismatch*).
+    pub crc: u16,
+    /// CRC matched but the payload is not a message of this link in its one encoding
+    /// (*invalid payload*).
+    pub payload: u16,
+}
+
+impl RxErrors {
+    /// Every rejected frame.
+    pub fn total(&self) -> u32 {
+        [
+            self.too_long,
+            self.cobs,
+            self.too_short,
+            self.crc,
+            self.payload,
+        ]
+        .iter()
+        .map(|&n| u32::from(n))
+        .sum()
+    }
+}
+
+impl core::fmt::Display for RxErrors {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        write!(f, "{}", self.total())
+    }
 }
 
 /// The periodic state report.
@@ -267,8 +331,11 @@ pub struct Telemetry {
     pub armed: bool,
     /// Latched faults.
     pub faults: FaultFlags,
-    /// Worst execution time of the control step since boot, µs.
+    /// Worst execution time of the control step since boot, µs (saturates at 65 535).
     pub worst_step_us: u16,
+    /// Mean execution time of the control steps since the previous telemetry frame, µs
+    /// (rounded down; since boot for the first frame).
+    pub mean_step_us: u16,
     /// Control steps that overran their period since boot.
     pub overruns: u32,
     /// Link statistics.

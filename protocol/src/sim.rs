@@ -276,6 +276,10 @@ pub enum SimReply {
         to_device: LinkDamage,
         /// Device → host since the last reset.
         to_host: LinkDamage,
+        /// Control ticks since the last reset at whose end host bytes that had reached
+        /// the device still waited unread: the device reads at most 64 bytes a tick
+        /// (WIRE.md §5), so a host sending faster queues its own later frames behind.
+        input_waited_ticks: u32,
     },
 }
 

@@ -456,11 +456,9 @@ pub enum Sensor {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize, Schema)]
 #[cfg_attr(feature = "proptest", derive(proptest_derive::Arbitrary))]
 pub enum Board {
-    /// Arduino Mega 2560 (ATmega2560), the paper's controller.
+    /// Arduino Mega 2560 (ATmega2560), the paper's controller, on the bench or in an emulator
+    /// (a processor-in-the-loop trace names its emulator in the header).
     Mega2560,
-    /// Not reported by any firmware today: the board ELF reports [`Board::Mega2560`] wherever it
-    /// runs, and a processor-in-the-loop trace names its emulator in the header instead.
-    Mega2560Emulated,
     /// A Cortex-M build (portability check, QEMU self-tests).
     CortexM,
     /// The firmware core compiled for the host, driven by the plant simulator.

@@ -37,7 +37,7 @@ fn only_its_own_link_takes<T: Serialize + Channel>(msg: &T) {
     let mut wire = [0u8; MAX_FRAME_LEN];
     let n = frame::encode(msg, &mut wire).expect("every message fits a frame");
     let frame = &wire[..n];
-    fn receive<R: DeserializeOwned + Channel>(frame: &[u8]) -> (bool, u32) {
+    fn receive<R: DeserializeOwned + Serialize + Channel>(frame: &[u8]) -> (bool, u32) {
         let mut decoder = Decoder::<R>::new();
         let taken = match decoder.feed(frame) {
             Feed::Message { .. } => true,

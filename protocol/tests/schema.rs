@@ -6,7 +6,7 @@ use kneexo_protocol::{PROTOCOL_VERSION, SCHEMA_ID};
 
 /// The schema id of protocol version 2 as documented in WIRE.md (version 2 changed the
 /// framing, not the layout: the link byte under the CRC).
-const PINNED_SCHEMA_ID: u32 = 0xa183_cfcd;
+const PINNED_SCHEMA_ID: u32 = 0xdd37_e5c6;
 
 #[test]
 fn schema_id_is_pinned_to_the_documented_layout() {
@@ -16,7 +16,7 @@ fn schema_id_is_pinned_to_the_documented_layout() {
          update WIRE.md's vectors and schema id, bump PROTOCOL_VERSION if this layout was \
          released, then move the pin"
     );
-    assert_eq!(PROTOCOL_VERSION, 2);
+    assert_eq!(PROTOCOL_VERSION, 3);
 }
 
 #[test]

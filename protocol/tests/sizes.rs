@@ -1,5 +1,5 @@
 //! Frame-size budget of the telemetry stream (WIRE.md §8): the full two-leg telemetry frame
-//! fits 48 bytes on the wire over a long session, and every message's largest form fits the
+//! fits 51 bytes on the wire over a long session, and every message's largest form fits the
 //! frame limit.
 
 use kneexo_protocol::*;
@@ -19,10 +19,10 @@ fn leg(angle: i16, velocity: i16, force: i16) -> LegTelemetry {
 }
 
 /// The corner WIRE.md names: 9.5 h of device time, the sequence number past 16 384, two
-/// million frames received, error counters at 127, a flexed knee moving at 8.19 rad/s and
+/// million frames received, every error counter at 127, a mean and worst step of 16 ms, a flexed knee moving at 8.19 rad/s and
 /// the largest force the 8-bar cylinder can make, two faults latched.
 #[test]
-fn two_leg_telemetry_fits_48_bytes_over_a_long_session() {
+fn two_leg_telemetry_fits_51_bytes_over_a_long_session() {
     let msg = DeviceToHost {
         seq: u16::MAX,
         message: DeviceMessage::Telemetry(Telemetry {
@@ -36,16 +36,23 @@ fn two_leg_telemetry_fits_48_bytes_over_a_long_session() {
                 .with(Fault::PumpTimeout)
                 .with(Fault::HeartbeatLost),
             worst_step_us: 16_383,
+            mean_step_us: 16_383,
             overruns: 127,
             link: LinkCounters {
                 rx_frames: 2_097_151,
-                rx_errors: 127,
+                rx_errors: RxErrors {
+                    too_long: 127,
+                    cobs: 127,
+                    too_short: 127,
+                    crc: 127,
+                    payload: 127,
+                },
                 tx_dropped: 127,
             },
         }),
     };
     let n = frame_len(&msg);
-    assert!(n <= 48, "long-session telemetry frame is {n} bytes");
+    assert!(n <= 51, "long-session telemetry frame is {n} bytes");
 }
 
 #[test]
@@ -62,11 +69,18 @@ fn largest_telemetry_fits_the_frame_limit() {
             armed: true,
             faults: FaultFlags(u16::MAX),
             worst_step_us: u16::MAX,
+            mean_step_us: u16::MAX,
             overruns: u32::MAX,
             link: LinkCounters {
                 rx_frames: u32::MAX,
-                rx_errors: u32::MAX,
-                tx_dropped: u32::MAX,
+                rx_errors: RxErrors {
+                    too_long: u16::MAX,
+                    cobs: u16::MAX,
+                    too_short: u16::MAX,
+                    crc: u16::MAX,
+                    payload: u16::MAX,
+                },
+                tx_dropped: u16::MAX,
             },
         }),
     };
@@ -116,6 +130,7 @@ fn largest_simulator_messages_fit_the_frame_limit() {
             request_id: u16::MAX,
             to_device: damage,
             to_host: damage,
+            input_waited_ticks: u32::MAX,
         },
     ] {
         let n = frame_len(&reply);

@@ -91,10 +91,11 @@ fn table() -> Vec<(&'static str, Any)> {
         armed: true,
         faults: FaultFlags::NONE,
         worst_step_us: 212,
+        mean_step_us: 87,
         overruns: 0,
         link: LinkCounters {
             rx_frames: 1523,
-            rx_errors: 0,
+            rx_errors: RxErrors::default(),
             tx_dropped: 0,
         },
     };
@@ -117,6 +118,7 @@ fn table() -> Vec<(&'static str, Any)> {
         ("host.emergency_stop", host(7, Command::EmergencyStop)),
         ("host.clear_fault", host(8, Command::ClearFault)),
         ("host.ping", host(9, Command::Ping { nonce: 0xDEAD_BEEF })),
+        ("host.read_config", host(11, Command::ReadConfig)),
         (
             "host.bench",
             host(
@@ -157,6 +159,26 @@ fn table() -> Vec<(&'static str, Any)> {
                 DeviceMessage::Nack {
                     request_id: 4,
                     reason: NackReason::AboveCeiling,
+                },
+            ),
+        ),
+        (
+            "device.nack.heartbeat_not_resumed",
+            device(
+                3,
+                DeviceMessage::Nack {
+                    request_id: 8,
+                    reason: NackReason::HeartbeatNotResumed,
+                },
+            ),
+        ),
+        (
+            "device.config",
+            device(
+                48,
+                DeviceMessage::Config {
+                    request_id: 11,
+                    config,
                 },
             ),
         ),
@@ -361,6 +383,7 @@ fn table() -> Vec<(&'static str, Any)> {
                     duplicated: 6,
                     cut: 0,
                 },
+                input_waited_ticks: 3_412,
             }),
         ),
         (
@@ -519,8 +542,8 @@ fn every_command_device_message_and_event_kind_has_a_vector() {
     // Variant counts, kept honest by exhaustive matches: adding a variant breaks the build
     // here until a vector is added.
     let table = table();
-    let mut commands = [false; 10];
-    let mut device_msgs = [false; 6];
+    let mut commands = [false; 11];
+    let mut device_msgs = [false; 7];
     let mut events = [false; 7];
     for (_, m) in &table {
         match m {
@@ -536,6 +559,7 @@ fn every_command_device_message_and_event_kind_has_a_vector() {
                     Command::ClearFault => 7,
                     Command::Ping { .. } => 8,
                     Command::Bench { .. } => 9,
+                    Command::ReadConfig => 10,
                 }] = true
             }
             Any::Device(d) => {
@@ -557,6 +581,7 @@ fn every_command_device_message_and_event_kind_has_a_vector() {
                         4
                     }
                     DeviceMessage::Pong { .. } => 5,
+                    DeviceMessage::Config { .. } => 6,
                 }] = true
             }
             _ => {}
@@ -595,4 +620,46 @@ fn a_frame_with_a_corrupted_crc_is_rejected_and_the_next_one_still_decodes() {
     assert!(matches!(decoder.feed(rest), Feed::Message { .. }));
     assert_eq!(decoder.stats().crc_errors, 1);
     assert_eq!(decoder.stats().frames, 1);
+}
+
+/// WIRE.md §3: a varint must be in its shortest form. `88 00` is 8 in two bytes; postcard's
+/// own decoder takes it, the receiver refuses the frame as an invalid payload. The same
+/// message in its one encoding decodes.
+#[test]
+fn a_varint_not_in_its_shortest_form_is_an_invalid_payload() {
+    fn frame_of(link: u8, payload: &[u8]) -> Vec<u8> {
+        let mut body = payload.to_vec();
+        body.extend_from_slice(&frame::frame_check(link, payload).to_le_bytes());
+        let mut out = vec![0u8; cobs::max_encoding_length(body.len())];
+        let n = cobs::encode(&body, &mut out);
+        out.truncate(n);
+        out.push(0);
+        out
+    }
+    // request id 8 as `88 00`, then Heartbeat; and request id 1, then Ping with its nonce 5
+    // as `85 80 00`.
+    for long in [&[0x88, 0x00, 0x01][..], &[0x01, 0x08, 0x85, 0x80, 0x00]] {
+        let mut decoder = Decoder::<HostToDevice>::new();
+        let wire = frame_of(HostToDevice::LINK_BYTE, long);
+        assert!(
+            matches!(
+                decoder.feed(&wire),
+                Feed::Error {
+                    error: DecodeError::Payload,
+                    ..
+                }
+            ),
+            "{long:02x?} was taken"
+        );
+        assert_eq!(decoder.stats().payload_errors, 1);
+        assert_eq!(decoder.stats().rx_errors().payload, 1);
+    }
+    for short in [&[0x08, 0x01][..], &[0x01, 0x08, 0x05]] {
+        let mut decoder = Decoder::<HostToDevice>::new();
+        let wire = frame_of(HostToDevice::LINK_BYTE, short);
+        assert!(
+            matches!(decoder.feed(&wire), Feed::Message { .. }),
+            "{short:02x?}"
+        );
+    }
 }

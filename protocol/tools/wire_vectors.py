@@ -8,8 +8,8 @@ encoder and decoder. Run: python3 protocol/tools/wire_vectors.py > /tmp/vectors.
 """
 import sys
 
-PROTOCOL_VERSION = 2
-SCHEMA_ID = int(sys.argv[1], 16) if len(sys.argv) > 1 else 0xA183CFCD
+PROTOCOL_VERSION = 3
+SCHEMA_ID = int(sys.argv[1], 16) if len(sys.argv) > 1 else 0xDD37E5C6
 
 
 def varint(n):
@@ -122,8 +122,8 @@ FAULT = {f: i for i, f in enumerate(
      "PumpTimeout"])}
 NACK = {n: i for i, n in enumerate(
     ["NotConnected", "VersionMismatch", "WrongMode", "NotDisarmed", "NotArmed", "AboveCeiling",
-     "InvalidValue", "FaultLatched", "FaultPersists"])}
-BOARD = {"Mega2560": 0, "Mega2560Emulated": 1, "CortexM": 2, "HostSimulator": 3}
+     "InvalidValue", "FaultLatched", "FaultPersists", "HeartbeatNotResumed"])}
+BOARD = {"Mega2560": 0, "CortexM": 1, "HostSimulator": 2}
 RESET_CAUSE = {c: i for i, c in enumerate(
     ["PowerOn", "External", "BrownOut", "Watchdog", "Jtag", "Unknown"])}
 SENSOR = {"AngleLeft": 0, "AngleRight": 1, "Pressure": 2, "ForceLeft": 3, "ForceRight": 4}
@@ -148,17 +148,23 @@ VECTORS = [
     ("host.clear_fault", host(8, 7)),
     ("host.ping", host(9, 8, varint(0xDEADBEEF))),
     ("host.bench", host(10, 9, u8(0b10_0011))),
+    ("host.read_config", host(11, 10)),
     ("device.hello_reply", device(0, 0, varint(1), varint(PROTOCOL_VERSION), varint(SCHEMA_ID), boolean(True),
                                   u8(0), u8(1), u8(0), varint(BOARD["HostSimulator"]),
                                   varint(1000), varint(RESET_CAUSE["Watchdog"]))),
     ("device.ack", device(1, 1, varint(3))),
     ("device.nack", device(2, 2, varint(4), varint(NACK["AboveCeiling"]))),
+    ("device.nack.heartbeat_not_resumed", device(3, 2, varint(8),
+                                                 varint(NACK["HeartbeatNotResumed"]))),
+    ("device.config", device(48, 6, varint(11), CONFIG)),
     ("device.telemetry", device(1234, 3, varint(152_345_000),
                                 leg(1867, -1520, 1890, PHASE["Torque"]),
                                 leg(1859, -1498, 1874, PHASE["Torque"]),
                                 varint(286_325), u8(0b00_0101), varint(MODE["Assisted"]),
-                                boolean(True), varint(0), varint(212), varint(0),
-                                varint(1523), varint(0), varint(0))),
+                                boolean(True), varint(0), varint(212), varint(87), varint(0),
+                                # link: rx_frames, the five receive-error kinds, tx_dropped
+                                varint(1523), varint(0), varint(0), varint(0), varint(0),
+                                varint(0), varint(0))),
     ("device.event.phase_changed", event(40, 150_001_000, 0, varint(0), varint(PHASE["Charged"]),
                                          varint(PHASE["Torque"]), varint(CAUSE["RiseDetected"]))),
     ("device.event.mode_changed", event(41, 1_000, 1, varint(MODE["Unassisted"]),
@@ -200,7 +206,7 @@ VECTORS = [
                            varint(1_000), varint(5_000), varint(3))),
     ("sim.reply.link_counters", cat(varint(4), varint(14), varint(3_644), varint(7), varint(0),
                                     varint(0), varint(0), varint(75_661), varint(57), varint(9),
-                                    varint(6), varint(0))),
+                                    varint(6), varint(0), varint(3_412))),
     ("plant.sample", cat(varint(0), varint(4242), varint(2889), varint(2889), varint(392),
                          varint(526), varint(526))),
     ("plant.outputs", cat(varint(0), varint(4242), u8(0b10_1010))),

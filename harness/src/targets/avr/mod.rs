@@ -408,6 +408,10 @@ impl Exo for EmulatedBoard {
             .map_err(ExoError::from)
     }
 
+    fn input_waiting(&self) -> usize {
+        self.to_avr.len()
+    }
+
     fn plant(&self) -> &Plant {
         &self.plant
     }

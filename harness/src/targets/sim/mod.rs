@@ -58,6 +58,11 @@ pub trait Exo {
     fn transmit_up_to(&mut self, out: &mut Vec<u8>, max: usize);
     /// One control period of device and plant.
     fn tick(&mut self) -> Result<(), ExoError>;
+    /// Host bytes that reached the device and wait unread by it: the core reads at most
+    /// `kneexo_firmware::board::MAX_RX_PER_TICK` bytes a tick, so a host that sends faster
+    /// queues its later frames behind (an emulated board: the bytes its UART has not
+    /// taken yet).
+    fn input_waiting(&self) -> usize;
     /// The plant (true state).
     fn plant(&self) -> &Plant;
     /// The plant, to cue the subject or inject faults.
@@ -88,6 +93,9 @@ impl<E: Exo + ?Sized> Exo for Box<E> {
     }
     fn tick(&mut self) -> Result<(), ExoError> {
         (**self).tick()
+    }
+    fn input_waiting(&self) -> usize {
+        (**self).input_waiting()
     }
     fn plant(&self) -> &Plant {
         (**self).plant()
@@ -229,6 +237,10 @@ impl Exo for VirtualExo {
         Ok(())
     }
 
+    fn input_waiting(&self) -> usize {
+        self.pending_rx.len() + self.board.rx_waiting()
+    }
+
     fn plant(&self) -> &Plant {
         &self.plant
     }
@@ -256,6 +268,8 @@ pub struct Rig<E: Exo = VirtualExo> {
     last_period_s: f64,
     at_device: Vec<u8>,
     from_device: Vec<u8>,
+    /// Periods since the last reset at whose end host bytes waited unread at the device.
+    input_waited_ticks: u32,
 }
 
 impl Rig {
@@ -277,6 +291,7 @@ impl<E: Exo> Rig<E> {
             last_period_s: 0.0,
             at_device: Vec::new(),
             from_device: Vec::new(),
+            input_waited_ticks: 0,
         }
     }
 
@@ -326,8 +341,17 @@ impl<E: Exo> Rig<E> {
         self.last_period_s = now_s;
         self.towards_device(now_s);
         self.exo.tick()?;
+        if self.exo.input_waiting() > 0 {
+            self.input_waited_ticks = self.input_waited_ticks.saturating_add(1);
+        }
         self.towards_host(now_s, to_host);
         Ok(())
+    }
+
+    /// Periods since the last reset at whose end host bytes that had reached the device
+    /// still waited unread (the host sent faster than the device reads, WIRE.md §5).
+    pub fn input_waited_ticks(&self) -> u32 {
+        self.input_waited_ticks
     }
 
     /// What reached the device by `now_s` into the board's receive buffer.
@@ -358,6 +382,7 @@ impl<E: Exo> Rig<E> {
                         self.line = Line::new(self.base_link);
                         self.exo.pace_tx(self.line.paced());
                         self.last_period_s = 0.0;
+                        self.input_waited_ticks = 0;
                         ok
                     }
                     Err(e) => {
@@ -381,6 +406,7 @@ impl<E: Exo> Rig<E> {
                     request_id,
                     to_device: to_device.damage(),
                     to_host: to_host.damage(),
+                    input_waited_ticks: self.input_waited_ticks,
                 }
             }
             SimCommand::CutLink { duration_ms } => {
