@@ -198,6 +198,17 @@ impl Controller {
         }
     }
 
+    /// Ends the session as if the host had gone (a served exo's new client): disarms (its
+    /// events are the old session's last) and closes the link, so the next frame accepted
+    /// is a hello; the watchdog stops. Faults stay latched.
+    pub fn end_session(&mut self, now_us: u64) {
+        if self.armed {
+            self.disarm(now_us, Cause::Command);
+        }
+        self.endpoint.close(&mut self.outbox);
+        self.supervisor.close_session();
+    }
+
     /// One control step on the sample taken at `now_us`; returns the actuators to drive.
     pub fn step(&mut self, now_us: u64, sample: &SensorSample) -> Actuators {
         let derived = derived(&mut self.derived, &self.calibration, &self.settings);

@@ -75,6 +75,14 @@ impl Endpoint {
         self.session
     }
 
+    /// Closes the session (no hello yet) and the stream of events and telemetry, and drops
+    /// a partly received frame.
+    pub fn close(&mut self, outbox: &mut Outbox) {
+        self.session = Session::Closed;
+        self.decoder.reset();
+        outbox.set_open(false);
+    }
+
     /// Feeds received bytes until a message decodes; returns it and the bytes after it.
     pub fn receive<'a>(&mut self, mut input: &'a [u8]) -> Option<(HostToDevice, &'a [u8])> {
         loop {

@@ -37,6 +37,10 @@ pub struct HostBoard {
     tx: [u8; HOST_TX_LEN],
     tx_len: usize,
     tx_capacity: usize,
+    /// How long each tick takes on this board's clock, µs ([`HostBoard::set_step_time_us`]).
+    step_us: u64,
+    /// The clock was read since the tick began: later reads see the tick's time spent.
+    read_in_tick: bool,
 }
 
 impl Default for HostBoard {
@@ -61,6 +65,8 @@ impl HostBoard {
             tx: [0; HOST_TX_LEN],
             tx_len: 0,
             tx_capacity: HOST_TX_LEN,
+            step_us: 0,
+            read_in_tick: false,
         }
     }
 
@@ -85,6 +91,20 @@ impl HostBoard {
         self.rx[self.rx_len..self.rx_len + n].copy_from_slice(&bytes[..n]);
         self.rx_len += n;
         n
+    }
+
+    /// From the next tick on, each tick takes `us` on this board's clock: the first clock
+    /// read of a tick gives the tick's start, every later one the start plus `us`, so the
+    /// driver loop reports `us` as the step's execution time ([`crate::run_tick`]); the
+    /// ticks stay a control period apart. A served virtual exo passes its loop's real
+    /// lateness here. 0 (the default): a tick takes no time.
+    pub fn set_step_time_us(&mut self, us: u64) {
+        self.step_us = us;
+    }
+
+    /// Drops the host bytes not yet read by the core.
+    pub fn clear_rx(&mut self) {
+        self.rx_len = 0;
     }
 
     /// Host bytes queued and not yet read by the core.
@@ -113,10 +133,15 @@ impl Board for HostBoard {
 
     fn wait_tick(&mut self) {
         self.now_us += CONTROL_PERIOD_US as u64;
+        self.read_in_tick = false;
     }
 
     fn now_us(&mut self) -> u64 {
-        self.now_us
+        if core::mem::replace(&mut self.read_in_tick, true) {
+            self.now_us + self.step_us
+        } else {
+            self.now_us
+        }
     }
 
     fn read_sensors(&mut self) -> SensorSample {
@@ -148,6 +173,18 @@ impl Board for HostBoard {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_tick_takes_the_step_time_on_the_clock_and_ticks_stay_a_period_apart() {
+        let mut board = HostBoard::new();
+        board.set_step_time_us(1_700);
+        board.wait_tick();
+        let start = board.now_us();
+        assert_eq!(start, CONTROL_PERIOD_US as u64);
+        assert_eq!(board.now_us(), start + 1_700);
+        board.wait_tick();
+        assert_eq!(board.now_us(), start + CONTROL_PERIOD_US as u64);
+    }
 
     #[test]
     fn transmit_takes_up_to_the_capacity_and_none_at_capacity_0() {

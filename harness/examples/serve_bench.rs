@@ -47,6 +47,7 @@ fn serve(baud: u32) -> (ServeHandle, std::thread::JoinHandle<ServeReport>, Strin
         spin: Duration::from_micros(kneexo_harness::serve::DEFAULT_SPIN_US),
         report_every: None,
         realtime: std::env::var_os("KNEEXO_REALTIME").is_some(),
+        allow_remote: false,
     })
     .expect("server");
     let device = server.device_target();

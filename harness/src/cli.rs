@@ -77,6 +77,10 @@ pub struct ServeArgs {
     /// The control channel on TCP (default: a second pty, or the next port after `--tcp`).
     #[arg(long, value_parser = parse_listen_addr)]
     pub control_tcp: Option<SocketAddr>,
+    /// Allow `--tcp` / `--control-tcp` on an address other than loopback: whoever connects
+    /// there commands the exo and its simulator.
+    #[arg(long)]
+    pub allow_remote: bool,
     /// Take the plant settings (`[sim]`) and seed from this scenario.
     #[arg(long)]
     pub scenario: Option<PathBuf>,

@@ -324,6 +324,7 @@ fn serve(args: &ServeArgs, interrupt: &Interrupt) -> anyhow::Result<u8> {
         report_every: (args.report_s > 0.0)
             .then(|| std::time::Duration::from_secs_f64(args.report_s)),
         realtime: args.realtime,
+        allow_remote: args.allow_remote,
     };
     match &args.firmware {
         Some(elf) => {

@@ -246,6 +246,10 @@ impl<'a> Session<'a> {
         if stale > 0 {
             tracing::debug!(bytes = stale, "discarded what the old firmware had sent");
         }
+        // The reboot is a frame boundary: a frame the old firmware left unfinished is
+        // dropped here, not merged with the new firmware's first (which its boot
+        // delimiter ends anyway, WIRE.md §2).
+        self.decoder.reset();
         Ok(())
     }
 

@@ -127,6 +127,7 @@ impl Served {
             spin: Duration::from_micros(200),
             report_every: None,
             realtime: false,
+            allow_remote: false,
         })
         .unwrap();
         let (device, control) = (server.device_target(), server.control_target());

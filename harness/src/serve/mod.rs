@@ -12,7 +12,13 @@
 //! tick. A client may come and go: while none
 //! is connected the device's output is discarded (as a USB serial port that nobody opened
 //! does), the heartbeat watchdog makes the device safe, and the next hello opens a new
-//! session. Without a controller on the control channel the subject sits still.
+//! session. Every client starts unconnected: when one arrives (a pty opened, a TCP
+//! connection accepted) the device's session ends ([`Exo::end_session`]), so it must say
+//! hello before anything else is accepted. A TCP client that arrives while another is
+//! connected takes the link over: the takeover is logged and the old client's connection
+//! is shut down (it reads end-of-file). TCP listens on loopback unless the options allow a
+//! remote address ([`ServeOptions::allow_remote`]). Without a controller on the control
+//! channel the subject sits still.
 //!
 //! With `--firmware ELF` the device under test is the board firmware in the emulator
 //! (`crate::targets::avr`) instead of the host core, on the same line and control channel.
@@ -56,6 +62,14 @@ pub enum ServeError {
     /// The pseudo-terminal could not be created or polled.
     #[error("pseudo-terminal: {0}")]
     Pty(#[from] nix::Error),
+    /// A non-loopback address without [`ServeOptions::allow_remote`].
+    #[error(
+        "{addr} is not a loopback address: the served exo takes commands from whoever          connects; allow remote clients explicitly (--allow-remote) to listen there"
+    )]
+    NotLoopback {
+        /// The address.
+        addr: SocketAddr,
+    },
     /// The TCP port could not be opened.
     #[error("cannot listen on {addr}: {source}")]
     Listen {
@@ -85,7 +99,8 @@ pub enum ServeError {
 pub enum Listen {
     /// A new pseudo-terminal pair; clients open its slave side.
     Pty,
-    /// A TCP port; one client at a time, a new one replaces the old.
+    /// A TCP port; one client at a time, a new one takes over from the old (whose
+    /// connection is shut down).
     Tcp(SocketAddr),
 }
 
@@ -112,6 +127,8 @@ pub struct ServeOptions {
     /// Run the loop's thread under the real-time FIFO scheduler (needs the privilege; the
     /// loop runs on with a warning without it).
     pub realtime: bool,
+    /// Whether a TCP endpoint may listen on an address other than loopback.
+    pub allow_remote: bool,
 }
 
 /// One endpoint: a pseudo-terminal's master side or a TCP listener with its client.
@@ -120,6 +137,8 @@ struct Endpoint {
     out: Vec<u8>,
     connected: bool,
     discarded: u64,
+    /// TCP clients that took over from a connected one.
+    takeovers: u64,
 }
 
 enum Port {
@@ -135,7 +154,13 @@ enum Port {
 }
 
 impl Endpoint {
-    fn open(listen: Listen) -> Result<Endpoint, ServeError> {
+    fn open(listen: Listen, allow_remote: bool) -> Result<Endpoint, ServeError> {
+        if let Listen::Tcp(addr) = listen
+            && !addr.ip().is_loopback()
+            && !allow_remote
+        {
+            return Err(ServeError::NotLoopback { addr });
+        }
         let kind = match listen {
             Listen::Pty => {
                 let pair = nix::pty::openpty(None, None)?;
@@ -179,6 +204,7 @@ impl Endpoint {
             out: Vec::new(),
             connected: false,
             discarded: 0,
+            takeovers: 0,
         })
     }
 
@@ -221,10 +247,21 @@ impl Endpoint {
                             .and_then(|()| stream.set_nodelay(true));
                         match configured {
                             Ok(()) => {
-                                if client.replace(stream).is_some() {
-                                    tracing::info!(%peer, "a new client replaces the old one");
+                                if let Some(old) = client.replace(stream) {
+                                    let old_peer = old
+                                        .peer_addr()
+                                        .map_or_else(|_| "?".to_string(), |a| a.to_string());
+                                    tracing::warn!(
+                                        new = %peer,
+                                        old = %old_peer,
+                                        "a new client takes the link over; the old one's \
+                                         connection is shut down and the new one must say hello"
+                                    );
+                                    // The old client reads end-of-file: its session is over.
+                                    let _ = old.shutdown(std::net::Shutdown::Both);
                                     self.out.clear();
                                     self.connected = false;
+                                    self.takeovers += 1;
                                 }
                             }
                             Err(e) => tracing::warn!(%peer, "client refused: {e}"),
@@ -374,6 +411,11 @@ pub struct ServeReport {
     pub discarded: u64,
     /// Device-link clients that connected.
     pub clients: u64,
+    /// Of those, TCP clients that took the link over from a connected one.
+    pub takeovers: u64,
+    /// Periods whose end found host bytes unread at the device (the host sent faster than
+    /// the device's 64 bytes a tick), since the last reset of the virtual exo.
+    pub input_waited_ticks: u32,
     /// Control requests answered.
     pub control_requests: u64,
     /// Control frames that did not decode.
@@ -391,10 +433,19 @@ impl std::fmt::Display for ServeReport {
         writeln!(f, "loop: {}", self.loop_stats)?;
         writeln!(f, "host → device: {}", link(&self.to_device))?;
         writeln!(f, "device → host: {}", link(&self.to_host))?;
+        writeln!(
+            f,
+            "{} clients ({} took over), {} device bytes discarded without a client, {} control requests, {} control frames rejected",
+            self.clients,
+            self.takeovers,
+            self.discarded,
+            self.control_requests,
+            self.control_rejected
+        )?;
         write!(
             f,
-            "{} clients, {} device bytes discarded without a client, {} control requests, {} control frames rejected",
-            self.clients, self.discarded, self.control_requests, self.control_rejected
+            "{} periods ended with host bytes unread at the device (input above 64 bytes a period)",
+            self.input_waited_ticks
         )
     }
 }
@@ -429,8 +480,8 @@ impl<E: Exo> Server<E> {
         let rig = Rig::with_exo(exo, options.impairments.to_setup(options.link_seed));
         Ok(Server {
             rig,
-            device: Endpoint::open(options.device)?,
-            control: Endpoint::open(options.control)?,
+            device: Endpoint::open(options.device, options.allow_remote)?,
+            control: Endpoint::open(options.control, options.allow_remote)?,
             control_decoder: Decoder::new(),
             scratch: Vec::new(),
             handle: ServeHandle::default(),
@@ -480,6 +531,9 @@ impl<E: Exo> Server<E> {
         while !self.handle.stop.load(Ordering::SeqCst) {
             let now_s =
                 pacer.wait_serving(IO_STEP, |into_period_s| self.serve_line(into_period_s))?;
+            // The device's step runs as late as its period started: that is the served
+            // exo's step time on the wall clock (its own execution is about a µs).
+            self.rig.step_time(pacer.last_late_us());
             self.period()?;
             if let (Some(due), Some(every)) = (next_report_s, self.report_every)
                 && now_s >= due
@@ -499,6 +553,8 @@ impl<E: Exo> Server<E> {
         self.report.loop_stats = pacer.stats();
         (self.report.to_device, self.report.to_host) = self.rig.line().stats();
         self.report.discarded = self.device.discarded;
+        self.report.takeovers = self.device.takeovers;
+        self.report.input_waited_ticks = self.rig.input_waited_ticks();
         tracing::info!(loop_stats = %self.report.loop_stats, "stopped");
         Ok(self.report)
     }
@@ -525,6 +581,8 @@ impl<E: Exo> Server<E> {
         if let Some(connected) = self.device.poll_client()? {
             if connected {
                 self.report.clients += 1;
+                // A new client starts unconnected: it must say hello first.
+                self.rig.end_session();
             }
             tracing::info!(connected, endpoint = %self.device_target(), "device link");
             self.rig.line_mut().forget_host_bytes();

@@ -102,6 +102,7 @@ pub struct Pacer {
     next: Instant,
     total: Lateness,
     window: Lateness,
+    last_late_us: u64,
 }
 
 impl Pacer {
@@ -115,6 +116,7 @@ impl Pacer {
             next: start,
             total: Lateness::default(),
             window: Lateness::default(),
+            last_late_us: 0,
         }
     }
 
@@ -132,6 +134,7 @@ impl Pacer {
         let late = Instant::now().saturating_duration_since(deadline);
         let late_us = late.as_micros().min(u128::from(u64::MAX)) as u64;
         let missed = late >= self.period;
+        self.last_late_us = late_us;
         self.total.record(late_us, missed);
         self.window.record(late_us, missed);
         self.next = deadline + self.period;
@@ -167,6 +170,11 @@ impl Pacer {
             }
         }
         Ok(self.wait())
+    }
+
+    /// How late the period that began last started, µs.
+    pub fn last_late_us(&self) -> u64 {
+        self.last_late_us
     }
 
     /// Figures since the pacer started.
@@ -210,6 +218,7 @@ mod tests {
             last = t;
         }
         assert!((last - 0.019).abs() < 1e-9, "{last}");
+        assert!(p.last_late_us() <= p.stats().max_us);
         assert_eq!(p.stats().periods, 20);
         assert_eq!(p.take_window().periods, 20);
         assert_eq!(p.take_window().periods, 0);

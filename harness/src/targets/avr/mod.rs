@@ -412,6 +412,14 @@ impl Exo for EmulatedBoard {
         self.to_avr.len()
     }
 
+    /// The board's firmware times its own steps in emulated time.
+    fn step_time(&mut self, _us: u64) {}
+
+    /// Not reachable inside the emulated board: it keeps its session (see the trait).
+    fn end_session(&mut self) {
+        tracing::warn!("the emulated board keeps its session across a new client");
+    }
+
     fn plant(&self) -> &Plant {
         &self.plant
     }

@@ -63,6 +63,14 @@ pub trait Exo {
     /// queues its later frames behind (an emulated board: the bytes its UART has not
     /// taken yet).
     fn input_waiting(&self) -> usize;
+    /// The next tick's execution time on the board's clock, µs, as the served loop measures
+    /// it on the wall clock (its lateness): the device reports it as its step time
+    /// (`worst_step_us`, `mean_step_us`, overruns). The emulated board measures its own.
+    fn step_time(&mut self, us: u64);
+    /// Ends the device's session as if its host had gone (a new client arrived): the next
+    /// frame it accepts is a hello. The emulated board cannot be reached inside: it keeps
+    /// its session, as a board whose serial adapter does not reset it on open.
+    fn end_session(&mut self);
     /// The plant (true state).
     fn plant(&self) -> &Plant;
     /// The plant, to cue the subject or inject faults.
@@ -96,6 +104,12 @@ impl<E: Exo + ?Sized> Exo for Box<E> {
     }
     fn input_waiting(&self) -> usize {
         (**self).input_waiting()
+    }
+    fn end_session(&mut self) {
+        (**self).end_session();
+    }
+    fn step_time(&mut self, us: u64) {
+        (**self).step_time(us);
     }
     fn plant(&self) -> &Plant {
         (**self).plant()
@@ -241,6 +255,17 @@ impl Exo for VirtualExo {
         self.pending_rx.len() + self.board.rx_waiting()
     }
 
+    fn step_time(&mut self, us: u64) {
+        self.board.set_step_time_us(us);
+    }
+
+    /// Also drops what the departed host had sent and the device had not read yet.
+    fn end_session(&mut self) {
+        self.pending_rx.clear();
+        self.board.clear_rx();
+        self.controller.end_session(self.board.time_us());
+    }
+
     fn plant(&self) -> &Plant {
         &self.plant
     }
@@ -346,6 +371,16 @@ impl<E: Exo> Rig<E> {
         }
         self.towards_host(now_s, to_host);
         Ok(())
+    }
+
+    /// The next tick's execution time on the board's clock ([`Exo::step_time`]).
+    pub fn step_time(&mut self, us: u64) {
+        self.exo.step_time(us);
+    }
+
+    /// Ends the device's session: a new client must say hello first ([`Exo::end_session`]).
+    pub fn end_session(&mut self) {
+        self.exo.end_session();
     }
 
     /// Periods since the last reset at whose end host bytes that had reached the device
