@@ -295,7 +295,7 @@ impl Controller {
 
     /// The room reserved for the message [`Controller::frame_pending`] frames next, bytes:
     /// its exact frame length for an event or an answer, the longest telemetry frame
-    /// (74 B) for a telemetry frame; `None` when nothing is queued. The board estimates a
+    /// (85 B) for a telemetry frame; `None` when nothing is queued. The board estimates a
     /// framing's time from it.
     pub fn next_queued_frame_len(&self) -> Option<usize> {
         self.outbox.next_queued_len()

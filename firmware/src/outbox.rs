@@ -38,7 +38,7 @@
 //! fails, and every room and backlog check counts the ring's bytes plus the queued
 //! messages' reserved lengths. The reserved length is exact for events and answers (their
 //! `seq` is known when they are queued; [`queued_frame_len`]) and the longest telemetry
-//! frame, [`MAX_TELEMETRY_FRAME_LEN`] = 74 bytes, for a telemetry frame (an exact count
+//! frame, [`MAX_TELEMETRY_FRAME_LEN`] = 85 bytes, for a telemetry frame (an exact count
 //! would walk all its fields; the frame's 35–48 real bytes replace the bound once it is
 //! framed). So when the board frames everything queued before the next tick, every
 //! decision, and the byte stream, is the one of framing in the step. A message queued while

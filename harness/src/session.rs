@@ -506,10 +506,10 @@ impl<'a> Session<'a> {
                     break;
                 }
                 // Waiting for an answer that a damaged link may have lost must not starve
-                // the device's watchdog.
-                if self.recording.hello.is_some() {
-                    self.heartbeat_if_due()?;
-                }
+                // the device's watchdog, a hello's reply included: the hello may have opened
+                // the session and only its reply been lost (a heartbeat is never answered,
+                // and ignored before a session, WIRE.md §5).
+                self.heartbeat_if_due()?;
                 self.pump(deadline.min(now + 0.005))?;
             }
         }

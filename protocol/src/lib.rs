@@ -53,9 +53,11 @@ struct WireSchema {
     plant_link: (plant::PlantToBoard, plant::BoardToPlant),
 }
 
-/// The schema id: FNV-1a-64 over the postcard schema of every message set (names, field
-/// order, types), folded to 32 bits. Computed at compile time, so any change of a message's
-/// wire layout changes it; `tests/schema.rs` pins its value so the change is seen.
+/// The schema id: FNV-1a-64 over the postcard schema of every message set (field and
+/// variant names, their order and types; not type names), folded to 32 bits. Computed at
+/// compile time, so any change of a message's wire layout changes it; `tests/schema.rs`
+/// pins its value so the change is seen, and recomputes it from WIRE.md §10, which gives
+/// the algorithm and its input.
 pub const SCHEMA_ID: u32 = {
     let key = postcard_schema::key::Key::for_path::<WireSchema>("kneexo").to_bytes();
     let wide = u64::from_le_bytes(key);

@@ -4,12 +4,101 @@
 It knows nothing of the Rust code: each vector is written here field by field with the
 postcard primitives below, then framed with a from-scratch CRC-32C and COBS. Its output is
 the vector section of WIRE.md, which `protocol/tests/vectors.rs` checks against the Rust
-encoder and decoder. Run: python3 protocol/tools/wire_vectors.py > /tmp/vectors.md
+encoder and decoder. The schema id in the hello vectors is computed here too, from WIRE.md's
+schema block by the algorithm of WIRE.md §10. Run:
+python3 protocol/tools/wire_vectors.py > /tmp/vectors.md
 """
-import sys
+import os
+import re
 
 PROTOCOL_VERSION = 3
-SCHEMA_ID = int(sys.argv[1], 16) if len(sys.argv) > 1 else 0xDD37E5C6
+
+FNV_BASIS = 0xCBF29CE484222325
+FNV_PRIME = 0x100000001B3
+TAGS = {"bool": 0x11, "u8": 0x3D, "i16": 0x1D, "i32": 0x0D, "u16": 0x83, "u32": 0xD3, "u64": 0x13}
+
+
+def fnv(h, data):
+    for b in data:
+        h = ((h ^ b) * FNV_PRIME) & 0xFFFFFFFFFFFFFFFF
+    return h
+
+
+def schema_id(wire_md):
+    """WIRE.md §10: FNV-1a-64 over "kneexo" and the schema block's WireSchema, folded."""
+    block = wire_md.split("```schema\n", 1)[1].split("```", 1)[0]
+    lines = [l for l in block.split("\n") if l.strip()]
+    base = len(lines[0]) - len(lines[0].lstrip())
+    defs = {}
+    name = None
+    for line in lines:
+        if len(line) - len(line.lstrip()) > base:
+            defs[name] += " " + line.strip()
+        else:
+            name, body = line.strip().split(" = ", 1)
+            defs[name] = body
+    toks = {n: re.findall(r"[A-Za-z0-9_]+|[^\sA-Za-z0-9_]", b) for n, b in defs.items()}
+
+    def ty(h, t, i):
+        word = t[i]
+        i += 1
+        if word in TAGS:
+            return fnv(h, [TAGS[word]]), i
+        if word == "Option":
+            h, i = ty(fnv(h, [0x6D]), t, i + 1)
+            return h, i + 1
+        if word == "newtype":
+            h, i = ty(fnv(h, [0x9D]), t, i + 1)
+            return h, i + 1
+        if word == "[":
+            _, j = ty(0, t, i)
+            n = int(t[j + 1])
+            h = fnv(h, [0xA7])
+            for _ in range(n):
+                h, _ = ty(h, t, i)
+            return h, j + 3
+        if word == "(":
+            h = fnv(h, [0xA7])
+            while True:
+                h, i = ty(h, t, i)
+                i += 1
+                if t[i - 1] == ")":
+                    return h, i
+        if word == "struct":
+            return fields(fnv(h, [0x7F]), t, i + 1)
+        if word == "enum":
+            h = fnv(h, [0xE9])
+            i += 1
+            while True:
+                h = fnv(h, t[i].encode())
+                i += 1
+                if t[i] == "(":
+                    h, i = ty(fnv(h, [0xDF]), t, i + 1)
+                    i += 1
+                elif t[i] == "{":
+                    h, i = fields(fnv(h, [0x67]), t, i + 1)
+                else:
+                    h = fnv(h, [0xB5])
+                i += 1
+                if t[i - 1] == "}":
+                    return h, i
+        h, _ = ty(h, toks[word], 0)
+        return h, i
+
+    def fields(h, t, i):
+        while t[i] != "}":
+            h = fnv(h, t[i].encode())
+            h, i = ty(h, t, i + 2)
+            if t[i] == ",":
+                i += 1
+        return h, i + 1
+
+    h, _ = ty(fnv(FNV_BASIS, b"kneexo"), ["WireSchema"], 0)
+    return (h & 0xFFFFFFFF) ^ (h >> 32)
+
+
+with open(os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "WIRE.md")) as f:
+    SCHEMA_ID = schema_id(f.read())
 
 
 def varint(n):
