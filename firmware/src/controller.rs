@@ -293,10 +293,10 @@ impl Controller {
         self.outbox.queued()
     }
 
-    /// The room reserved for the message [`Controller::frame_pending`] frames next, bytes:
-    /// its exact frame length for an event or an answer, the longest telemetry frame
-    /// (85 B) for a telemetry frame; `None` when nothing is queued. The board estimates a
-    /// framing's time from it.
+    /// The exact frame length of the message [`Controller::frame_pending`] frames next,
+    /// bytes (a telemetry frame's computed from its value, a walk of its fields: call it
+    /// between ticks); `None` when nothing is queued. The board estimates a framing's time
+    /// from it. (Room in the ring is reserved for a telemetry frame at its longest, 85 B.)
     pub fn next_queued_frame_len(&self) -> Option<usize> {
         self.outbox.next_queued_len()
     }

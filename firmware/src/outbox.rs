@@ -311,6 +311,40 @@ pub fn queued_frame_len(seq: u16, message: &Queued) -> usize {
     }
 }
 
+/// The exact frame length of a telemetry frame with this `seq`, bytes: every field's varint
+/// length (at most [`MAX_TELEMETRY_FRAME_LEN`]).
+pub fn telemetry_frame_len(seq: u16, t: &Telemetry) -> usize {
+    let zz = |n: i16| varint_len((((n as i32) << 1) ^ ((n as i32) >> 15)) as u16 as u32);
+    let mut n = varint_len(seq as u32) + TAG + varint_len_u64(t.time_us);
+    for leg in &t.legs {
+        n += zz(leg.knee_angle_mrad)
+            + zz(leg.knee_velocity_mrad_s)
+            + zz(leg.cylinder_force_dn)
+            + TAG;
+    }
+    let e = &t.link.rx_errors;
+    n += varint_len(t.manifold_pressure_pa)
+        + 1
+        + TAG
+        + TAG
+        + varint_len(t.faults.0 as u32)
+        + varint_len(t.worst_step_us as u32)
+        + varint_len(t.mean_step_us as u32)
+        + varint_len(t.overruns)
+        + varint_len(t.link.rx_frames);
+    for kind in [
+        e.too_long,
+        e.cobs,
+        e.too_short,
+        e.crc,
+        e.payload,
+        t.link.tx_dropped,
+    ] {
+        n += varint_len(kind as u32);
+    }
+    frame_len(n)
+}
+
 /// A message waiting to be framed.
 #[derive(Debug, Clone, Copy)]
 struct Entry {
@@ -503,12 +537,21 @@ impl Outbox {
         self.queue_len
     }
 
-    /// The room reserved for the message [`Outbox::frame_pending`] frames next, bytes
-    /// ([`queued_frame_len`]: its exact frame length for an event or an answer,
-    /// [`MAX_TELEMETRY_FRAME_LEN`] for a telemetry frame); `None` when nothing is queued. A
-    /// board that frames between ticks can estimate the framing's time from it.
+    /// The exact frame length of the message [`Outbox::frame_pending`] frames next, bytes:
+    /// the room reserved for an event or an answer ([`queued_frame_len`]), and for a
+    /// telemetry frame its length computed from its value ([`telemetry_frame_len`], not the
+    /// [`MAX_TELEMETRY_FRAME_LEN`] reserved for it); `None` when nothing is queued. A board
+    /// that frames between ticks estimates the framing's time from it: called there, the
+    /// field walk costs the idle time, not the step.
     pub fn next_queued_len(&self) -> Option<usize> {
-        (self.queue_len > 0).then(|| self.queue[self.queue_head].reserved as usize)
+        if self.queue_len == 0 {
+            return None;
+        }
+        let entry = &self.queue[self.queue_head];
+        Some(match (&entry.message, &self.telemetry.message) {
+            (Queued::Telemetry, DeviceMessage::Telemetry(t)) => telemetry_frame_len(entry.seq, t),
+            _ => entry.reserved as usize,
+        })
     }
 
     /// Opens or closes the stream of events and telemetry.
@@ -1152,6 +1195,32 @@ mod tests {
     }
 
     #[test]
+    fn telemetry_frame_len_is_the_encoded_length() {
+        let mut t = telemetry(152_345_000);
+        for (seq, angle, pressure, errors) in [
+            (0u16, 0i16, 0u32, 0u16),
+            (127, -1, 101_325, 1),
+            (128, 63, 421_325, 127),
+            (16_384, -64, u32::MAX, 128),
+            (u16::MAX, i16::MIN, 1 << 21, u16::MAX),
+        ] {
+            t.legs[0].knee_angle_mrad = angle;
+            t.legs[1].cylinder_force_dn = angle.wrapping_neg();
+            t.manifold_pressure_pa = pressure;
+            t.link.rx_errors.crc = errors;
+            t.link.tx_dropped = errors;
+            t.mean_step_us = errors;
+            t.overruns = pressure;
+            let n = encoded_len(seq, DeviceMessage::Telemetry(t));
+            assert_eq!(
+                telemetry_frame_len(seq, &t),
+                n,
+                "seq {seq}, {angle}, {pressure}"
+            );
+        }
+    }
+
+    #[test]
     fn max_telemetry_frame_len_is_the_longest_telemetry_frame() {
         let mut longest = telemetry(u64::MAX);
         let leg = LegTelemetry {
@@ -1180,6 +1249,7 @@ mod tests {
         };
         let n = encoded_len(u16::MAX, DeviceMessage::Telemetry(longest));
         assert_eq!(n, MAX_TELEMETRY_FRAME_LEN);
+        assert_eq!(telemetry_frame_len(u16::MAX, &longest), n);
         assert!(
             n <= MAX_FRAME_LEN,
             "the longest telemetry frame is a valid frame"
@@ -1313,8 +1383,8 @@ mod tests {
         assert_eq!(framed.len(), 3);
         assert_eq!(framed[0].0, framed[0].1, "the event, exact");
         assert_eq!(
-            framed[1].0, MAX_TELEMETRY_FRAME_LEN,
-            "the telemetry, its bound"
+            framed[1].0, framed[1].1,
+            "the telemetry, exact from its value"
         );
         assert!(framed[1].1 < MAX_TELEMETRY_FRAME_LEN);
         assert_eq!(framed[2].0, framed[2].1, "the answer, exact");

@@ -134,6 +134,32 @@ fn canonical<T: Serialize>(message: &T, payload: &[u8]) -> bool {
     .unwrap_or(false)
 }
 
+/// Whether no byte of `payload` at or above 0x80 is followed by 0x00: for a type whose
+/// bytes at or above 0x80 all continue varints ([`Channel::VARINTS_ONLY`]), whether every
+/// varint is in its shortest form.
+/// Never inlined: one small loop, called once per frame.
+#[inline(never)]
+fn shortest_varints(payload: &[u8]) -> bool {
+    let mut continued = false;
+    for &byte in payload {
+        if continued && byte == 0 {
+            return false;
+        }
+        continued = byte >= 0x80;
+    }
+    true
+}
+
+/// Whether `payload` is `message`'s one encoding: by a scan where the type allows it
+/// ([`Channel::VARINTS_ONLY`]), else by serializing it again.
+fn one_encoding<T: Serialize + Channel>(message: &T, payload: &[u8]) -> bool {
+    if T::VARINTS_ONLY {
+        shortest_varints(payload)
+    } else {
+        canonical(message, payload)
+    }
+}
+
 /// A streaming decoder of frames carrying messages of type `T`.
 pub struct Decoder<T> {
     buf: [u8; MAX_ENCODED_BODY_LEN],
@@ -240,7 +266,7 @@ impl<T: DeserializeOwned + Serialize + Channel> Decoder<T> {
         // A complete message followed by unread bytes means the sender's layout differs:
         // refuse it rather than guess; so is one in another than its shortest encoding.
         match postcard::take_from_bytes::<T>(payload) {
-            Ok((message, [])) if canonical(&message, payload) => {
+            Ok((message, [])) if one_encoding(&message, payload) => {
                 self.stats.frames += 1;
                 Ok(message)
             }

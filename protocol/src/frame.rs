@@ -56,6 +56,14 @@ pub fn checksum(bytes: &[u8]) -> u32 {
 pub trait Channel {
     /// The link byte (WIRE.md §1).
     const LINK_BYTE: u8;
+    /// Every byte of 0x80 or above in a valid payload of this type continues a varint: the
+    /// type has no raw byte that can reach 0x80 (no `u8` beyond 127, no float). A payload
+    /// of it is then in its one encoding exactly when no such byte is followed by 0x00
+    /// (a varint's last byte is 0x00 only when it is not in its shortest form), which the
+    /// decoder checks with a scan instead of serializing the message again (on the
+    /// ATmega2560 the second serializer would cost ≈ 7 KB of flash and its time in the
+    /// tick). `false`: the decoder compares the payload with the message serialized again.
+    const VARINTS_ONLY: bool = false;
 }
 
 /// The frame check of a payload on the link `link_byte`: CRC-32C over the link byte, then

@@ -28,6 +28,9 @@ pub struct HostToDevice {
 impl crate::frame::Channel for HostToDevice {
     /// Device link, host → device.
     const LINK_BYTE: u8 = 0x01;
+    /// Every field is a varint, an enum index (a varint) or the actuator word, whose bits
+    /// 6 and 7 must be zero (so its byte stays below 0x80).
+    const VARINTS_ONLY: bool = true;
 }
 
 /// What the host asks of the device.

@@ -293,3 +293,54 @@ proptest! {
         prop_assert_eq!(decoder.stats().frames as usize, got.len());
     }
 }
+
+/// What the device's decoder does with `payload` framed on the host's link: whether it
+/// takes it.
+fn device_takes(payload: &[u8]) -> bool {
+    let mut body = payload.to_vec();
+    body.extend_from_slice(&frame::frame_check(HostToDevice::LINK_BYTE, payload).to_le_bytes());
+    let mut wire = vec![0u8; cobs::max_encoding_length(body.len())];
+    let n = cobs::encode(&body, &mut wire);
+    wire.truncate(n);
+    wire.push(0);
+    matches!(
+        Decoder::<HostToDevice>::new().feed(&wire),
+        Feed::Message { .. }
+    )
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(2_000))]
+
+    /// The host's commands are checked for their one encoding by a byte scan
+    /// (`Channel::VARINTS_ONLY`): the device takes a payload exactly when postcard decodes
+    /// all of it and the message serialized again gives the same bytes — for encoded
+    /// commands, for the same with one byte lengthened into a two-byte varint (`b | 0x80`,
+    /// `00`), and for bytes at random.
+    #[test]
+    fn the_device_takes_a_command_exactly_in_its_one_encoding(
+        m: HostToDevice,
+        at in any::<prop::sample::Index>(),
+        lengthen: bool,
+        noise in prop::collection::vec(any::<u8>(), 1..12),
+        random: bool,
+    ) {
+        let mut payload = postcard::to_allocvec(&m).unwrap();
+        if lengthen {
+            let i = at.index(payload.len());
+            payload[i] |= 0x80;
+            payload.insert(i + 1, 0x00);
+        }
+        if random {
+            payload = noise;
+        }
+        let one_encoding = match postcard::take_from_bytes::<HostToDevice>(&payload) {
+            Ok((message, [])) => postcard::to_allocvec(&message).unwrap() == payload,
+            _ => false,
+        };
+        prop_assert_eq!(device_takes(&payload), one_encoding, "{:02x?}", payload);
+        if !lengthen && !random {
+            prop_assert!(one_encoding);
+        }
+    }
+}
