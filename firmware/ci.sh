@@ -76,8 +76,10 @@ if command -v simavr >/dev/null; then
     echo
     frame_t="$(sed -n 's/.*frame_telemetry_worst_us=\([0-9]*\).*/\1/p' <<<"$line")"
     frame_o="$(sed -n 's/.*frame_other_worst_us=\([0-9]*\).*/\1/p' <<<"$line")"
-    # frame_pending in the main loop (measured 310 / 184 µs): a regression gate.
-    if [ -z "$frame_t" ] || [ "$frame_t" -gt 340 ] || [ "$frame_o" -gt 210 ]; then
+    # frame_pending in the main loop (measured 360 / 196 µs with protocol v3's telemetry
+    # frame, 310 / 184 µs with v2's, which lacked mean_step_us and four of the five
+    # receive-error counters): a regression gate.
+    if [ -z "$frame_t" ] || [ "$frame_t" -gt 390 ] || [ "$frame_o" -gt 210 ]; then
         echo "framing on the ATmega2560 regressed: $line" >&2
         exit 1
     fi
