@@ -15,8 +15,13 @@
 //! Commands (WIRE.md §5): `SetMode` and `Configure` only while disarmed; `Arm` refused while
 //! a fault is latched; a fault, the watchdog and the emergency stop disarm; `ClearFault`
 //! clears the latched faults whose condition is gone and nacks `FaultPersists` if any
-//! remain; `Bench` only armed in bench mode, and its pump is refused (and cut) at the
-//! setpoint ceiling. A new hello disarms.
+//! remain (`HeartbeatNotResumed` when only `HeartbeatLost` remains because no frame came
+//! between the host's silence and the `ClearFault`); `Bench` only armed in bench mode, and
+//! its pump is refused (and cut) at the setpoint ceiling; `ReadConfig` answers the
+//! configuration in force. A hello, accepted or refused, ends the running session: the
+//! device disarms (its `ArmChanged` and `PhaseChanged` events go out in the old session,
+//! before the hello reply); an accepted hello starts the new one from the default
+//! configuration ([`crate::DEFAULT_CONFIG`]) in the mode that was selected.
 //!
 //! Telemetry (WIRE.md §5): every `telemetry_period_ms`, and besides in the tick in which
 //! anything a state-transition check reads changes against the last frame queued — the
@@ -37,7 +42,7 @@ use kneexo_protocol::plant::SensorSample;
 use kneexo_protocol::sensor::SensorCalibration;
 use kneexo_protocol::{
     Actuators, Board as BoardKind, Cause, Command, EventKind, Fault, FaultFlags, Leg, LegTelemetry,
-    Mode, NackReason, Phase, ResetCause, Telemetry,
+    Mode, NO_READING, NO_READING_PA, NackReason, Phase, ResetCause, Telemetry,
 };
 
 use crate::cycle::Cycle;
@@ -45,11 +50,11 @@ use crate::detect::{Knee, KneeState};
 use crate::endpoint::{Admission, Endpoint, Session};
 use crate::limits::SETPOINT_CEILING_PA;
 use crate::measure::{Measurements, Scaling};
-use crate::outbox::{Answer, Outbox};
+use crate::outbox::{Answer, Outbox, config_len};
 use crate::pump::{self, PressureBand, Pump};
 use crate::received::{DerivedConfig, Received, Stage};
 use crate::settings::Settings;
-use crate::supervisor::{Supervisor, angle_fault};
+use crate::supervisor::{Supervisor, angle_fault, force_fault};
 use crate::timing::StepTiming;
 
 /// What the step needs from the calibration and the settings in ADC counts. Computed on
@@ -122,7 +127,7 @@ impl Controller {
             settings: Settings::DEFAULT,
             endpoint: Endpoint::new(board),
             received: Received::new(),
-            outbox: Outbox::new(),
+            outbox: Outbox::booted(),
             supervisor: Supervisor::new(),
             faults: FaultFlags::NONE,
             mode: Mode::Unassisted,
@@ -237,13 +242,20 @@ impl Controller {
         derived: Option<DerivedConfig>,
     ) {
         self.supervisor.host_frame(now_us);
+        // A hello ends the running session: disarm while its stream is still open, so
+        // that the old session sees its end.
+        if self.armed && matches!(request.command, Command::Hello { .. }) {
+            self.disarm(now_us, Cause::Command);
+        }
         match self.endpoint.admit(request, &mut self.outbox) {
             Admission::Hello { accepted } => {
-                if self.armed {
-                    self.disarm(now_us, Cause::Command);
-                }
                 if accepted {
                     self.supervisor.open_session(now_us);
+                    // A new session starts from the defaults (WIRE.md §5); unchanged
+                    // settings keep their derived band (no soft-float in the hello tick).
+                    if self.settings != Settings::DEFAULT {
+                        self.apply_settings(Settings::DEFAULT);
+                    }
                     self.next_telemetry_us = now_us;
                 } else {
                     self.supervisor.close_session();
@@ -255,6 +267,17 @@ impl Controller {
             } => self.command(now_us, request_id, command, derived),
             Admission::Handled => {}
         }
+    }
+
+    /// Ends the session as if the host had gone (a served exo's new client): disarms (its
+    /// events are the old session's last) and closes the link, so the next frame accepted
+    /// is a hello; the watchdog stops. Faults stay latched.
+    pub fn end_session(&mut self, now_us: u64) {
+        if self.armed {
+            self.disarm(now_us, Cause::Command);
+        }
+        self.endpoint.close(&mut self.outbox);
+        self.supervisor.close_session();
     }
 
     /// One control step on the sample taken at `now_us`; returns the actuators to drive.
@@ -341,10 +364,10 @@ impl Controller {
         self.outbox.queued()
     }
 
-    /// The room reserved for the message [`Controller::frame_pending`] frames next, bytes:
-    /// its exact frame length for an event or an answer, the longest telemetry frame
-    /// (74 B) for a telemetry frame; `None` when nothing is queued. The board estimates a
-    /// framing's time from it.
+    /// The exact frame length of the message [`Controller::frame_pending`] frames next,
+    /// bytes (a telemetry frame's computed from its value, a walk of its fields: call it
+    /// between ticks); `None` when nothing is queued. The board estimates a framing's time
+    /// from it. (Room in the ring is reserved for a telemetry frame at its longest, 85 B.)
     pub fn next_queued_frame_len(&self) -> Option<usize> {
         self.outbox.next_queued_len()
     }
@@ -510,6 +533,11 @@ impl Controller {
             }
             Command::ClearFault => self.clear_faults(now_us),
             Command::Bench { actuators } => self.bench_command(actuators),
+            Command::ReadConfig => {
+                let len = config_len(&self.settings.config()) as u8;
+                self.outbox.answer(Answer::Config { request_id, len });
+                return;
+            }
         };
         self.outbox.answer(match result {
             Ok(()) => Answer::Ack { request_id },
@@ -547,16 +575,22 @@ impl Controller {
                 if let Some(slot) = &mut self.derived {
                     slot.band = band;
                 }
+                self.outbox.set_config(settings.config());
             }
-            None => {
-                self.settings = Settings::new(config)?;
-                if let Some(slot) = &mut self.derived {
-                    slot.band = PressureBand::new(&self.settings, &slot.scaling);
-                }
-            }
+            None => self.apply_settings(Settings::new(config)?),
         }
         self.next_telemetry_us = now_us;
         Ok(())
+    }
+
+    /// Puts validated settings in force (the pressure band follows; configuration answers
+    /// carry them).
+    fn apply_settings(&mut self, settings: Settings) {
+        self.settings = settings;
+        if let Some(derived) = &mut self.derived {
+            derived.band = PressureBand::new(&self.settings, &derived.scaling);
+        }
+        self.outbox.set_config(settings.config());
     }
 
     fn arm(&mut self, now_us: u64) -> Result<(), NackReason> {
@@ -582,6 +616,10 @@ impl Controller {
         }
         if self.faults.is_empty() {
             Ok(())
+        } else if self.faults == FaultFlags::NONE.with(Fault::HeartbeatLost)
+            && self.supervisor.heartbeat_not_resumed()
+        {
+            Err(NackReason::HeartbeatNotResumed)
         } else {
             Err(NackReason::FaultPersists)
         }
@@ -622,6 +660,11 @@ impl Controller {
         }
         let scaling = &derived(&mut self.derived, &self.calibration, &self.settings).scaling;
         let link = self.endpoint.counters(&self.outbox);
+        // A sensor whose reading is unusable (the supervisor's present sensor faults:
+        // encoder not answering or out of range, ADC outside the electrical window) shows
+        // as "no reading".
+        let unread = self.supervisor.present();
+        let mean_step_us = self.timing.mean_us().min(u16::MAX as u32) as u16;
         // Written in place into the outbox's slot (no copy of the 49-byte value); the
         // pattern names every field, so none can be left stale.
         let fill = |t: &mut Telemetry| {
@@ -634,30 +677,49 @@ impl Controller {
                 armed,
                 faults,
                 worst_step_us,
+                mean_step_us: mean,
                 overruns,
                 link: link_counters,
             } = t;
             for (i, leg) in legs.iter_mut().enumerate() {
+                let side = Leg::BOTH[i];
+                let angle_read = !unread.contains(angle_fault(side));
                 *leg = LegTelemetry {
-                    knee_angle_mrad: crate::measure::mrad_from_counts(
-                        self.knee_states[i].angle_counts,
-                    ),
-                    knee_velocity_mrad_s: self.knee_states[i].velocity_mrad_s(),
-                    cylinder_force_dn: scaling.force_wire_dn(self.sample.force_adc[i]),
-                    phase: self.cycle.phase(Leg::BOTH[i]),
+                    knee_angle_mrad: if angle_read {
+                        crate::measure::mrad_from_counts(self.knee_states[i].angle_counts)
+                    } else {
+                        NO_READING
+                    },
+                    knee_velocity_mrad_s: if angle_read {
+                        self.knee_states[i].velocity_mrad_s()
+                    } else {
+                        NO_READING
+                    },
+                    cylinder_force_dn: if unread.contains(force_fault(side)) {
+                        NO_READING
+                    } else {
+                        scaling.force_wire_dn(self.sample.force_adc[i])
+                    },
+                    phase: self.cycle.phase(side),
                 };
             }
             *time_us = now_us;
-            *manifold_pressure_pa = scaling.pressure_wire_pa(self.sample.pressure_adc);
+            *manifold_pressure_pa = if unread.contains(Fault::PressureSensor) {
+                NO_READING_PA
+            } else {
+                scaling.pressure_wire_pa(self.sample.pressure_adc)
+            };
             *actuators = self.output;
             *mode = self.mode;
             *armed = self.armed;
             *faults = self.faults;
             *worst_step_us = self.timing.worst_us().min(u16::MAX as u32) as u16;
+            *mean = mean_step_us;
             *overruns = self.timing.overruns();
             *link_counters = link;
         };
         if self.outbox.telemetry_with(fill) {
+            self.timing.restart_mean();
             self.shown_actuators = self.output;
             self.change_due = false;
             self.next_telemetry_us = now_us + period;

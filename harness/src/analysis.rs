@@ -412,7 +412,7 @@ impl Analysis {
                 let device_rx_errors = rec
                     .telemetry
                     .last()
-                    .map(|s| s.value.link.rx_errors)
+                    .map(|s| s.value.link.rx_errors.total())
                     .unwrap_or(0);
                 let dropped = rec
                     .telemetry
@@ -441,7 +441,7 @@ impl Analysis {
                 device_rejected,
             } => {
                 let last_link = rec.telemetry.last().map(|s| s.value.link);
-                let device_rx_errors = last_link.map_or(0, |l| l.rx_errors);
+                let device_rx_errors = last_link.map_or(0, |l| l.rx_errors.total());
                 let within =
                     |n: u64, (lo, hi): (u32, u32)| (u64::from(lo)..=u64::from(hi)).contains(&n);
                 let ok = within(rec.rejected_frames, *rejected)
@@ -774,10 +774,16 @@ fn conformance(
         );
     }
     let ok = worst_p.0 <= pressure_band_pa && worst_t.0 <= torque_band_nm;
+    let dp = decimals_to_tell(
+        worst_p.0 / units::PA_PER_BAR,
+        pressure_band_pa / units::PA_PER_BAR,
+        3,
+    );
+    let dt = decimals_to_tell(worst_t.0, torque_band_nm, 2);
     (
         ok,
         format!(
-            "largest deviation from the model: pressure {:.3} bar at device time {:.2} s (band {:.3}), torque {:.2} N·m at {:.2} s (band {:.2}) over {} settled samples",
+            "largest deviation from the model: pressure {:.dp$} bar at device time {:.2} s (band {:.dp$}), torque {:.dt$} N·m at {:.2} s (band {:.dt$}) over {} settled samples",
             worst_p.0 / units::PA_PER_BAR,
             worst_p.1,
             pressure_band_pa / units::PA_PER_BAR,
@@ -924,6 +930,7 @@ mod tests {
                 armed: true,
                 faults,
                 worst_step_us: 0,
+                mean_step_us: 0,
                 overruns: 0,
                 link: LinkCounters::default(),
             },

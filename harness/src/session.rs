@@ -246,6 +246,10 @@ impl<'a> Session<'a> {
         if stale > 0 {
             tracing::debug!(bytes = stale, "discarded what the old firmware had sent");
         }
+        // The reboot is a frame boundary: a frame the old firmware left unfinished is
+        // dropped here, not merged with the new firmware's first (which its boot
+        // delimiter ends anyway, WIRE.md §2).
+        self.decoder.reset();
         Ok(())
     }
 
@@ -502,10 +506,10 @@ impl<'a> Session<'a> {
                     break;
                 }
                 // Waiting for an answer that a damaged link may have lost must not starve
-                // the device's watchdog.
-                if self.recording.hello.is_some() {
-                    self.heartbeat_if_due()?;
-                }
+                // the device's watchdog, a hello's reply included: the hello may have opened
+                // the session and only its reply been lost (a heartbeat is never answered,
+                // and ignored before a session, WIRE.md §5).
+                self.heartbeat_if_due()?;
                 self.pump(deadline.min(now + 0.005))?;
             }
         }

@@ -30,7 +30,8 @@ pub use error::{DecodeError, EncodeError};
 pub use frame::Channel;
 pub use message::{
     Command, Config, DeviceMessage, DeviceToHost, Event, EventKind, FirmwareVersion, HelloReply,
-    HostToDevice, LegTelemetry, LinkCounters, NackReason, Telemetry, Thresholds,
+    HostToDevice, LegTelemetry, LinkCounters, NO_READING, NO_READING_PA, NackReason, RxErrors,
+    Telemetry, Thresholds,
 };
 pub use types::{
     Actuators, Board, Cause, Fault, FaultFlags, Leg, LegValves, Mode, Phase, ResetCause, Sensor,
@@ -41,7 +42,7 @@ use postcard_schema::Schema;
 
 /// The protocol version. Moves when the meaning of a message changes, or when the layout
 /// changes (see `WIRE.md`, "Stability").
-pub const PROTOCOL_VERSION: u16 = 2;
+pub const PROTOCOL_VERSION: u16 = 3;
 
 /// Every top-level message set, so that the schema id covers all of them. Never sent.
 #[derive(Schema)]
@@ -52,9 +53,11 @@ struct WireSchema {
     plant_link: (plant::PlantToBoard, plant::BoardToPlant),
 }
 
-/// The schema id: FNV-1a-64 over the postcard schema of every message set (names, field
-/// order, types), folded to 32 bits. Computed at compile time, so any change of a message's
-/// wire layout changes it; `tests/schema.rs` pins its value so the change is seen.
+/// The schema id: FNV-1a-64 over the postcard schema of every message set (field and
+/// variant names, their order and types; not type names), folded to 32 bits. Computed at
+/// compile time, so any change of a message's wire layout changes it; `tests/schema.rs`
+/// pins its value so the change is seen, and recomputes it from WIRE.md §10, which gives
+/// the algorithm and its input.
 pub const SCHEMA_ID: u32 = {
     let key = postcard_schema::key::Key::for_path::<WireSchema>("kneexo").to_bytes();
     let wide = u64::from_le_bytes(key);

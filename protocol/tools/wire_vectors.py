@@ -4,12 +4,101 @@
 It knows nothing of the Rust code: each vector is written here field by field with the
 postcard primitives below, then framed with a from-scratch CRC-32C and COBS. Its output is
 the vector section of WIRE.md, which `protocol/tests/vectors.rs` checks against the Rust
-encoder and decoder. Run: python3 protocol/tools/wire_vectors.py > /tmp/vectors.md
+encoder and decoder. The schema id in the hello vectors is computed here too, from WIRE.md's
+schema block by the algorithm of WIRE.md §10. Run:
+python3 protocol/tools/wire_vectors.py > /tmp/vectors.md
 """
-import sys
+import os
+import re
 
-PROTOCOL_VERSION = 2
-SCHEMA_ID = int(sys.argv[1], 16) if len(sys.argv) > 1 else 0xA183CFCD
+PROTOCOL_VERSION = 3
+
+FNV_BASIS = 0xCBF29CE484222325
+FNV_PRIME = 0x100000001B3
+TAGS = {"bool": 0x11, "u8": 0x3D, "i16": 0x1D, "i32": 0x0D, "u16": 0x83, "u32": 0xD3, "u64": 0x13}
+
+
+def fnv(h, data):
+    for b in data:
+        h = ((h ^ b) * FNV_PRIME) & 0xFFFFFFFFFFFFFFFF
+    return h
+
+
+def schema_id(wire_md):
+    """WIRE.md §10: FNV-1a-64 over "kneexo" and the schema block's WireSchema, folded."""
+    block = wire_md.split("```schema\n", 1)[1].split("```", 1)[0]
+    lines = [l for l in block.split("\n") if l.strip()]
+    base = len(lines[0]) - len(lines[0].lstrip())
+    defs = {}
+    name = None
+    for line in lines:
+        if len(line) - len(line.lstrip()) > base:
+            defs[name] += " " + line.strip()
+        else:
+            name, body = line.strip().split(" = ", 1)
+            defs[name] = body
+    toks = {n: re.findall(r"[A-Za-z0-9_]+|[^\sA-Za-z0-9_]", b) for n, b in defs.items()}
+
+    def ty(h, t, i):
+        word = t[i]
+        i += 1
+        if word in TAGS:
+            return fnv(h, [TAGS[word]]), i
+        if word == "Option":
+            h, i = ty(fnv(h, [0x6D]), t, i + 1)
+            return h, i + 1
+        if word == "newtype":
+            h, i = ty(fnv(h, [0x9D]), t, i + 1)
+            return h, i + 1
+        if word == "[":
+            _, j = ty(0, t, i)
+            n = int(t[j + 1])
+            h = fnv(h, [0xA7])
+            for _ in range(n):
+                h, _ = ty(h, t, i)
+            return h, j + 3
+        if word == "(":
+            h = fnv(h, [0xA7])
+            while True:
+                h, i = ty(h, t, i)
+                i += 1
+                if t[i - 1] == ")":
+                    return h, i
+        if word == "struct":
+            return fields(fnv(h, [0x7F]), t, i + 1)
+        if word == "enum":
+            h = fnv(h, [0xE9])
+            i += 1
+            while True:
+                h = fnv(h, t[i].encode())
+                i += 1
+                if t[i] == "(":
+                    h, i = ty(fnv(h, [0xDF]), t, i + 1)
+                    i += 1
+                elif t[i] == "{":
+                    h, i = fields(fnv(h, [0x67]), t, i + 1)
+                else:
+                    h = fnv(h, [0xB5])
+                i += 1
+                if t[i - 1] == "}":
+                    return h, i
+        h, _ = ty(h, toks[word], 0)
+        return h, i
+
+    def fields(h, t, i):
+        while t[i] != "}":
+            h = fnv(h, t[i].encode())
+            h, i = ty(h, t, i + 2)
+            if t[i] == ",":
+                i += 1
+        return h, i + 1
+
+    h, _ = ty(fnv(FNV_BASIS, b"kneexo"), ["WireSchema"], 0)
+    return (h & 0xFFFFFFFF) ^ (h >> 32)
+
+
+with open(os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "WIRE.md")) as f:
+    SCHEMA_ID = schema_id(f.read())
 
 
 def varint(n):
@@ -122,8 +211,8 @@ FAULT = {f: i for i, f in enumerate(
      "PumpTimeout"])}
 NACK = {n: i for i, n in enumerate(
     ["NotConnected", "VersionMismatch", "WrongMode", "NotDisarmed", "NotArmed", "AboveCeiling",
-     "InvalidValue", "FaultLatched", "FaultPersists"])}
-BOARD = {"Mega2560": 0, "Mega2560Emulated": 1, "CortexM": 2, "HostSimulator": 3}
+     "InvalidValue", "FaultLatched", "FaultPersists", "HeartbeatNotResumed"])}
+BOARD = {"Mega2560": 0, "CortexM": 1, "HostSimulator": 2}
 RESET_CAUSE = {c: i for i, c in enumerate(
     ["PowerOn", "External", "BrownOut", "Watchdog", "Jtag", "Unknown"])}
 SENSOR = {"AngleLeft": 0, "AngleRight": 1, "Pressure": 2, "ForceLeft": 3, "ForceRight": 4}
@@ -148,17 +237,23 @@ VECTORS = [
     ("host.clear_fault", host(8, 7)),
     ("host.ping", host(9, 8, varint(0xDEADBEEF))),
     ("host.bench", host(10, 9, u8(0b10_0011))),
+    ("host.read_config", host(11, 10)),
     ("device.hello_reply", device(0, 0, varint(1), varint(PROTOCOL_VERSION), varint(SCHEMA_ID), boolean(True),
                                   u8(0), u8(1), u8(0), varint(BOARD["HostSimulator"]),
                                   varint(1000), varint(RESET_CAUSE["Watchdog"]))),
     ("device.ack", device(1, 1, varint(3))),
     ("device.nack", device(2, 2, varint(4), varint(NACK["AboveCeiling"]))),
+    ("device.nack.heartbeat_not_resumed", device(3, 2, varint(8),
+                                                 varint(NACK["HeartbeatNotResumed"]))),
+    ("device.config", device(48, 6, varint(11), CONFIG)),
     ("device.telemetry", device(1234, 3, varint(152_345_000),
                                 leg(1867, -1520, 1890, PHASE["Torque"]),
                                 leg(1859, -1498, 1874, PHASE["Torque"]),
                                 varint(286_325), u8(0b00_0101), varint(MODE["Assisted"]),
-                                boolean(True), varint(0), varint(212), varint(0),
-                                varint(1523), varint(0), varint(0))),
+                                boolean(True), varint(0), varint(212), varint(87), varint(0),
+                                # link: rx_frames, the five receive-error kinds, tx_dropped
+                                varint(1523), varint(0), varint(0), varint(0), varint(0),
+                                varint(0), varint(0))),
     ("device.event.phase_changed", event(40, 150_001_000, 0, varint(0), varint(PHASE["Charged"]),
                                          varint(PHASE["Torque"]), varint(CAUSE["RiseDetected"]))),
     ("device.event.mode_changed", event(41, 1_000, 1, varint(MODE["Unassisted"]),
@@ -200,7 +295,7 @@ VECTORS = [
                            varint(1_000), varint(5_000), varint(3))),
     ("sim.reply.link_counters", cat(varint(4), varint(14), varint(3_644), varint(7), varint(0),
                                     varint(0), varint(0), varint(75_661), varint(57), varint(9),
-                                    varint(6), varint(0))),
+                                    varint(6), varint(0), varint(3_412))),
     ("plant.sample", cat(varint(0), varint(4242), varint(2889), varint(2889), varint(392),
                          varint(526), varint(526))),
     ("plant.outputs", cat(varint(0), varint(4242), u8(0b10_1010))),

@@ -318,7 +318,7 @@ const COMMON: [Column; 7] = [
     },
 ];
 
-const DEVICE: [Column; 9] = [
+const DEVICE: [Column; 15] = [
     Column {
         name: "actuators",
         kind: Kind::Integer,
@@ -353,6 +353,12 @@ const DEVICE: [Column; 9] = [
         get: |s| Value::Integer(i64::from(s.telemetry.worst_step_us)),
     },
     Column {
+        name: "mean_step_us",
+        kind: Kind::Integer,
+        description: "mean execution time of the control steps since the previous telemetry frame, µs",
+        get: |s| Value::Integer(i64::from(s.telemetry.mean_step_us)),
+    },
+    Column {
         name: "overruns",
         kind: Kind::Integer,
         description: "control steps that overran their period since boot",
@@ -367,8 +373,38 @@ const DEVICE: [Column; 9] = [
     Column {
         name: "link_rx_errors",
         kind: Kind::Integer,
-        description: "host frames the device rejected",
-        get: |s| Value::Integer(i64::from(s.telemetry.link.rx_errors)),
+        description: "host frames the device rejected, every kind",
+        get: |s| Value::Integer(i64::from(s.telemetry.link.rx_errors.total())),
+    },
+    Column {
+        name: "link_rx_errors_too_long",
+        kind: Kind::Integer,
+        description: "host frames the device rejected: no delimiter within the longest frame",
+        get: |s| Value::Integer(i64::from(s.telemetry.link.rx_errors.too_long)),
+    },
+    Column {
+        name: "link_rx_errors_cobs",
+        kind: Kind::Integer,
+        description: "host frames the device rejected: not valid COBS",
+        get: |s| Value::Integer(i64::from(s.telemetry.link.rx_errors.cobs)),
+    },
+    Column {
+        name: "link_rx_errors_too_short",
+        kind: Kind::Integer,
+        description: "host frames the device rejected: too short for the CRC",
+        get: |s| Value::Integer(i64::from(s.telemetry.link.rx_errors.too_short)),
+    },
+    Column {
+        name: "link_rx_errors_crc",
+        kind: Kind::Integer,
+        description: "host frames the device rejected: CRC mismatch (damage, or a frame of another link)",
+        get: |s| Value::Integer(i64::from(s.telemetry.link.rx_errors.crc)),
+    },
+    Column {
+        name: "link_rx_errors_payload",
+        kind: Kind::Integer,
+        description: "host frames the device rejected: CRC matched, payload not a message of this link",
+        get: |s| Value::Integer(i64::from(s.telemetry.link.rx_errors.payload)),
     },
     Column {
         name: "link_tx_dropped",

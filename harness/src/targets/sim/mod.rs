@@ -58,6 +58,19 @@ pub trait Exo {
     fn transmit_up_to(&mut self, out: &mut Vec<u8>, max: usize);
     /// One control period of device and plant.
     fn tick(&mut self) -> Result<(), ExoError>;
+    /// Host bytes that reached the device and wait unread by it: the core reads at most
+    /// `kneexo_firmware::board::MAX_RX_PER_TICK` bytes a tick, so a host that sends faster
+    /// queues its later frames behind (an emulated board: the bytes its UART has not
+    /// taken yet).
+    fn input_waiting(&self) -> usize;
+    /// The next tick's execution time on the board's clock, µs, as the served loop measures
+    /// it on the wall clock (its lateness): the device reports it as its step time
+    /// (`worst_step_us`, `mean_step_us`, overruns). The emulated board measures its own.
+    fn step_time(&mut self, us: u64);
+    /// Ends the device's session as if its host had gone (a new client arrived): the next
+    /// frame it accepts is a hello. The emulated board cannot be reached inside: it keeps
+    /// its session, as a board whose serial adapter does not reset it on open.
+    fn end_session(&mut self);
     /// The plant (true state).
     fn plant(&self) -> &Plant;
     /// The plant, to cue the subject or inject faults.
@@ -88,6 +101,15 @@ impl<E: Exo + ?Sized> Exo for Box<E> {
     }
     fn tick(&mut self) -> Result<(), ExoError> {
         (**self).tick()
+    }
+    fn input_waiting(&self) -> usize {
+        (**self).input_waiting()
+    }
+    fn end_session(&mut self) {
+        (**self).end_session();
+    }
+    fn step_time(&mut self, us: u64) {
+        (**self).step_time(us);
     }
     fn plant(&self) -> &Plant {
         (**self).plant()
@@ -229,6 +251,21 @@ impl Exo for VirtualExo {
         Ok(())
     }
 
+    fn input_waiting(&self) -> usize {
+        self.pending_rx.len() + self.board.rx_waiting()
+    }
+
+    fn step_time(&mut self, us: u64) {
+        self.board.set_step_time_us(us);
+    }
+
+    /// Also drops what the departed host had sent and the device had not read yet.
+    fn end_session(&mut self) {
+        self.pending_rx.clear();
+        self.board.clear_rx();
+        self.controller.end_session(self.board.time_us());
+    }
+
     fn plant(&self) -> &Plant {
         &self.plant
     }
@@ -256,6 +293,8 @@ pub struct Rig<E: Exo = VirtualExo> {
     last_period_s: f64,
     at_device: Vec<u8>,
     from_device: Vec<u8>,
+    /// Periods since the last reset at whose end host bytes waited unread at the device.
+    input_waited_ticks: u32,
 }
 
 impl Rig {
@@ -277,6 +316,7 @@ impl<E: Exo> Rig<E> {
             last_period_s: 0.0,
             at_device: Vec::new(),
             from_device: Vec::new(),
+            input_waited_ticks: 0,
         }
     }
 
@@ -326,8 +366,27 @@ impl<E: Exo> Rig<E> {
         self.last_period_s = now_s;
         self.towards_device(now_s);
         self.exo.tick()?;
+        if self.exo.input_waiting() > 0 {
+            self.input_waited_ticks = self.input_waited_ticks.saturating_add(1);
+        }
         self.towards_host(now_s, to_host);
         Ok(())
+    }
+
+    /// The next tick's execution time on the board's clock ([`Exo::step_time`]).
+    pub fn step_time(&mut self, us: u64) {
+        self.exo.step_time(us);
+    }
+
+    /// Ends the device's session: a new client must say hello first ([`Exo::end_session`]).
+    pub fn end_session(&mut self) {
+        self.exo.end_session();
+    }
+
+    /// Periods since the last reset at whose end host bytes that had reached the device
+    /// still waited unread (the host sent faster than the device reads, WIRE.md §5).
+    pub fn input_waited_ticks(&self) -> u32 {
+        self.input_waited_ticks
     }
 
     /// What reached the device by `now_s` into the board's receive buffer.
@@ -358,6 +417,7 @@ impl<E: Exo> Rig<E> {
                         self.line = Line::new(self.base_link);
                         self.exo.pace_tx(self.line.paced());
                         self.last_period_s = 0.0;
+                        self.input_waited_ticks = 0;
                         ok
                     }
                     Err(e) => {
@@ -381,6 +441,7 @@ impl<E: Exo> Rig<E> {
                     request_id,
                     to_device: to_device.damage(),
                     to_host: to_host.damage(),
+                    input_waited_ticks: self.input_waited_ticks,
                 }
             }
             SimCommand::CutLink { duration_ms } => {
