@@ -15,7 +15,8 @@
 //!   in the first tick after both.
 //! - **Framing**: the next queued message (`Controller::frame_pending`).
 //!
-//! Receiving comes first (a request waits for nothing else), then deriving, then framing.
+//! Receiving comes first (a request waits for nothing else), then deriving, then framing;
+//! a kind of work whose estimate does not fit the time left lets the next kind try.
 //!
 //! Each kind of work has its own [`Cost`] model, `fixed + len × per_byte` in the bytes it
 //! handles, started from the probe's figures and raised by every piece of work that took
@@ -65,14 +66,17 @@ impl Cost {
     }
 }
 
-/// The longest estimate of a framing, µs: what is left of a period after a quiet tick
-/// (≈ 0.3 ms on the board: a step that carries out no request and queues nothing) and the
-/// margin, so that every message is framed after such a tick however high its model was
-/// raised.
-const FRAMING_CAP_US: u32 = kneexo_firmware::CONTROL_PERIOD_US - MARGIN_US - 300;
+/// The longest estimate of a framing, µs: what is left of a period after a tick of 0.4 ms
+/// and the margin, so that every message is framed after such a tick however high its
+/// model was raised. A quiet tick is ≈ 0.3 ms on the board with protocol v3 (a charging or
+/// holding tick that carries out no request, 0.28–0.32 ms by its telemetry's
+/// `mean_step_us`) plus the loop's latency to it; with a cap at 0.65 ms (room after 0.3 ms)
+/// a model raised by one telemetry frame slowed by the sensor round's interrupts starved
+/// telemetry for seconds during the first charge (processor-in-the-loop paper session).
+const FRAMING_CAP_US: u32 = kneexo_firmware::CONTROL_PERIOD_US - MARGIN_US - 400;
 /// The longest estimate of a decoding or a derivation stage, µs: begun after any tick of
-/// up to 0.35 ms, so a request is not held up by a slower armed tick.
-const RECEIVE_CAP_US: u32 = kneexo_firmware::CONTROL_PERIOD_US - MARGIN_US - 350;
+/// up to 0.4 ms, so a request is not held up by a slower armed tick.
+const RECEIVE_CAP_US: u32 = kneexo_firmware::CONTROL_PERIOD_US - MARGIN_US - 400;
 
 /// The main loop's work between ticks and its time models.
 pub struct Between {
@@ -129,17 +133,26 @@ impl Between {
     /// whether a request was decoded (the test build inspects it).
     pub fn run(&mut self, controller: &mut Controller, tick_us: u64) -> bool {
         self.take_received(controller);
+        // Each kind of work that does not fit now leaves the time to the next: a decoding
+        // that waits for a longer gap must not hold up a framing that fits this one.
         if self.delimiter_due {
             let len = self.frame_len;
-            return self.timed(Work::Decode, len, tick_us, |b| b.decode(controller)) == Some(true);
+            if let Some(decoded) = self.timed(Work::Decode, len, tick_us, |b| b.decode(controller))
+            {
+                return decoded;
+            }
         }
         if let Some(stage) = controller.stage_due() {
             let work = match stage {
                 Stage::Settings => Work::Settings,
                 Stage::Band => Work::Band,
             };
-            self.timed(work, 0, tick_us, |_| controller.prepare_decoded());
-            return false;
+            if self
+                .timed(work, 0, tick_us, |_| controller.prepare_decoded())
+                .is_some()
+            {
+                return false;
+            }
         }
         if let Some(len) = controller.next_queued_frame_len() {
             self.timed(Work::Framing, len, tick_us, |_| controller.frame_pending());
