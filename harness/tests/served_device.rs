@@ -284,3 +284,45 @@ fn input_faster_than_the_device_reads_is_counted_per_period() {
     assert_eq!(burst.len(), 800);
     assert_eq!(counters(&mut rig), 12);
 }
+
+/// A client that leaves and the next that arrives at once (within the same period of the
+/// served loop) are two connections: the second starts unconnected. Five times, so that
+/// the arrival falls in the period of the first one's end-of-file at least once.
+#[test]
+fn a_client_arriving_right_after_another_left_starts_unconnected() {
+    let server = Server::bind(&options(loopback(), Listen::Pty, false)).unwrap();
+    let target = server.device_target();
+    let handle = server.handle();
+    let thread = std::thread::spawn(move || server.run().unwrap());
+    let mut request_id = 1;
+    for round in 0..5 {
+        let mut client = Client::connect(&target);
+        client.send(request_id, Command::Ping { nonce: round });
+        assert!(
+            matches!(
+                client.answer(request_id),
+                Some(DeviceMessage::Nack {
+                    reason: NackReason::NotConnected,
+                    ..
+                })
+            ),
+            "round {round}: a request before the hello is refused"
+        );
+        request_id += 1;
+        client.send(request_id, hello());
+        client.read_for(0.3);
+        assert!(
+            client
+                .got
+                .iter()
+                .any(|m| matches!(m.message, DeviceMessage::HelloReply(r) if r.accepted)),
+            "round {round}: the hello opens the session"
+        );
+        request_id += 1;
+        drop(client);
+    }
+    handle.stop();
+    let report = thread.join().unwrap();
+    assert_eq!(report.clients, 5, "{report}");
+    assert_eq!(report.takeovers, 0, "{report}");
+}

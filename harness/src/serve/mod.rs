@@ -349,9 +349,15 @@ impl Endpoint {
         Ok(())
     }
 
+    /// The client left (end-of-file or a broken connection): the link is unconnected from
+    /// now on, so that the next client to arrive, even within the same period, is a new
+    /// connection that must say hello.
     fn hang_up(&mut self) {
         if let Port::Tcp { client, .. } = &mut self.kind {
             *client = None;
+            self.connected = false;
+            self.out.clear();
+            tracing::info!("device-link client left");
         }
     }
 }
