@@ -82,6 +82,7 @@ fn rss_kb() -> u64 {
 struct Counts {
     sessions: u64,
     faulted_sessions: u64,
+    faults_cleared_at_start: u64,
     telemetry: u64,
     other_frames: u64,
     lost: u64,
@@ -221,11 +222,25 @@ impl Client {
             telemetry_period_ms: 10,
             ..kneexo_firmware::DEFAULT_CONFIG
         };
-        for command in [
-            Command::Configure(config),
-            Command::SetMode(Mode::Assisted),
-            Command::Arm,
-        ] {
+        // A fault latched while no client was connected (the watchdog, when the previous
+        // connection ended) survives the hello: clear it (the configure and the mode are
+        // the frames that resume the heartbeat first), counting it.
+        for command in [Command::Configure(config), Command::SetMode(Mode::Assisted)] {
+            let answer = self.request(command, counts);
+            assert!(
+                matches!(answer, DeviceMessage::Ack { .. }),
+                "{command:?} answered {answer:?}"
+            );
+        }
+        if self.last_telemetry.is_some_and(|t| !t.faults.is_empty()) {
+            counts.faults_cleared_at_start += 1;
+        }
+        let answer = self.request(Command::ClearFault, counts);
+        assert!(
+            matches!(answer, DeviceMessage::Ack { .. }),
+            "ClearFault answered {answer:?}"
+        );
+        for command in [Command::Arm] {
             let answer = self.request(command, counts);
             assert!(
                 matches!(answer, DeviceMessage::Ack { .. }),
@@ -320,6 +335,10 @@ fn main() {
         counts.sessions,
         o.reconnect_s,
         counts.faulted_sessions
+    );
+    println!(
+        "sessions that found a fault latched from before their connection and cleared it: {}",
+        counts.faults_cleared_at_start
     );
     println!(
         "device → host: {} telemetry + {} other frames received, {} lost (seq gaps), {} rejected by the client; line: {} bits flipped, {} bytes dropped, {} doubled",
