@@ -32,8 +32,8 @@ ram=$(($(section "$elf/probe.elf" .data) + $(section "$elf/probe.elf" .bss) \
     - $(section "$elf/baseline.elf" .data) - $(section "$elf/baseline.elf" .bss)))
 flash=$(($(section "$elf/probe.elf" .text) + $(section "$elf/probe.elf" .data) \
     - $(section "$elf/baseline.elf" .text) - $(section "$elf/baseline.elf" .data)))
-echo "core static RAM (.data + .bss): $ram B of 2048 B; core flash (.text + .data image): $flash B of 57344 B"
-if [ "$ram" -gt 2048 ] || [ "$flash" -gt 57344 ]; then
+echo "core static RAM (.data + .bss): $ram B of 2048 B; core flash (.text + .data image): $flash B of 49152 B"
+if [ "$ram" -gt 2048 ] || [ "$flash" -gt 49152 ]; then
     echo "kneexo-firmware is over its ATmega2560 budget" >&2
     exit 1
 fi
@@ -76,10 +76,12 @@ if command -v simavr >/dev/null; then
     echo
     frame_t="$(sed -n 's/.*frame_telemetry_worst_us=\([0-9]*\).*/\1/p' <<<"$line")"
     frame_o="$(sed -n 's/.*frame_other_worst_us=\([0-9]*\).*/\1/p' <<<"$line")"
-    # frame_pending in the main loop (measured 360 / 196 µs with protocol v3's telemetry
-    # frame, 310 / 184 µs with v2's, which lacked mean_step_us and four of the five
-    # receive-error counters): a regression gate.
-    if [ -z "$frame_t" ] || [ "$frame_t" -gt 390 ] || [ "$frame_o" -gt 210 ]; then
+    frame_p="$(sed -n 's/.*frame_piece_worst_us=\([0-9]*\).*/\1/p' <<<"$line")"
+    # Framing in the main loop, a piece at a time (measured: piece 108 µs, a telemetry
+    # frame's pieces 512 µs in all, an event's or answer's 297 µs): a regression gate. The
+    # piece bound is the board's starting estimate of a piece (between.rs, 130 µs), which
+    # must cover a piece without interrupts.
+    if [ -z "$frame_p" ] || [ "$frame_p" -gt 130 ] || [ "$frame_t" -gt 560 ] || [ "$frame_o" -gt 330 ]; then
         echo "framing on the ATmega2560 regressed: $line" >&2
         exit 1
     fi

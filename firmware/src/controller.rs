@@ -52,7 +52,7 @@ use crate::limits::SETPOINT_CEILING_PA;
 use crate::measure::{Measurements, Scaling};
 use crate::outbox::{Answer, Outbox, config_len};
 use crate::pump::{self, PressureBand, Pump};
-use crate::received::{DerivedConfig, Received, Stage};
+use crate::received::{Received, Stage};
 use crate::settings::Settings;
 use crate::supervisor::{Supervisor, angle_fault, force_fault};
 use crate::timing::StepTiming;
@@ -65,6 +65,9 @@ use crate::timing::StepTiming;
 struct Derived {
     scaling: Scaling,
     band: PressureBand,
+    /// The band of the default settings, which every new session starts from (WIRE.md §5):
+    /// a hello after a `Configure` costs its tick no soft-float.
+    default_band: PressureBand,
     /// Lowest pressure reading at or above the setpoint ceiling: a bench pump stops there.
     ceiling_adc: u16,
 }
@@ -72,9 +75,15 @@ struct Derived {
 impl Derived {
     fn new(calibration: &SensorCalibration, settings: &Settings) -> Derived {
         let scaling = Scaling::new(calibration);
+        let default_band = PressureBand::new(&Settings::DEFAULT, &scaling);
         Derived {
             scaling,
-            band: PressureBand::new(settings, &scaling),
+            band: if *settings == Settings::DEFAULT {
+                default_band
+            } else {
+                PressureBand::new(settings, &scaling)
+            },
+            default_band,
             ceiling_adc: scaling.pressure_adc_at_or_above(SETPOINT_CEILING_PA as f32),
         }
     }
@@ -176,7 +185,7 @@ impl Controller {
         let mut input = bytes;
         while let Some((request, rest)) = self.endpoint.receive(input) {
             input = rest;
-            self.carry_out_request(now_us, request, None);
+            self.carry_out_request(now_us, request, false);
         }
     }
 
@@ -228,18 +237,25 @@ impl Controller {
     /// a `Configure` whose derivation is not finished (it and those behind it wait for a
     /// later tick). Their answers go out as [`Controller::handle_rx`]'s do.
     pub fn carry_out(&mut self, now_us: u64) {
-        while let Some((request, derived)) = self.received.pop_ready() {
-            self.carry_out_request(now_us, request, derived);
+        while let Some(request) = self.received.pop_ready() {
+            let configure = matches!(request.command, Command::Configure(_));
+            self.carry_out_request(now_us, request, true);
+            if configure {
+                // Dropped if the request was refused before its configuration was looked at
+                // (a session not open): the next `Configure` is derived afresh.
+                let _ = self.received.take_derived();
+            }
         }
     }
 
-    /// Carries out one decoded request; `derived`: a `Configure`'s settings and band
-    /// derived beforehand (or why it is refused), `None` to derive them now.
+    /// Carries out one decoded request; `ahead`: it came through the split receive path, so
+    /// a `Configure`'s settings and band were derived beforehand (or why it is refused) and
+    /// wait in the queue of decoded requests; else they are derived now.
     fn carry_out_request(
         &mut self,
         now_us: u64,
         request: kneexo_protocol::HostToDevice,
-        derived: Option<DerivedConfig>,
+        ahead: bool,
     ) {
         self.supervisor.host_frame(now_us);
         // A hello ends the running session: disarm while its stream is still open, so
@@ -251,8 +267,8 @@ impl Controller {
             Admission::Hello { accepted } => {
                 if accepted {
                     self.supervisor.open_session(now_us);
-                    // A new session starts from the defaults (WIRE.md §5); unchanged
-                    // settings keep their derived band (no soft-float in the hello tick).
+                    // A new session starts from the defaults (WIRE.md §5), their band
+                    // derived beforehand (no soft-float in the hello tick).
                     if self.settings != Settings::DEFAULT {
                         self.apply_settings(Settings::DEFAULT);
                     }
@@ -264,7 +280,7 @@ impl Controller {
             Admission::Command {
                 request_id,
                 command,
-            } => self.command(now_us, request_id, command, derived),
+            } => self.command(now_us, request_id, command, ahead),
             Admission::Handled => {}
         }
     }
@@ -352,7 +368,8 @@ impl Controller {
 
     /// Frames the oldest queued message into the transmit ring; returns false when nothing
     /// was queued. Under deferred framing the board calls it from its main loop between
-    /// ticks (≤ 0.81 ms for a telemetry frame on the ATmega2560, 0.31 ms with `crc-table`) and sends
+    /// ticks (≤ 0.81 ms for a telemetry frame on the ATmega2560, 0.39 ms with `crc-table`,
+    /// or a piece at a time, [`Controller::frame_piece`]) and sends
     /// [`Controller::pending_tx`] as usual; framing everything before the next tick gives
     /// the byte stream of framing in the step.
     pub fn frame_pending(&mut self) -> bool {
@@ -364,12 +381,13 @@ impl Controller {
         self.outbox.queued()
     }
 
-    /// The exact frame length of the message [`Controller::frame_pending`] frames next,
-    /// bytes (a telemetry frame's computed from its value, a walk of its fields: call it
-    /// between ticks); `None` when nothing is queued. The board estimates a framing's time
-    /// from it. (Room in the ring is reserved for a telemetry frame at its longest, 85 B.)
-    pub fn next_queued_frame_len(&self) -> Option<usize> {
-        self.outbox.next_queued_len()
+    /// One piece of [`Controller::frame_pending`]'s work (`Outbox::frame_piece`): a piece
+    /// of the oldest queued message's serialization, or [`crate::outbox::SEAL_CHUNK`] bytes
+    /// of its CRC or COBS, ≤ ≈ 110 µs on the ATmega2560, so that a board can frame in
+    /// whatever idle time a period leaves; the frame is sent once complete. Returns false
+    /// when nothing was queued.
+    pub fn frame_piece(&mut self) -> bool {
+        self.outbox.frame_piece()
     }
 
     /// Reports the execution time of the last tick, measured with the board's clock.
@@ -505,13 +523,7 @@ impl Controller {
     /// Out of line: commands are rare, and inlined into the board's loop they made it too
     /// long for the AVR's relative jumps (the probe no longer linked).
     #[inline(never)]
-    fn command(
-        &mut self,
-        now_us: u64,
-        request_id: u16,
-        command: Command,
-        derived: Option<DerivedConfig>,
-    ) {
+    fn command(&mut self, now_us: u64, request_id: u16, command: Command, ahead: bool) {
         let result = match command {
             Command::Hello { .. } | Command::Heartbeat => return,
             Command::Ping { nonce } => {
@@ -519,7 +531,7 @@ impl Controller {
                 return;
             }
             Command::SetMode(mode) => self.set_mode(now_us, mode),
-            Command::Configure(config) => self.configure(now_us, config, derived),
+            Command::Configure(config) => self.configure(now_us, config, ahead),
             Command::Arm => self.arm(now_us),
             Command::Disarm => {
                 if self.armed {
@@ -557,14 +569,20 @@ impl Controller {
         Ok(())
     }
 
-    /// `derived`: the configuration's settings and band derived between ticks (the split
-    /// receive path), `None` to derive them here; the same values either way.
+    /// `ahead`: the configuration's settings and band were derived between ticks (the split
+    /// receive path), else they are derived here; the same values either way.
     fn configure(
         &mut self,
         now_us: u64,
         config: kneexo_protocol::Config,
-        derived: Option<DerivedConfig>,
+        ahead: bool,
     ) -> Result<(), NackReason> {
+        // Taken before anything can refuse it, so that it never serves a later one.
+        let derived = if ahead {
+            self.received.take_derived()
+        } else {
+            None
+        };
         if self.armed {
             return Err(NackReason::NotDisarmed);
         }
@@ -588,7 +606,11 @@ impl Controller {
     fn apply_settings(&mut self, settings: Settings) {
         self.settings = settings;
         if let Some(derived) = &mut self.derived {
-            derived.band = PressureBand::new(&self.settings, &derived.scaling);
+            derived.band = if settings == Settings::DEFAULT {
+                derived.default_band
+            } else {
+                PressureBand::new(&self.settings, &derived.scaling)
+            };
         }
         self.outbox.set_config(settings.config());
     }

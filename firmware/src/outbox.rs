@@ -46,7 +46,7 @@
 //! (its value has one slot), first frames the oldest queued messages at once: nothing is
 //! lost or reordered.
 
-use kneexo_protocol::frame::{self, CRC_LEN, MAX_FRAME_LEN, RING_LEN};
+use kneexo_protocol::frame::{CRC_LEN, Channel, MAX_FRAME_LEN, RING_LEN, RingFrame};
 use kneexo_protocol::handshake::Identity;
 use kneexo_protocol::{
     Actuators, Board as BoardKind, Config, DeviceMessage, DeviceToHost, Event, EventKind,
@@ -59,7 +59,7 @@ use crate::settings::DEFAULT_CONFIG;
 use crate::{CONTROL_RATE_HZ, FIRMWARE_VERSION};
 
 /// Size of the transmit ring, bytes: the protocol's ring length, whose `u8` indices wrap
-/// for free, so that a frame is built straight in the ring (`frame::encode_into_ring`).
+/// for free, so that a frame is built straight in the ring (`frame::RingFrame`).
 pub const TX_BUFFER_LEN: usize = RING_LEN;
 /// Bytes kept free for events and answers when telemetry is queued.
 pub const EVENT_RESERVE: usize = 96;
@@ -154,10 +154,18 @@ pub const MAX_TELEMETRY_FRAME_LEN: usize = frame_len(
 );
 
 /// Entries of the deferred-framing queue: a tick queues its events, its telemetry frame and
-/// its answers (a phase transition: two events, the pump's, the frame; a command: an event
-/// or two, the frame, its answer). Each entry is 16 bytes on the ATmega2560, the queue
-/// with its telemetry slot 187 bytes.
-pub const QUEUE_LEN: usize = 8;
+/// its answers (a phase transition: two events, the pump's, the frame; an emergency stop:
+/// the fault's, the arm's, both legs' and the pump's events, the frame and the ack), while
+/// the frames of the ticks before may still be built a piece at a time. A full queue
+/// frames its oldest message in the step (≈ 0.4 ms for a telemetry frame on the
+/// ATmega2560), so it holds two such ticks. A power of two: the ring index wraps by a mask
+/// (any other length costs a 16-bit division per index on the AVR). Each entry is 16 bytes
+/// on the ATmega2560.
+pub const QUEUE_LEN: usize = 16;
+/// Body bytes the CRC or COBS takes in one [`Outbox::frame_piece`]: ≈ 65 µs on the
+/// ATmega2560 (CRC ≈ 2.1 µs a byte with the table, COBS ≈ 1.9 µs; firmware/README.md),
+/// about as long as a telemetry frame's longest serialized piece.
+pub const SEAL_CHUNK: usize = 32;
 /// What a hello reply carries besides its request id: protocol version, schema id,
 /// accepted, the three version bytes, board, control rate, reset cause.
 const HELLO_FIXED: usize = varint_len(Identity::LOCAL.protocol_version as u32)
@@ -319,40 +327,6 @@ pub fn queued_frame_len(seq: u16, message: &Queued) -> usize {
     }
 }
 
-/// The exact frame length of a telemetry frame with this `seq`, bytes: every field's varint
-/// length (at most [`MAX_TELEMETRY_FRAME_LEN`]).
-pub fn telemetry_frame_len(seq: u16, t: &Telemetry) -> usize {
-    let zz = |n: i16| varint_len((((n as i32) << 1) ^ ((n as i32) >> 15)) as u16 as u32);
-    let mut n = varint_len(seq as u32) + TAG + varint_len_u64(t.time_us);
-    for leg in &t.legs {
-        n += zz(leg.knee_angle_mrad)
-            + zz(leg.knee_velocity_mrad_s)
-            + zz(leg.cylinder_force_dn)
-            + TAG;
-    }
-    let e = &t.link.rx_errors;
-    n += varint_len(t.manifold_pressure_pa)
-        + 1
-        + TAG
-        + TAG
-        + varint_len(t.faults.0 as u32)
-        + varint_len(t.worst_step_us as u32)
-        + varint_len(t.mean_step_us as u32)
-        + varint_len(t.overruns)
-        + varint_len(t.link.rx_frames);
-    for kind in [
-        e.too_long,
-        e.cobs,
-        e.too_short,
-        e.crc,
-        e.payload,
-        t.link.tx_dropped,
-    ] {
-        n += varint_len(kind as u32);
-    }
-    frame_len(n)
-}
-
 /// A message waiting to be framed.
 #[derive(Debug, Clone, Copy)]
 struct Entry {
@@ -397,6 +371,18 @@ pub struct Outbox {
     telemetry_queued: bool,
     /// The configuration a [`Answer::Config`] carries.
     config: Config,
+    /// The frame of the oldest queued message while [`Outbox::frame_piece`] builds it.
+    building: Option<Building>,
+}
+
+/// A frame being built piece by piece at the ring's tail.
+#[derive(Clone)]
+struct Building {
+    frame: RingFrame,
+    /// The next piece of the message to serialize.
+    piece: u8,
+    /// Its pieces (`DeviceToHost::pieces`), known once the first is serialized.
+    pieces: u8,
 }
 
 impl Default for Outbox {
@@ -464,6 +450,7 @@ impl Outbox {
             },
             telemetry_queued: false,
             config: DEFAULT_CONFIG,
+            building: None,
         }
     }
 
@@ -477,11 +464,21 @@ impl Outbox {
         outbox
     }
 
-    /// The configuration that configuration answers carry from now on. What is still
-    /// queued is framed first, so an answer queued earlier carries the configuration of
-    /// its own tick.
+    /// The configuration that configuration answers carry from now on. A configuration
+    /// answer still queued is framed first (with what is queued before it), so an answer
+    /// queued earlier carries the configuration of its own tick.
     pub fn set_config(&mut self, config: Config) {
-        while self.frame_pending() {}
+        // Only a queued configuration answer needs it: framing everything queued would
+        // cost the tick ≈ 0.4 ms a telemetry frame on the ATmega2560.
+        let last = (0..self.queue_len).rev().find(|&i| {
+            let entry = &self.queue[(self.queue_head + i) % QUEUE_LEN];
+            matches!(entry.message, Queued::Answer(Answer::Config { .. }))
+        });
+        if let Some(last) = last {
+            for _ in 0..=last {
+                self.frame_pending();
+            }
+        }
         self.config = config;
     }
 
@@ -494,35 +491,109 @@ impl Outbox {
         self.defer = on;
     }
 
-    /// Frames the oldest queued message into the ring (its room was reserved); returns
-    /// false when nothing was queued.
+    /// Frames the oldest queued message into the ring (its room was reserved): the rest of
+    /// its pieces at once ([`Outbox::frame_piece`]); returns false when nothing was queued.
     pub fn frame_pending(&mut self) -> bool {
+        let queued = self.queue_len;
+        if queued == 0 {
+            return false;
+        }
+        while self.queue_len == queued {
+            self.frame_piece();
+        }
+        true
+    }
+
+    /// Does one piece of the framing of the oldest queued message, so that a board can
+    /// frame in whatever idle time a period leaves (see the module notes): the first call
+    /// begins the frame in the ring's free room and serializes the message's first piece,
+    /// the next ones its further pieces (a telemetry frame has six,
+    /// `DeviceToHost::append_piece`), then the CRC and COBS, [`SEAL_CHUNK`] bytes a call.
+    /// With the last, the frame joins the bytes to send, and every count is as if it had
+    /// been framed whole at that moment. Returns false when nothing was queued.
+    pub fn frame_piece(&mut self) -> bool {
         if self.queue_len == 0 {
             return false;
         }
         let head = self.queue_head;
-        let reserved = self.queue[head].reserved as usize;
+        if self.building.is_none() {
+            // Its room was reserved at its frame's length, so it fits; were it ever not to,
+            // it would be counted as dropped and its `seq` would show the gap.
+            let entry = &self.queue[head];
+            let own = self.used() - entry.reserved as usize;
+            let Some(room) = TX_BUFFER_LEN.checked_sub(own) else {
+                self.framed(None);
+                return true;
+            };
+            let tail = ((self.head + self.len) % TX_BUFFER_LEN) as u8;
+            self.telemetry.seq = entry.seq;
+            self.building = Some(Building {
+                frame: RingFrame::begin(tail, room, DeviceToHost::LINK_BYTE),
+                piece: 0,
+                pieces: 0,
+            });
+        }
+        // In place, the fields borrowed apart: on the ATmega2560 every copy of the entry or
+        // of the frame being built costs the piece µs.
+        let Outbox {
+            ring,
+            queue,
+            telemetry,
+            config,
+            building,
+            ..
+        } = self;
+        let Some(b) = building.as_mut() else {
+            return true;
+        };
+        let entry = &queue[head];
+        let done = if b.piece == 0 || b.piece < b.pieces {
+            // A telemetry frame is serialized from its slot, by reference; the others are
+            // made from their entry for each of their pieces.
+            let other;
+            let message = match entry.message {
+                Queued::Event(event) => {
+                    other = DeviceToHost {
+                        seq: entry.seq,
+                        message: DeviceMessage::Event(event),
+                    };
+                    &other
+                }
+                Queued::Answer(answer) => {
+                    other = DeviceToHost {
+                        seq: entry.seq,
+                        message: answer.message(config),
+                    };
+                    &other
+                }
+                Queued::Telemetry => &*telemetry,
+            };
+            b.pieces = message.pieces();
+            let appended = message.append_piece(b.piece, &mut b.frame, ring);
+            b.piece += 1;
+            appended.map(|()| None)
+        } else {
+            b.frame.seal(ring, SEAL_CHUNK)
+        };
+        match done {
+            Ok(None) => {}
+            Ok(Some(n)) => self.framed(Some(n)),
+            Err(_) => self.framed(None),
+        }
+        true
+    }
+
+    /// The oldest queued message's frame is complete, `n` bytes long, or it was dropped
+    /// (`None`): it leaves the queue, and its bytes join the ring.
+    fn framed(&mut self, n: Option<usize>) {
+        self.building = None;
+        let entry = &self.queue[self.queue_head];
+        let reserved = entry.reserved as usize;
+        self.telemetry_queued &= entry.message != Queued::Telemetry;
         let of_this_tick = self.queue_len <= self.queued_this_tick;
-        self.queue_head = (head + 1) % QUEUE_LEN;
+        self.queue_head = (self.queue_head + 1) % QUEUE_LEN;
         self.queue_len -= 1;
         self.queued_bytes -= reserved;
-        // Its room was reserved at its frame's length, so it fits; were it ever not to,
-        // it would be counted as dropped and its `seq` would show the gap. Framed from the
-        // queue in place (no copy of the entry).
-        let entry = &self.queue[head];
-        self.telemetry_queued &= entry.message != Queued::Telemetry;
-        let n = match self.room(0) {
-            Some((tail, room)) => frame_into(
-                &mut self.ring,
-                tail,
-                room,
-                entry.seq,
-                &entry.message,
-                &mut self.telemetry,
-                &self.config,
-            ),
-            None => None,
-        };
         let n = match n {
             Some(n) => {
                 self.len += n;
@@ -537,29 +608,11 @@ impl Outbox {
             self.queued_this_tick -= 1;
             self.this_tick = self.this_tick - reserved + n;
         }
-        true
     }
 
     /// Messages queued and not yet framed (deferred framing).
     pub fn queued(&self) -> usize {
         self.queue_len
-    }
-
-    /// The exact frame length of the message [`Outbox::frame_pending`] frames next, bytes:
-    /// the room reserved for an event or an answer ([`queued_frame_len`]), and for a
-    /// telemetry frame its length computed from its value ([`telemetry_frame_len`], not the
-    /// [`MAX_TELEMETRY_FRAME_LEN`] reserved for it); `None` when nothing is queued. A board
-    /// that frames between ticks estimates the framing's time from it: called there, the
-    /// field walk costs the idle time, not the step.
-    pub fn next_queued_len(&self) -> Option<usize> {
-        if self.queue_len == 0 {
-            return None;
-        }
-        let entry = &self.queue[self.queue_head];
-        Some(match (&entry.message, &self.telemetry.message) {
-            (Queued::Telemetry, DeviceMessage::Telemetry(t)) => telemetry_frame_len(entry.seq, t),
-            _ => entry.reserved as usize,
-        })
     }
 
     /// Opens or closes the stream of events and telemetry.
@@ -717,7 +770,8 @@ impl Outbox {
         let n = n.min(self.len);
         self.head = (self.head + n) % TX_BUFFER_LEN;
         self.len -= n;
-        if self.len == 0 {
+        // Back to the start when empty, unless a frame is being built at the tail.
+        if self.len == 0 && self.building.is_none() {
             self.head = 0;
         }
     }
@@ -803,8 +857,9 @@ impl Outbox {
 }
 
 /// Frames `message` with `seq` into the ring from `tail` on, if it takes at most `room`
-/// bytes; returns its length. The frame is built straight in the ring's free room
-/// (`frame::encode_into_ring`), so it costs no buffer and no copy; a telemetry frame is
+/// bytes; returns its length. The frame is built straight in the ring's free room, all its
+/// pieces at once (`frame::RingFrame`, as [`Outbox::frame_piece`] builds it a piece at a
+/// time: one serializer for both), so it costs no buffer and no copy; a telemetry frame is
 /// serialized from its slot, by reference.
 fn frame_into(
     ring: &mut [u8; TX_BUFFER_LEN],
@@ -815,31 +870,36 @@ fn frame_into(
     telemetry: &mut DeviceToHost,
     config: &Config,
 ) -> Option<usize> {
-    let result = match *message {
-        Queued::Event(event) => frame::encode_into_ring(
-            &DeviceToHost {
+    let other;
+    let message = match *message {
+        Queued::Event(event) => {
+            other = DeviceToHost {
                 seq,
                 message: DeviceMessage::Event(event),
-            },
-            ring,
-            tail,
-            room,
-        ),
-        Queued::Answer(answer) => frame::encode_into_ring(
-            &DeviceToHost {
+            };
+            &other
+        }
+        Queued::Answer(answer) => {
+            other = DeviceToHost {
                 seq,
                 message: answer.message(config),
-            },
-            ring,
-            tail,
-            room,
-        ),
+            };
+            &other
+        }
         Queued::Telemetry => {
             telemetry.seq = seq;
-            frame::encode_into_ring(telemetry, ring, tail, room)
+            &*telemetry
         }
     };
-    result.ok()
+    let mut frame = RingFrame::begin(tail, room, DeviceToHost::LINK_BYTE);
+    for k in 0..message.pieces() {
+        message.append_piece(k, &mut frame, ring).ok()?;
+    }
+    loop {
+        if let Some(n) = frame.seal(ring, RING_LEN).ok()? {
+            return Some(n);
+        }
+    }
 }
 
 #[cfg(test)]
@@ -870,6 +930,7 @@ mod tests {
         }
     }
     use kneexo_protocol::decoder::{Decoder, Feed};
+    use kneexo_protocol::frame;
 
     fn drain(outbox: &mut Outbox) -> Vec<DeviceToHost> {
         let mut decoder = Decoder::<DeviceToHost>::new();
@@ -1227,32 +1288,6 @@ mod tests {
     }
 
     #[test]
-    fn telemetry_frame_len_is_the_encoded_length() {
-        let mut t = telemetry(152_345_000);
-        for (seq, angle, pressure, errors) in [
-            (0u16, 0i16, 0u32, 0u16),
-            (127, -1, 101_325, 1),
-            (128, 63, 421_325, 127),
-            (16_384, -64, u32::MAX, 128),
-            (u16::MAX, i16::MIN, 1 << 21, u16::MAX),
-        ] {
-            t.legs[0].knee_angle_mrad = angle;
-            t.legs[1].cylinder_force_dn = angle.wrapping_neg();
-            t.manifold_pressure_pa = pressure;
-            t.link.rx_errors.crc = errors;
-            t.link.tx_dropped = errors;
-            t.mean_step_us = errors;
-            t.overruns = pressure;
-            let n = encoded_len(seq, DeviceMessage::Telemetry(t));
-            assert_eq!(
-                telemetry_frame_len(seq, &t),
-                n,
-                "seq {seq}, {angle}, {pressure}"
-            );
-        }
-    }
-
-    #[test]
     fn max_telemetry_frame_len_is_the_longest_telemetry_frame() {
         let mut longest = telemetry(u64::MAX);
         let leg = LegTelemetry {
@@ -1281,7 +1316,6 @@ mod tests {
         };
         let n = encoded_len(u16::MAX, DeviceMessage::Telemetry(longest));
         assert_eq!(n, MAX_TELEMETRY_FRAME_LEN);
-        assert_eq!(telemetry_frame_len(u16::MAX, &longest), n);
         assert!(
             n <= MAX_FRAME_LEN,
             "the longest telemetry frame is a valid frame"
@@ -1390,11 +1424,11 @@ mod tests {
     }
 
     #[test]
-    fn the_next_queued_length_is_what_the_next_framing_writes_or_the_telemetry_bound() {
+    fn framing_piece_by_piece_sends_each_frame_only_once_complete_and_in_order() {
         let mut outbox = Outbox::new();
         outbox.set_deferred_framing(true);
         outbox.set_open(true);
-        assert_eq!(outbox.next_queued_len(), None);
+        assert!(!outbox.frame_piece(), "nothing queued");
         outbox.event(
             1_234_567,
             EventKind::PumpChanged {
@@ -1406,21 +1440,104 @@ mod tests {
         outbox.answer(Answer::Ack { request_id: 300 });
         outbox.end_tick();
         assert_eq!(outbox.queued(), 3);
-        let mut framed = Vec::new();
-        while let Some(next) = outbox.next_queued_len() {
-            let before = outbox.len();
-            assert!(outbox.frame_pending());
-            framed.push((next, outbox.len() - before));
+        // Drained while the frames are built: the ring's head moves past the bytes sent
+        // and a frame shows only once complete.
+        let mut decoder = Decoder::<DeviceToHost>::new();
+        let mut got = Vec::new();
+        let mut pieces = Vec::new();
+        let mut calls = 0;
+        while outbox.frame_piece() {
+            calls += 1;
+            let sent = outbox.pending().to_vec();
+            if !sent.is_empty() {
+                assert_eq!(sent.last(), Some(&0), "a frame is sent whole");
+                pieces.push(calls);
+                calls = 0;
+                let mut input = &sent[..];
+                while let Feed::Message { message, rest } = decoder.feed(input) {
+                    got.push(message);
+                    input = rest;
+                }
+                outbox.consume(sent.len());
+            }
         }
-        assert_eq!(framed.len(), 3);
-        assert_eq!(framed[0].0, framed[0].1, "the event, exact");
+        assert_eq!(kinds(&got), ['E', 'T', 'A']);
+        assert_eq!(got.iter().map(|m| m.seq).collect::<Vec<_>>(), [0, 1, 2]);
+        // An event (≤ 32 B body): three pieces, the CRC, one COBS chunk; the telemetry
+        // frame: six pieces, its CRC and COBS in chunks of 32 body bytes; an ack: one
+        // piece, the CRC, one COBS chunk.
+        assert_eq!(pieces[0], 5);
+        let n = encoded_len(1, DeviceMessage::Telemetry(telemetry(2)));
+        let payload = n - CRC_LEN - 2;
         assert_eq!(
-            framed[1].0, framed[1].1,
-            "the telemetry, exact from its value"
+            pieces[1],
+            6 + payload.div_ceil(SEAL_CHUNK) + (payload + CRC_LEN).div_ceil(SEAL_CHUNK)
         );
-        assert!(framed[1].1 < MAX_TELEMETRY_FRAME_LEN);
-        assert_eq!(framed[2].0, framed[2].1, "the answer, exact");
-        assert_eq!(kinds(&drain(&mut outbox)), ['E', 'T', 'A']);
+        assert_eq!(pieces[2], 3);
+        assert_eq!(outbox.queued(), 0);
+        assert_eq!(outbox.dropped(), 0);
+    }
+
+    #[test]
+    fn a_new_configuration_frames_only_up_to_the_last_queued_configuration_answer() {
+        let config = |setpoint: u32| Config {
+            pressure_setpoint_pa: setpoint,
+            ..DEFAULT_CONFIG
+        };
+        let answer = |request_id: u16, c: &Config| Answer::Config {
+            request_id,
+            len: config_len(c) as u8,
+        };
+        let mut outbox = Outbox::new();
+        outbox.set_deferred_framing(true);
+        outbox.set_open(true);
+        let old = config(400_000);
+        outbox.set_config(old);
+        outbox.answer(Answer::Ack { request_id: 1 });
+        outbox.answer(answer(2, &old));
+        outbox.answer(Answer::Ack { request_id: 3 });
+        outbox.end_tick();
+        assert_eq!(outbox.queued(), 3);
+        outbox.set_config(config(410_000));
+        assert_eq!(outbox.queued(), 1, "framed up to the configuration answer");
+        // Nothing queued carries the configuration: nothing is framed.
+        outbox.set_config(config(420_000));
+        assert_eq!(outbox.queued(), 1);
+        outbox.set_deferred_framing(false);
+        let got = drain(&mut outbox);
+        assert_eq!(
+            got.iter().map(|m| m.message).collect::<Vec<_>>(),
+            [
+                DeviceMessage::Ack { request_id: 1 },
+                DeviceMessage::Config {
+                    request_id: 2,
+                    config: old
+                },
+                DeviceMessage::Ack { request_id: 3 },
+            ]
+        );
+    }
+
+    #[test]
+    fn a_frame_half_built_is_finished_before_anything_queued_after_it() {
+        let mut outbox = Outbox::new();
+        outbox.set_deferred_framing(true);
+        outbox.set_open(true);
+        assert!(outbox.telemetry(telemetry(2)));
+        outbox.end_tick();
+        for _ in 0..3 {
+            assert!(outbox.frame_piece());
+        }
+        assert!(outbox.is_empty(), "not sent half built");
+        // The next tick queues behind it; switching deferral off frames what is left, the
+        // half-built frame first.
+        outbox.event(3_000, EventKind::ArmChanged { armed: true });
+        outbox.answer(Answer::Ack { request_id: 7 });
+        outbox.end_tick();
+        outbox.set_deferred_framing(false);
+        let got = drain(&mut outbox);
+        assert_eq!(kinds(&got), ['T', 'E', 'A']);
+        assert_eq!(got.iter().map(|m| m.seq).collect::<Vec<_>>(), [0, 1, 2]);
     }
 
     #[test]

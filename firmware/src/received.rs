@@ -130,27 +130,44 @@ impl Received {
         };
     }
 
-    /// Takes the oldest request if it is ready to be carried out, with its derivation for a
-    /// `Configure` (settings and band, or the reason it is refused). A `Configure` whose
-    /// derivation is not finished stays, and so does everything behind it.
-    pub fn pop_ready(&mut self) -> Option<(HostToDevice, Option<DerivedConfig>)> {
+    /// Takes the oldest request if it is ready to be carried out. A `Configure` is ready
+    /// once its derivation is finished (settings and band, or the reason it is refused),
+    /// which then waits for [`Received::take_derived`]; one whose derivation is not
+    /// finished stays, and so does everything behind it. The derivation is not handed out
+    /// with the request: on the ATmega2560 each copy of it (≈ 100 bytes) costs the tick
+    /// ≈ 25 µs, and only a `Configure` needs it.
+    pub fn pop_ready(&mut self) -> Option<HostToDevice> {
         if self.len == 0 {
             return None;
         }
         let request = self.queue[self.head];
-        let derived = match request.command {
-            Command::Configure(_) => match self.derivation {
-                Derivation::Ready(result) => Some(result),
-                Derivation::Settings(Err(reason)) => Some(Err(reason)),
-                Derivation::Pending | Derivation::Settings(Ok(_)) => return None,
-            },
-            _ => None,
-        };
-        if derived.is_some() {
-            self.derivation = Derivation::Pending;
+        if matches!(request.command, Command::Configure(_))
+            && !matches!(
+                self.derivation,
+                Derivation::Ready(_) | Derivation::Settings(Err(_))
+            )
+        {
+            return None;
         }
         self.head = (self.head + 1) % DECODED_LEN;
         self.len -= 1;
-        Some((request, derived))
+        Some(request)
+    }
+
+    /// The finished derivation of the `Configure` last taken by [`Received::pop_ready`]
+    /// (its settings and band, or why it is refused), taken: the next `Configure` is derived
+    /// afresh. `None` if there is none.
+    pub fn take_derived(&mut self) -> Option<DerivedConfig> {
+        match self.derivation {
+            Derivation::Ready(result) => {
+                self.derivation = Derivation::Pending;
+                Some(result)
+            }
+            Derivation::Settings(Err(reason)) => {
+                self.derivation = Derivation::Pending;
+                Some(Err(reason))
+            }
+            Derivation::Pending | Derivation::Settings(Ok(_)) => None,
+        }
     }
 }

@@ -1,7 +1,8 @@
 //! Deferred framing (`Controller::set_deferred_framing`): the step only queues its messages
-//! and the board frames them between ticks (`Controller::frame_pending`). Framed before
-//! the next tick, the device's byte stream is the one of framing in the step, byte for
-//! byte; framed more slowly, nothing is lost or reordered and `seq` has no gap.
+//! and the board frames them between ticks (`Controller::frame_pending`, or a piece at a
+//! time, `Controller::frame_piece`). Framed before the next tick, the device's byte stream
+//! is the one of framing in the step, byte for byte; framed more slowly, nothing is lost
+//! or reordered and `seq` has no gap.
 
 mod common;
 
@@ -42,6 +43,42 @@ fn deferred_framing_sends_the_same_bytes_over_a_command_heavy_sequence() {
     assert!(answers.count() > 80, "the sequence is answered");
     assert!(in_step.events().len() > 20, "{:?}", in_step.events());
     assert!(in_step.wire == deferred.wire, "the byte streams differ");
+}
+
+#[test]
+fn framing_piece_by_piece_sends_the_same_bytes_over_a_command_heavy_sequence() {
+    let mut in_step = Rig::new();
+    command_heavy(&mut in_step);
+    let mut pieces = Rig::new();
+    pieces.defer_framing_in_pieces(usize::MAX);
+    command_heavy(&mut pieces);
+    assert!(in_step.wire == pieces.wire, "the byte streams differ");
+}
+
+#[test]
+fn framing_a_few_pieces_a_tick_keeps_every_message_in_order() {
+    let mut in_step = Rig::new();
+    command_heavy(&mut in_step);
+    let mut slow = Rig::new();
+    // A telemetry frame takes 10 pieces or more: less than one frame a tick.
+    slow.defer_framing_in_pieces(4);
+    command_heavy(&mut slow);
+    let got = decode(&slow.wire);
+    assert!(gapless(&got), "a gap in seq");
+    assert_eq!(slow.last_telemetry().link.tx_dropped, 0);
+    assert_eq!(slow.events(), in_step.events());
+    let answers = |rig: &Rig| {
+        rig.inbox
+            .iter()
+            .filter(|m| m.message.request_id().is_some())
+            .map(|m| m.message)
+            .collect::<Vec<_>>()
+    };
+    assert_eq!(answers(&slow), answers(&in_step));
+    assert!(
+        slow.telemetry().len() < in_step.telemetry().len(),
+        "paced by the framing"
+    );
 }
 
 #[test]

@@ -115,7 +115,7 @@ fn too_long_or_small<T: Serialize>(message: &T, room: usize) -> EncodeError {
 /// included. Bytes past the frame, up to `room`, may be overwritten also when it does not
 /// fit. The same bytes as [`encode`], built the same way in place, with `u8` indices that
 /// wrap for free: no buffer, no copy, no bounds checks (a transmit ring of 256 bytes
-/// frames straight into its free room).
+/// frames straight into its free room). It is [`RingFrame`] in one go.
 ///
 /// Errors: [`EncodeError::PayloadTooLong`] if the payload exceeds [`MAX_PAYLOAD_LEN`] with
 /// room for the longest frame, else [`EncodeError::BufferTooSmall`] if the frame does not fit.
@@ -125,51 +125,166 @@ pub fn encode_into_ring<T: Serialize + Channel>(
     start: u8,
     room: usize,
 ) -> Result<usize, EncodeError> {
-    let room = room.min(MAX_FRAME_LEN);
-    let limit = room.saturating_sub(CRC_LEN + 2);
-    let writer = RingWriter {
-        ring,
-        at: start.wrapping_add(1),
-        left: limit as u8,
-    };
-    let (ring, left) = match postcard::serialize_with_flavor(message, writer) {
-        Ok(done) => done,
-        Err(_) => return Err(too_long_or_small(message, room)),
-    };
-    let payload_len = limit - left as usize;
-    // Position `i` of the frame.
-    let pos = |i: u8| start.wrapping_add(i) as usize;
-    let from = start.wrapping_add(1) as usize;
-    let crc = if from + payload_len <= RING_LEN {
-        frame_check(T::LINK_BYTE, &ring[from..from + payload_len])
-    } else {
-        let mut digest = CRC32C.digest();
-        digest.update(&[T::LINK_BYTE]);
-        digest.update(&ring[from..]);
-        digest.update(&ring[..from + payload_len - RING_LEN]);
-        digest.finalize()
-    };
-    for (i, b) in (1 + payload_len as u8..).zip(crc.to_le_bytes()) {
-        ring[pos(i)] = b;
+    let mut frame = RingFrame::begin(start, room, T::LINK_BYTE);
+    if frame.append(ring, message).is_err() {
+        return Err(too_long_or_small(message, room));
     }
-    // COBS in place as `cobs_in_place` does, walking the ring with one 8-bit index.
-    let body_len = (payload_len + CRC_LEN) as u8;
-    let mut state = cobs::EncoderState::default();
-    let mut next = start.wrapping_add(1);
-    for _ in 0..body_len {
-        match state.push(ring[next as usize]) {
-            cobs::PushResult::AddSingle(_) => {}
-            cobs::PushResult::ModifyFromStartAndSkip((i, code)) => ring[pos(i as u8)] = code,
-            cobs::PushResult::ModifyFromStartAndPushAndSkip(_) => {
-                return Err(EncodeError::PayloadTooLong);
-            }
+    loop {
+        if let Some(len) = frame.seal(ring, RING_LEN)? {
+            return Ok(len);
         }
-        next = next.wrapping_add(1);
     }
-    let (i, code) = state.finalize();
-    ring[pos(i as u8)] = code;
-    ring[next as usize] = DELIMITER;
-    Ok(body_len as usize + 2)
+}
+
+/// A frame built in a [`RING_LEN`]-byte ring a piece at a time, for a device that frames
+/// in the idle time between control ticks and cannot spare one stretch long enough for a
+/// whole frame (on the ATmega2560 postcard takes ≈ 350 µs for a telemetry payload, the CRC
+/// ≈ 90 µs and COBS ≈ 80 µs: firmware/README.md, "Step time").
+///
+/// 1. [`RingFrame::begin`] at the frame's first ring index with the room it may take and
+///    the link byte of the message's type ([`Channel::LINK_BYTE`]);
+/// 2. [`RingFrame::append`] serializes each part of the payload in order. Postcard writes a
+///    struct, a tuple or an enum's content as its fields one after the other, with nothing
+///    between them, so the parts of a message appended in order are its payload byte for
+///    byte (`DeviceToHost::append_piece` splits a telemetry frame so);
+/// 3. [`RingFrame::seal`] computes the CRC, then COBS-encodes the body in place, at most a
+///    given number of bytes a call, and returns the frame's length when it is complete.
+///
+/// The bytes are exactly [`encode_into_ring`]'s (it is this in one go). Nothing outside
+/// the frame's room is written; the ring's other bytes may be read and sent meanwhile.
+#[derive(Clone)]
+pub struct RingFrame {
+    /// Ring index of the frame's first byte (its first COBS code).
+    start: u8,
+    /// Payload bytes that may still be written.
+    left: u8,
+    /// Payload bytes written so far.
+    payload_len: u8,
+    /// Body bytes (payload, then CRC) passed through the CRC so far, then through COBS.
+    done: u8,
+    /// The CRC over the link byte and `payload[..done]` while it runs.
+    crc: crc::Digest<'static, u32, CrcTable>,
+    /// The CRC is written behind the payload; COBS runs.
+    checked: bool,
+    cobs: cobs::EncoderState,
+    /// The frame's room (at most [`MAX_FRAME_LEN`]), for the error of a payload too long.
+    room: u8,
+}
+
+impl RingFrame {
+    /// A frame to be built from ring index `start` on, in at most `room` bytes, checked
+    /// for the link `link_byte`.
+    pub fn begin(start: u8, room: usize, link_byte: u8) -> RingFrame {
+        let room = room.min(MAX_FRAME_LEN);
+        let mut crc = CRC32C.digest();
+        crc.update(&[link_byte]);
+        RingFrame {
+            start,
+            left: room.saturating_sub(CRC_LEN + 2) as u8,
+            payload_len: 0,
+            done: 0,
+            crc,
+            checked: false,
+            cobs: cobs::EncoderState::default(),
+            room: room as u8,
+        }
+    }
+
+    /// Serializes `part` behind the payload written so far.
+    ///
+    /// Errors: if it does not fit, [`EncodeError::PayloadTooLong`] when the room is the
+    /// longest frame's (the payload would exceed [`MAX_PAYLOAD_LEN`]), else
+    /// [`EncodeError::BufferTooSmall`] (whether a larger room would do is not worked out:
+    /// [`encode_into_ring`] does that for a whole message).
+    pub fn append<T: Serialize + ?Sized>(
+        &mut self,
+        ring: &mut [u8; RING_LEN],
+        part: &T,
+    ) -> Result<(), EncodeError> {
+        let writer = RingWriter {
+            ring,
+            at: self.start.wrapping_add(1).wrapping_add(self.payload_len),
+            left: self.left,
+        };
+        match postcard::serialize_with_flavor(part, writer) {
+            Ok((_, left)) => {
+                self.payload_len += self.left - left;
+                self.left = left;
+                Ok(())
+            }
+            // With the room of the longest frame, only a payload too long fails.
+            Err(_) if self.room as usize >= MAX_FRAME_LEN => Err(EncodeError::PayloadTooLong),
+            Err(_) => Err(EncodeError::BufferTooSmall),
+        }
+    }
+
+    /// The payload bytes appended so far.
+    pub fn payload_len(&self) -> usize {
+        self.payload_len as usize
+    }
+
+    /// Ends the payload (the first call) and works on the body: the CRC over the link byte
+    /// and the payload, written behind it (the call that finishes the CRC does only that),
+    /// then COBS in place and the delimiter, at most
+    /// `max_bytes` body bytes a call (at least one). Returns the frame's length, delimiter
+    /// included, once it is complete, `None` while work remains.
+    ///
+    /// Errors: [`EncodeError::PayloadTooLong`] if a body ever had the 254-byte run that
+    /// needs a second COBS overhead byte (never within [`MAX_BODY_LEN`]).
+    pub fn seal(
+        &mut self,
+        ring: &mut [u8; RING_LEN],
+        max_bytes: usize,
+    ) -> Result<Option<usize>, EncodeError> {
+        let max_bytes = max_bytes.clamp(1, RING_LEN) as u16;
+        let first = self.start.wrapping_add(1);
+        if !self.checked {
+            let to = (self.done as u16 + max_bytes).min(self.payload_len as u16) as u8;
+            let from = first.wrapping_add(self.done) as usize;
+            let n = (to - self.done) as usize;
+            if from + n <= RING_LEN {
+                self.crc.update(&ring[from..from + n]);
+            } else {
+                self.crc.update(&ring[from..]);
+                self.crc.update(&ring[..from + n - RING_LEN]);
+            }
+            self.done = to;
+            if to < self.payload_len {
+                return Ok(None);
+            }
+            let crc = self.crc.clone().finalize().to_le_bytes();
+            let mut at = first.wrapping_add(self.payload_len);
+            for b in crc {
+                ring[at as usize] = b;
+                at = at.wrapping_add(1);
+            }
+            self.checked = true;
+            self.done = 0;
+            return Ok(None);
+        }
+        let body_len = self.payload_len + CRC_LEN as u8;
+        let pos = |i: u8| self.start.wrapping_add(i) as usize;
+        let to = (self.done as u16 + max_bytes).min(body_len as u16) as u8;
+        let mut next = first.wrapping_add(self.done);
+        for _ in self.done..to {
+            match self.cobs.push(ring[next as usize]) {
+                cobs::PushResult::AddSingle(_) => {}
+                cobs::PushResult::ModifyFromStartAndSkip((i, code)) => ring[pos(i as u8)] = code,
+                cobs::PushResult::ModifyFromStartAndPushAndSkip(_) => {
+                    return Err(EncodeError::PayloadTooLong);
+                }
+            }
+            next = next.wrapping_add(1);
+        }
+        self.done = to;
+        if to < body_len {
+            return Ok(None);
+        }
+        let (i, code) = core::mem::take(&mut self.cobs).finalize();
+        ring[pos(i as u8)] = code;
+        ring[next as usize] = DELIMITER;
+        Ok(Some(body_len as usize + 2))
+    }
 }
 
 /// Length of the ring [`encode_into_ring`] frames into: its `u8` indices wrap at the end.

@@ -125,6 +125,95 @@ impl crate::frame::Channel for DeviceToHost {
     const LINK_BYTE: u8 = 0x02;
 }
 
+/// Postcard's variant index of each [`DeviceMessage`] (its place in the enum): the varint
+/// behind `seq` in the payload (checked against the serialized messages in the tests).
+mod variant {
+    pub const HELLO_REPLY: u32 = 0;
+    pub const ACK: u32 = 1;
+    pub const NACK: u32 = 2;
+    pub const TELEMETRY: u32 = 3;
+    pub const EVENT: u32 = 4;
+    pub const PONG: u32 = 5;
+    pub const CONFIG: u32 = 6;
+}
+
+impl DeviceToHost {
+    /// The pieces [`DeviceToHost::append_piece`] serializes this message in, each 20–110 µs
+    /// of postcard on the ATmega2560 (a telemetry frame in one go ≈ 350 µs, an event
+    /// ≈ 180 µs): six for a telemetry frame, three for an event, two for a hello reply or a
+    /// configuration, one for an ack, a nack or a pong.
+    pub fn pieces(&self) -> u8 {
+        match self.message {
+            DeviceMessage::Telemetry(_) => 6,
+            DeviceMessage::Event(_) => 3,
+            DeviceMessage::HelloReply(_) | DeviceMessage::Config { .. } => 2,
+            DeviceMessage::Ack { .. } | DeviceMessage::Nack { .. } | DeviceMessage::Pong { .. } => {
+                1
+            }
+        }
+    }
+
+    /// Serializes piece `k` (of [`DeviceToHost::pieces`]) into `frame`: appended in order,
+    /// the pieces are the message's postcard payload byte for byte. Postcard writes a
+    /// struct's fields, and an enum variant's index then its fields, one after the other
+    /// with nothing between them, so a message is cut between fields, `seq` and the variant
+    /// always in the first piece: a telemetry frame after `time_us`, after each leg, after
+    /// the faults and after the overruns (the link counters last); an event after the
+    /// variant and after `time_us`; a hello reply and a configuration after the variant
+    /// (and the request id). A `k` past the last piece appends nothing.
+    ///
+    /// The message as a whole is never serialized here, so a device that frames only
+    /// through this links postcard's code for the pieces alone.
+    pub fn append_piece(
+        &self,
+        k: u8,
+        frame: &mut crate::frame::RingFrame,
+        ring: &mut [u8; crate::frame::RING_LEN],
+    ) -> Result<(), crate::EncodeError> {
+        let seq = self.seq;
+        match (&self.message, k) {
+            (DeviceMessage::HelloReply(_), 0) => frame.append(ring, &(seq, variant::HELLO_REPLY)),
+            (DeviceMessage::HelloReply(reply), 1) => frame.append(ring, reply),
+            (DeviceMessage::Ack { request_id }, 0) => {
+                frame.append(ring, &(seq, variant::ACK, request_id))
+            }
+            (DeviceMessage::Nack { request_id, reason }, 0) => {
+                frame.append(ring, &(seq, variant::NACK, request_id, reason))
+            }
+            (DeviceMessage::Telemetry(t), 0) => {
+                frame.append(ring, &(seq, variant::TELEMETRY, t.time_us))
+            }
+            (DeviceMessage::Telemetry(t), 1) => frame.append(ring, &t.legs[0]),
+            (DeviceMessage::Telemetry(t), 2) => frame.append(ring, &t.legs[1]),
+            (DeviceMessage::Telemetry(t), 3) => frame.append(
+                ring,
+                &(
+                    t.manifold_pressure_pa,
+                    t.actuators,
+                    t.mode,
+                    t.armed,
+                    t.faults,
+                ),
+            ),
+            (DeviceMessage::Telemetry(t), 4) => {
+                frame.append(ring, &(t.worst_step_us, t.mean_step_us, t.overruns))
+            }
+            (DeviceMessage::Telemetry(t), 5) => frame.append(ring, &t.link),
+            (DeviceMessage::Event(_), 0) => frame.append(ring, &(seq, variant::EVENT)),
+            (DeviceMessage::Event(e), 1) => frame.append(ring, &e.time_us),
+            (DeviceMessage::Event(e), 2) => frame.append(ring, &e.kind),
+            (DeviceMessage::Pong { request_id, nonce }, 0) => {
+                frame.append(ring, &(seq, variant::PONG, request_id, nonce))
+            }
+            (DeviceMessage::Config { request_id, .. }, 0) => {
+                frame.append(ring, &(seq, variant::CONFIG, request_id))
+            }
+            (DeviceMessage::Config { config, .. }, 1) => frame.append(ring, config),
+            _ => Ok(()),
+        }
+    }
+}
+
 /// What the device sends.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Schema)]
 #[cfg_attr(feature = "proptest", derive(proptest_derive::Arbitrary))]

@@ -344,3 +344,63 @@ proptest! {
         }
     }
 }
+
+/// A device message framed piece by piece ([`frame::RingFrame`], as the board frames
+/// between control ticks) from `start` in a ring, sealed `chunk` bytes a call: the one-go
+/// frame byte for byte, nothing written outside it, and the number of calls as documented.
+fn framed_piece_by_piece(msg: DeviceToHost, start: u8, chunk: usize) -> Result<(), TestCaseError> {
+    let mut wire = [0u8; MAX_FRAME_LEN];
+    let n = frame::encode(&msg, &mut wire).expect("every message fits a frame");
+    let mut ring = [0xa5u8; frame::RING_LEN];
+    let mut building = frame::RingFrame::begin(start, MAX_FRAME_LEN, DeviceToHost::LINK_BYTE);
+    for k in 0..msg.pieces() {
+        msg.append_piece(k, &mut building, &mut ring)
+            .expect("every piece fits");
+    }
+    let payload = building.payload_len();
+    prop_assert_eq!(payload + frame::CRC_LEN + 2, n);
+    let mut calls = 0;
+    let len = loop {
+        calls += 1;
+        if let Some(len) = building
+            .seal(&mut ring, chunk)
+            .expect("a body needs one COBS overhead byte")
+        {
+            break len;
+        }
+    };
+    prop_assert_eq!(len, n);
+    let at = |i: usize| ring[(start as usize + i) % frame::RING_LEN];
+    let got: Vec<u8> = (0..n).map(at).collect();
+    prop_assert_eq!(&got[..], &wire[..n]);
+    prop_assert!(
+        (n..frame::RING_LEN).all(|i| at(i) == 0xa5),
+        "a byte outside the frame was written"
+    );
+    // Each call takes up to `chunk` bytes, of the payload for the CRC (the last of them
+    // writes the CRC), then of the body for COBS.
+    let body = payload + frame::CRC_LEN;
+    prop_assert_eq!(calls, payload.div_ceil(chunk).max(1) + body.div_ceil(chunk));
+    Ok(())
+}
+
+#[test]
+fn a_device_message_framed_piece_by_piece_is_its_frame() {
+    // The strategy of a device message with two more values nests deeper than a test
+    // thread's stack allows in a debug build: run it on a thread of its own.
+    std::thread::Builder::new()
+        .stack_size(64 << 20)
+        .spawn(|| {
+            let mut runner =
+                proptest::test_runner::TestRunner::new(ProptestConfig::with_cases(768));
+            let strategy = (any::<DeviceToHost>(), any::<u8>(), 1usize..100);
+            if let Err(e) = runner.run(&strategy, |(msg, start, chunk)| {
+                framed_piece_by_piece(msg, start, chunk)
+            }) {
+                panic!("{e}");
+            }
+        })
+        .expect("a test thread")
+        .join()
+        .expect("no failure");
+}

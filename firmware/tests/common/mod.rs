@@ -61,6 +61,9 @@ pub struct Rig {
     /// Deferred framing: at most this many `frame_pending` calls after each tick; `None`
     /// frames in the step.
     pub frames_per_tick: Option<usize>,
+    /// Framing a piece at a time (`Controller::frame_piece`): `frames_per_tick` counts
+    /// pieces, and what is framed is sent after each piece.
+    pub in_pieces: bool,
     /// The split receive path (`Controller::decode_rx`, `prepare_decoded`, `carry_out`)
     /// instead of `handle_rx`, everything decoded and derived before the tick.
     pub split_receive: bool,
@@ -87,6 +90,7 @@ impl Rig {
             si: Si::SEATED_AMBIENT,
             wire: Vec::new(),
             frames_per_tick: None,
+            in_pieces: false,
             split_receive: false,
         };
         rig.set(Si::SEATED_AMBIENT);
@@ -119,6 +123,13 @@ impl Rig {
     pub fn defer_framing(&mut self, per_tick: usize) {
         self.ctl.set_deferred_framing(true);
         self.frames_per_tick = Some(per_tick);
+    }
+
+    /// Deferred framing a piece at a time, at most `per_tick` pieces after each tick, what
+    /// is complete sent after each piece (`usize::MAX`: until nothing is queued).
+    pub fn defer_framing_in_pieces(&mut self, per_tick: usize) {
+        self.defer_framing(per_tick);
+        self.in_pieces = true;
     }
 
     pub fn now_us(&self) -> u64 {
@@ -182,7 +193,12 @@ impl Rig {
         }
         if let Some(per_tick) = self.frames_per_tick {
             for _ in 0..per_tick {
-                if !self.ctl.frame_pending() {
+                if self.in_pieces {
+                    if !self.ctl.frame_piece() {
+                        break;
+                    }
+                    transmit_pending(&mut self.board, &mut self.ctl);
+                } else if !self.ctl.frame_pending() {
                     break;
                 }
             }

@@ -6,10 +6,11 @@
 //! bench word, a refused configuration and a second hello. Then deferred framing on, a session is opened,
 //! assisted mode armed, and 4000 steps run on a synthetic charging trace with telemetry
 //! every 10 ms and a heartbeat every 100 ms; after each step every queued message is framed
-//! with `frame_pending`, each call timed. Reported on USART0 as text: the first step, the
+//! a piece at a time with `frame_piece` (as the board does), each piece timed. Reported on USART0 as text: the first step, the
 //! mean and worst of the other steps (which frame nothing), the mean and worst of those that
-//! queued no message, the worst of those that queued one, and the worst `frame_pending` for a telemetry frame (≥ 30 bytes) and
-//! for an event or answer (shorter); then the CPU sleeps with interrupts off, which ends the
+//! queued no message, the worst of those that queued one, the worst framing of a telemetry
+//! frame (≥ 30 bytes, the sum of its pieces) and of an event or answer (shorter), and the
+//! worst single piece; then the CPU sleeps with interrupts off, which ends the
 //! simulation. Built with the `crc-table` feature it measures the table CRC.
 #![no_std]
 #![no_main]
@@ -209,6 +210,7 @@ extern "C" fn main() -> ! {
     let mut quiet_steps: u32 = 0;
     let mut telemetry_worst: u32 = 0;
     let mut other_worst: u32 = 0;
+    let mut piece_worst: u32 = 0;
     let mut frames: u32 = 0;
     const STEPS: u32 = 4_000;
     for i in 0..STEPS {
@@ -250,22 +252,31 @@ extern "C" fn main() -> ! {
             }
         }
         let mut telemetry_framed = false;
+        // Framed a piece at a time, as the board does; a frame's time is the sum of its
+        // pieces'.
+        let mut frame_cycles8: u32 = 0;
         loop {
             let start = timer1();
-            let framed = controller.frame_pending();
+            let more = controller.frame_piece();
             let cycles8 = timer1().wrapping_sub(start) as u32;
-            if !framed {
+            if !more {
                 break;
             }
+            piece_worst = piece_worst.max(cycles8);
+            frame_cycles8 += cycles8;
             let n = controller.pending_tx().len();
+            if n == 0 {
+                continue;
+            }
             controller.consume_tx(n);
             frames += 1;
             if n >= 30 {
                 telemetry_framed = true;
-                telemetry_worst = telemetry_worst.max(cycles8);
+                telemetry_worst = telemetry_worst.max(frame_cycles8);
             } else {
-                other_worst = other_worst.max(cycles8);
+                other_worst = other_worst.max(frame_cycles8);
             }
+            frame_cycles8 = 0;
         }
         if i > 0 && queued == 1 && telemetry_framed {
             telemetry_step_worst = telemetry_step_worst.max(step_cycles8);
@@ -293,6 +304,8 @@ extern "C" fn main() -> ! {
     put_u32(telemetry_worst / 2);
     put_str(" frame_other_worst_us=");
     put_u32(other_worst / 2);
+    put_str(" frame_piece_worst_us=");
+    put_u32(piece_worst / 2);
     put_str(" phase=");
     put_u32(controller.phase(kneexo_protocol::Leg::Left) as u32);
     put_str(" faults=");

@@ -13,7 +13,11 @@
 //!   the probe) and its pressure band (two soft-float threshold searches), each a stage of
 //!   its own (`Controller::prepare_decoded`); the request is carried out, and acknowledged,
 //!   in the first tick after both.
-//! - **Framing**: the next queued message (`Controller::frame_pending`).
+//! - **Framing**: the next piece of the oldest queued message (`Controller::frame_piece`):
+//!   a piece of its serialization (a telemetry frame has six, the longest ≈ 110 µs in the
+//!   probe), or 32 bytes of its CRC or COBS (≈ 65 µs). Framed a piece at a time, a frame
+//!   never needs one long stretch of idle time: a period after even a slow tick has room
+//!   for several pieces, and a telemetry frame (≈ 10 pieces) is sent within a period or two.
 //!
 //! Receiving comes first (a request waits for nothing else), then deriving, then framing;
 //! a kind of work whose estimate does not fit the time left lets the next kind try.
@@ -66,14 +70,10 @@ impl Cost {
     }
 }
 
-/// The longest estimate of a framing, µs: what is left of a period after a tick of 0.4 ms
-/// and the margin, so that every message is framed after such a tick however high its
-/// model was raised. A quiet tick is ≈ 0.3 ms on the board with protocol v3 (a charging or
-/// holding tick that carries out no request, 0.28–0.32 ms by its telemetry's
-/// `mean_step_us`) plus the loop's latency to it; with a cap at 0.65 ms (room after 0.3 ms)
-/// a model raised by one telemetry frame slowed by the sensor round's interrupts starved
-/// telemetry for seconds during the first charge (processor-in-the-loop paper session).
-const FRAMING_CAP_US: u32 = kneexo_firmware::CONTROL_PERIOD_US - MARGIN_US - 400;
+/// The longest estimate of a framing piece, µs: a piece measured slower than this (one
+/// slowed by a burst of interrupts) raises the model no further, so framing never stops
+/// for want of a stretch that long.
+const FRAMING_CAP_US: u32 = 300;
 /// The longest estimate of a decoding or a derivation stage, µs: begun after any tick of
 /// up to 0.4 ms, so a request is not held up by a slower armed tick.
 const RECEIVE_CAP_US: u32 = kneexo_firmware::CONTROL_PERIOD_US - MARGIN_US - 400;
@@ -94,9 +94,9 @@ impl Between {
     /// Models at the probe's figures (firmware/README.md, "Step time"), with room for the
     /// interrupts: a frame's decoding at its delimiter ≈ 12 µs a byte over ≈ 23 µs fixed (a
     /// heartbeat's 8 B 121 µs, a `Configure`'s 27 B 353 µs), taken as 40 µs + 13 µs/B; `Settings::new` 236 µs, taken
-    /// as 280 µs; the band's two threshold searches as 250 µs; framing an event or answer
-    /// 185 µs for 12–15 B and a telemetry frame 310 µs, taken as 150 µs + 4 µs/B (446 µs
-    /// at the 74 B reserved for any telemetry frame).
+    /// as 280 µs; the band's two threshold searches as 250 µs; a framing piece (the longest,
+    /// a telemetry frame's link counters, 106 µs; an event or answer's whole message
+    /// ≈ 100 µs) as 130 µs.
     pub const fn new() -> Between {
         Between {
             frame_len: 0,
@@ -120,9 +120,9 @@ impl Between {
                 cap_us: RECEIVE_CAP_US,
             },
             framing: Cost {
-                fixed_us: 150,
-                per_byte_q8: 4 * 256,
-                long_len: 32,
+                fixed_us: 130,
+                per_byte_q8: 0,
+                long_len: u32::MAX,
                 cap_us: FRAMING_CAP_US,
             },
         }
@@ -154,8 +154,8 @@ impl Between {
                 return false;
             }
         }
-        if let Some(len) = controller.next_queued_frame_len() {
-            self.timed(Work::Framing, len, tick_us, |_| controller.frame_pending());
+        if controller.queued_messages() > 0 {
+            self.timed(Work::Framing, 0, tick_us, |_| controller.frame_piece());
         }
         false
     }

@@ -20,7 +20,7 @@
 //!        ring; received bytes fed to the core's decoder; then the first piece of work that
 //!        is due and whose estimated time still ends before the next compare match: a
 //!        frame's decoding at its delimiter, a step of a Configure's derivation, or the
-//!        framing of the next queued message ──▶ Idle (so several a period)
+//!        next piece of the oldest queued message's framing ──▶ Idle (so several a period)
 //!  Control: the decoded requests carried out (Controller::carry_out); the last closed
 //!           sensor round → step (which queues its messages, deferred framing); PORTA
 //!           written; bytes moved to the UART ring; step time recorded; the next sensor
