@@ -207,24 +207,27 @@ impl Analysis {
         out
     }
 
-    /// Checks every expectation of the scenario.
-    pub fn verdicts(
+    /// Checks every expectation of the scenario, each with the wall time its check took
+    /// (a JUnit test case's own duration).
+    pub fn timed_verdicts(
         &self,
         scenario: &Scenario,
         rec: &Recording,
         model: &dyn Model,
-    ) -> Vec<Outcome> {
+    ) -> Vec<(Outcome, std::time::Duration)> {
         scenario
             .expectations
             .iter()
             .map(|e| {
+                let started = std::time::Instant::now();
                 let (passed, detail) = self.check(&e.check, scenario, rec, model);
-                Outcome {
+                let outcome = Outcome {
                     label: e.label.clone(),
                     location: e.location.to_string(),
                     passed,
                     detail,
-                }
+                };
+                (outcome, started.elapsed())
             })
             .collect()
     }
@@ -842,7 +845,7 @@ fn with_lost_transitions(
 /// telemetry fault flag during the timeline without an event of that fault between the frame
 /// before and the one showing it (device time). A flag latched before the timeline began (a fault left from an
 /// earlier session, shown until set-up clears it) is not a raise.
-fn faults_raised(rec: &Recording, end: f64) -> Vec<(f64, Fault)> {
+pub fn faults_raised(rec: &Recording, end: f64) -> Vec<(f64, Fault)> {
     let events: Vec<(f64, u64, Fault)> = rec
         .events
         .iter()

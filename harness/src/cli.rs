@@ -121,6 +121,15 @@ pub struct ServeArgs {
     /// Log the loop statistics this often, s (0: only at the end).
     #[arg(long, default_value_t = 10.0)]
     pub report_s: f64,
+    /// Publish the session live to Foxglove over its WebSocket protocol (`ws://ADDR`;
+    /// default 127.0.0.1:8765, the app's default): telemetry with the derived signals, each
+    /// leg's phase, events, verdicts. Give the address as `--live=ADDR`.
+    #[arg(long, value_name = "ADDR", num_args = 0..=1, require_equals = true, default_missing_value = "127.0.0.1:8765", value_parser = parse_listen_addr)]
+    pub live: Option<SocketAddr>,
+    /// Let `--live` listen on an address other than loopback (anyone who reaches it can
+    /// watch the session).
+    #[arg(long, requires = "live")]
+    pub live_allow_remote: bool,
 }
 
 /// `ADDR:PORT`, or a bare `PORT` on the loopback address.
@@ -161,6 +170,15 @@ pub struct RunArgs {
     /// Also draw the paper's figures of the run here (`.svg` or `.png`).
     #[arg(long, value_name = "FIG")]
     pub plot: Option<PathBuf>,
+    /// Publish the session live to Foxglove over its WebSocket protocol (`ws://ADDR`;
+    /// default 127.0.0.1:8765, the app's default): telemetry with the derived signals, each
+    /// leg's phase, events, verdicts. Give the address as `--live=ADDR`.
+    #[arg(long, value_name = "ADDR", num_args = 0..=1, require_equals = true, default_missing_value = "127.0.0.1:8765", value_parser = parse_listen_addr)]
+    pub live: Option<SocketAddr>,
+    /// Let `--live` listen on an address other than loopback (anyone who reaches it can
+    /// watch the session).
+    #[arg(long, requires = "live")]
+    pub live_allow_remote: bool,
 }
 
 /// An export format of `--export`.
@@ -193,6 +211,10 @@ pub struct SuiteArgs {
     /// Also export each scenario's trace beside it (see `kneexo run --export`).
     #[arg(long, value_enum)]
     pub export: Vec<ExportFormat>,
+    /// Scenarios run at once on the simulated targets (`sim`, `avr`); output and JUnit
+    /// keep the path order.
+    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u16).range(1..))]
+    pub jobs: u16,
 }
 
 /// Arguments of `kneexo model`.
@@ -238,24 +260,28 @@ pub enum TraceCommand {
         #[arg(long, value_name = "S")]
         to: Option<f64>,
     },
-    /// Compare two traces signal by signal; exit 1 when they differ beyond the tolerances.
+    /// What changed in behaviour between two traces: verdicts first (and set-up
+    /// differences), then a trace ending early, transitions and faults paired by time, then
+    /// the signals up to the shorter trace's end; exit 1 when they differ beyond the
+    /// tolerances.
     Diff {
         /// Trace A.
         a: PathBuf,
         /// Trace B.
         b: PathBuf,
-        /// Manifold pressure tolerance, bar.
-        #[arg(long, default_value_t = 0.02)]
-        pressure_bar: f64,
-        /// Knee angle tolerance, degrees.
-        #[arg(long, default_value_t = 0.5)]
-        angle_deg: f64,
-        /// Cylinder force tolerance, N.
-        #[arg(long, default_value_t = 2.0)]
-        force_n: f64,
-        /// Event and sample time tolerance, ms.
-        #[arg(long, default_value_t = 20.0)]
-        time_ms: f64,
+        /// Manifold pressure tolerance, bar (default: 1.5 pressure-transducer counts,
+        /// 0.0183 bar).
+        #[arg(long)]
+        pressure_bar: Option<f64>,
+        /// Knee angle tolerance, degrees (default 0.5).
+        #[arg(long)]
+        angle_deg: Option<f64>,
+        /// Cylinder force tolerance, N (default: 1.5 load-cell counts, 3.6 N).
+        #[arg(long)]
+        force_n: Option<f64>,
+        /// Transition, fault and sample time tolerance, ms (default 20).
+        #[arg(long)]
+        time_ms: Option<f64>,
     },
 }
 

@@ -11,7 +11,8 @@ use kneexo_harness::cli::{
     Cli, Command, ExportFormat, FlashArgs, ModelArgs, RunArgs, ServeArgs, SimSubcommand, SuiteArgs,
     TraceCommand,
 };
-use kneexo_harness::runner::{RunOptions, run_scenario_with};
+use kneexo_harness::live::{Live, LiveOptions};
+use kneexo_harness::runner::{RunOptions, run_scenario_live};
 use kneexo_harness::scenario::Scenario;
 use kneexo_harness::serve::{Listen, ServeOptions, Server};
 use kneexo_harness::session::Interrupt;
@@ -136,16 +137,20 @@ fn run(cli: Cli, interrupt: &Interrupt) -> anyhow::Result<u8> {
             time_ms,
         }) => {
             let (ta, tb) = (Trace::read(&a)?, Trace::read(&b)?);
+            let defaults = Tolerances::default();
             let d = trace_tools::diff(
                 &ta,
                 &tb,
                 Tolerances {
-                    pressure_bar,
-                    angle_deg,
-                    force_n,
-                    time_s: time_ms / 1e3,
+                    pressure_bar: pressure_bar.unwrap_or(defaults.pressure_bar),
+                    angle_deg: angle_deg.unwrap_or(defaults.angle_deg),
+                    force_n: force_n.unwrap_or(defaults.force_n),
+                    time_s: time_ms.map_or(defaults.time_s, |ms| ms / 1e3),
                 },
             );
+            for line in &d.setup {
+                outln!("set-up: {line}");
+            }
             for line in &d.differences {
                 outln!("{line}");
             }
@@ -253,7 +258,24 @@ fn run_one(args: &RunArgs, interrupt: &Interrupt) -> anyhow::Result<u8> {
         .as_deref()
         .map(TargetSpec::parse)
         .transpose()?;
-    let result = run_scenario_with(
+    // A bench user watches the status line; the simulator is done before it could be read.
+    let status_line = !matches!(target, TargetSpec::Sim) || args.live.is_some();
+    let live = if status_line {
+        let live = Live::start(LiveOptions {
+            publish: args.live,
+            allow_remote: args.live_allow_remote,
+            status_line,
+            params: Params::default(),
+        })?;
+        if let Some(addr) = live.addr() {
+            eprintln!("live view: ws://{addr} (in Foxglove: Open connection)");
+        }
+        Some(live)
+    } else {
+        None
+    };
+    let tap = live.as_ref().map(Live::tap);
+    let result = run_scenario_live(
         &args.scenario,
         &RunOptions {
             target,
@@ -261,23 +283,16 @@ fn run_one(args: &RunArgs, interrupt: &Interrupt) -> anyhow::Result<u8> {
             interrupt: interrupt.clone(),
         },
         sim_control.as_ref(),
-    )?;
+        tap.as_ref(),
+    );
+    if let Some(live) = live {
+        live.finish();
+    }
+    let result = result?;
     if args.json {
         outln!(
             "{}",
-            serde_json::to_string_pretty(&serde_json::json!({
-                "scenario": result.scenario.name,
-                "target": result.target,
-                "firmware": result.firmware.as_ref().map(|f| serde_json::json!({
-                    "sha256": f.sha256,
-                    "emulator": f.emulator,
-                    "unlike_sim": f.differences,
-                })),
-                "trace": result.trace,
-                "passed": result.passed(),
-                "analysis": result.analysis,
-                "outcomes": result.outcomes,
-            }))?
+            serde_json::to_string_pretty(&report::run_json(&result))?
         );
     } else {
         out!(
@@ -304,6 +319,15 @@ fn run_one(args: &RunArgs, interrupt: &Interrupt) -> anyhow::Result<u8> {
     })
 }
 
+fn minutes_seconds(d: std::time::Duration) -> String {
+    let s = d.as_secs_f64();
+    if s < 60.0 {
+        format!("{s:.1} s")
+    } else {
+        format!("{}:{:02} min", (s / 60.0) as u64, (s % 60.0) as u64)
+    }
+}
+
 fn run_suite(args: &SuiteArgs, interrupt: &Interrupt) -> anyhow::Result<u8> {
     let target = TargetSpec::parse(&args.target)?;
     let sim_control = args
@@ -311,44 +335,79 @@ fn run_suite(args: &SuiteArgs, interrupt: &Interrupt) -> anyhow::Result<u8> {
         .as_deref()
         .map(TargetSpec::parse)
         .transpose()?;
-    let entries = suite::run_suite(
-        &args.dir,
-        &target,
-        sim_control.as_ref(),
-        &args.traces,
-        interrupt,
-    )?;
-    if let Some(path) = &args.junit {
-        suite::write_junit(&entries, path)?;
-    }
     let (mut passed, mut failed, mut broken) = (0, 0, 0);
-    for e in &entries {
-        if let Ok(r) = &e.result {
-            export_beside(&r.trace, &args.export)?;
-        }
+    let mut trouble: Option<anyhow::Error> = None;
+    let mut on_done = |p: suite::Progress<'_>| {
+        let e = p.entry;
+        let progress = format!(
+            "[{}/{}, {} elapsed{}]",
+            p.done,
+            p.total,
+            minutes_seconds(p.elapsed),
+            p.eta
+                .map(|eta| format!(", about {} left", minutes_seconds(eta)))
+                .unwrap_or_default()
+        );
+        let mut lines = Vec::new();
         match &e.result {
             Ok(r) if r.passed() => {
                 passed += 1;
-                outln!(
-                    "PASS  {}  ({:.2} s)",
+                lines.push(format!(
+                    "PASS  {}  ({:.2} s)  {progress}",
                     e.path.display(),
                     e.elapsed.as_secs_f64()
-                );
+                ));
             }
             Ok(r) => {
                 failed += 1;
-                outln!("FAIL  {}", e.path.display());
+                lines.push(format!(
+                    "FAIL  {}  ({:.2} s)  {progress}",
+                    e.path.display(),
+                    e.elapsed.as_secs_f64()
+                ));
                 for o in r.outcomes.iter().filter(|o| !o.passed) {
-                    outln!("      {} ({}): {}", o.label, o.location, o.detail);
+                    lines.push(format!("      {} ({}): {}", o.label, o.location, o.detail));
                 }
             }
             Err(err) => {
                 broken += 1;
-                outln!("ERROR {}: {err}", e.path.display());
+                lines.push(format!("ERROR {}: {err}  {progress}", e.path.display()));
             }
         }
+        for line in lines {
+            if let Err(err) = emit(format_args!("{line}\n")) {
+                trouble.get_or_insert(err);
+            }
+        }
+        if let Ok(r) = &e.result
+            && let Err(err) = export_beside(&r.trace, &args.export)
+        {
+            trouble.get_or_insert(err);
+        }
+    };
+    let started = std::time::Instant::now();
+    let entries = suite::run_suite(
+        &args.dir,
+        &suite::SuiteOptions {
+            target: &target,
+            sim_control: sim_control.as_ref(),
+            traces: &args.traces,
+            jobs: usize::from(args.jobs),
+            interrupt,
+        },
+        &mut on_done,
+    )?;
+    if let Some(err) = trouble {
+        return Err(err);
     }
-    outln!("{passed} passed, {failed} failed, {broken} could not run");
+    let elapsed = started.elapsed();
+    if let Some(path) = &args.junit {
+        suite::write_junit(&entries, elapsed, path)?;
+    }
+    outln!(
+        "{passed} passed, {failed} failed, {broken} could not run, in {}",
+        minutes_seconds(elapsed)
+    );
     if interrupt.raised() {
         anyhow::bail!("interrupted");
     }
@@ -412,16 +471,37 @@ fn serve(args: &ServeArgs, interrupt: &Interrupt) -> anyhow::Result<u8> {
         realtime: args.realtime,
         allow_remote: args.allow_remote,
     };
+    let live = args
+        .live
+        .map(|addr| {
+            Live::start(LiveOptions {
+                publish: Some(addr),
+                allow_remote: args.live_allow_remote,
+                status_line: false,
+                params: options.params.clone(),
+            })
+        })
+        .transpose()?;
     match &args.firmware {
         Some(elf) => {
             let exo = emulated_board(Some(elf), options.params.clone(), options.seed)?;
-            run_server(Server::with_exo(exo, &options)?, interrupt)
+            run_server(Server::with_exo(exo, &options)?, live, interrupt)
         }
-        None => run_server(Server::bind(&options)?, interrupt),
+        None => run_server(Server::bind(&options)?, live, interrupt),
     }
 }
 
-fn run_server<E: Exo>(server: Server<E>, interrupt: &Interrupt) -> anyhow::Result<u8> {
+fn run_server<E: Exo>(
+    mut server: Server<E>,
+    live: Option<Live>,
+    interrupt: &Interrupt,
+) -> anyhow::Result<u8> {
+    if let Some(live) = &live {
+        server.set_live(live.tap());
+        if let Some(addr) = live.addr() {
+            outln!("live view:       ws://{addr} (in Foxglove: Open connection)");
+        }
+    }
     outln!("device link:     {}", server.device_target());
     outln!("control channel: {}", server.control_target());
     outln!(
@@ -438,8 +518,11 @@ fn run_server<E: Exo>(server: Server<E>, interrupt: &Interrupt) -> anyhow::Resul
         }
         handle.stop();
     });
-    let report = server.run()?;
-    outln!("{report}");
+    let report = server.run();
+    if let Some(live) = live {
+        live.finish();
+    }
+    outln!("{}", report?);
     Ok(EXIT_PASSED)
 }
 
@@ -447,7 +530,10 @@ fn model(args: &ModelArgs) -> anyhow::Result<u8> {
     let report =
         ModelReport::compute(&Params::default()).context("could not compute the model report")?;
     if args.json {
-        outln!("{}", serde_json::to_string_pretty(&report)?);
+        outln!(
+            "{}",
+            serde_json::to_string_pretty(&report::model_json(&report))?
+        );
     } else {
         outln!("{report}");
     }
