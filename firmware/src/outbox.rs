@@ -493,6 +493,10 @@ impl Outbox {
 
     /// Frames the oldest queued message into the ring (its room was reserved): the rest of
     /// its pieces at once ([`Outbox::frame_piece`]); returns false when nothing was queued.
+    /// Out of line: the step needs it only in rare cases (a full queue, a telemetry frame or
+    /// a configuration answer still waiting), and inlined it would weigh on every queued
+    /// message's registers.
+    #[inline(never)]
     pub fn frame_pending(&mut self) -> bool {
         let queued = self.queue_len;
         if queued == 0 {
@@ -589,7 +593,7 @@ impl Outbox {
         self.building = None;
         let entry = &self.queue[self.queue_head];
         let reserved = entry.reserved as usize;
-        self.telemetry_queued &= entry.message != Queued::Telemetry;
+        self.telemetry_queued &= !matches!(entry.message, Queued::Telemetry);
         let of_this_tick = self.queue_len <= self.queued_this_tick;
         self.queue_head = (self.queue_head + 1) % QUEUE_LEN;
         self.queue_len -= 1;
@@ -818,7 +822,7 @@ impl Outbox {
             self.queue_len += 1;
             self.queued_this_tick += 1;
             self.queued_bytes += n;
-            self.telemetry_queued |= message == Queued::Telemetry;
+            self.telemetry_queued |= matches!(message, Queued::Telemetry);
             n
         } else {
             match self.write(seq, &message, reserve) {
@@ -833,6 +837,8 @@ impl Outbox {
 
     /// Frames `message` with `seq` into the ring if it fits with `reserve` bytes to spare
     /// besides the reserved room; returns its length.
+    /// Out of line, for the same reason as [`Outbox::frame_pending`].
+    #[inline(never)]
     fn write(&mut self, seq: u16, message: &Queued, reserve: usize) -> Option<usize> {
         let (tail, room) = self.room(reserve)?;
         let n = frame_into(

@@ -53,11 +53,11 @@
 //! it is given).
 //!
 //! Measured in the processor-in-the-loop paper session (firmware/README.md, "Step time on
-//! the board"): 0 overruns in 191 298 ticks, worst tick 945 µs (before: 1 844 µs and 2
-//! overruns, in the set-up); mean 253 µs over a run of every answer path (213 µs over quiet
-//! ticks). The goal of 500 µs is met by a quiet tick and nearly by one that answers a
-//! request, not by a tick that queues several messages (a phase transition, an arm, an
-//! emergency stop: ≈ 80 µs of bookkeeping each) nor by a `Configure`'s.
+//! the board"): 0 overruns in 191 086 ticks, worst tick 998 µs (the end of the first charge),
+//! every one of the 19 138 telemetry frames sent; mean 279 µs. The goal of 500 µs is met by a
+//! quiet tick and nearly by one that answers a request, not by a tick that queues several
+//! messages (a phase transition, an arm, an emergency stop: ≈ 50 µs of bookkeeping each,
+//! and past 500 µs the sensor round's interrupts besides).
 //!
 //! Fault reports (firmware/README.md, "A fault's report on the board"): the six shipped
 //! scenarios bounded at 22 ms show the safe state at the host 14–18 ms after the action.
