@@ -21,3 +21,7 @@ extern "C" fn main() -> ! {
         board.transmit(&buf[..n]);
     }
 }
+
+// avr-libc's `memcpy`/`memset`, as `probe` links them, so the core's share compares alike.
+#[link(name = "c")]
+unsafe extern "C" {}

@@ -322,5 +322,8 @@ extern "C" fn main() -> ! {
 
 static mut SINK: u8 = 0;
 
+// avr-libc's `memcpy`/`memset` and libm, as the board firmware links them (its main.rs).
+#[link(name = "c")]
+unsafe extern "C" {}
 #[link(name = "m")]
 unsafe extern "C" {}

@@ -166,6 +166,14 @@ fn panic(_: &core::panic::PanicInfo) -> ! {
     loop {}
 }
 
+// `memcpy` and `memset` from avr-libc's hand-written assembly instead of compiler_builtins'
+// generic Rust ones: every copy of a value bigger than a few bytes is a `memcpy` call on the
+// AVR, and the generic loop took ≈ 20 cycles a byte (a temporary probe: queuing an event in
+// the outbox 47 → 36 µs, holding an answer 26 → 16 µs). Linked before compiler_builtins, as
+// libm below, so the linker resolves them here.
+#[link(name = "c")]
+unsafe extern "C" {}
+
 // The soft-float routines (`__addsf3`, `__mulsf3`, `__divsf3`, conversions) from avr-libc's
 // hand-written libm instead of compiler_builtins' generic ones (≈ 1 KB instead of ≈ 7.5 KB of
 // flash), linked before compiler_builtins so the linker resolves them here.
