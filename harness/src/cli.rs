@@ -161,6 +161,10 @@ pub struct RunArgs {
     /// Also draw the paper's figures of the run here (`.svg` or `.png`).
     #[arg(long, value_name = "FIG")]
     pub plot: Option<PathBuf>,
+    /// On hardware, arm without asking (an unattended rig). Without it the harness asks on
+    /// the terminal before it sends anything, and refuses when stdin is not a terminal.
+    #[arg(long, short = 'y')]
+    pub yes: bool,
 }
 
 /// An export format of `--export`.

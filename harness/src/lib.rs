@@ -14,8 +14,10 @@
 //!   firmware's ELF in an emulator against the plant; [`targets::line`]: the serial line
 //!   model and its impairments; [`targets::remote`]: the TCP target and a served
 //!   simulator's control channel.
-//! - [`session`]: handshake, configuration, the timeline of cues and actions, heartbeats,
-//!   the safe ending. [`runner`]: a scenario file from start to verdict.
+//! - [`session`]: handshake, configuration, the timeline of cues and actions (on the clock, or
+//!   driven by the device's state for a person in the exo), heartbeats,
+//!   the safe ending. [`operator`]: the person at the bench (cues, confirmation, stop key).
+//!   [`runner`]: a scenario file from start to verdict.
 //! - [`analysis`]: repetitions, key figures, expectations checked. [`report`]: the table and
 //!   verdict a run prints. [`suite`]: a folder of scenarios, JUnit XML.
 //! - [`trace`]: the JSON Lines trace (written as the session goes); [`trace::tools`]:
@@ -30,6 +32,7 @@
 pub mod analysis;
 pub mod cli;
 pub mod flash;
+pub mod operator;
 pub mod ports;
 pub mod report;
 pub mod runner;

@@ -1,7 +1,9 @@
 //! The `kneexo` binary: `main -> run -> ExitCode`. Parses the command line, runs the
 //! subcommand through the library, prints its output, or its error once, whole. Exit codes:
-//! 0 every expectation held, 1 an expectation failed (or traces differ), 2 the harness could
-//! not run (bad file, no device, version mismatch, interrupted).
+//! 0 every expectation held, 1 an expectation failed (or traces differ, or an expected
+//! movement was not detected and the session stopped), 2 the harness could not run (bad
+//! file, no device, version mismatch, not confirmed) or was interrupted (Ctrl-C, the stop
+//! key: the partial report is printed first).
 
 use std::process::ExitCode;
 
@@ -11,7 +13,8 @@ use kneexo_harness::cli::{
     Cli, Command, ExportFormat, FlashArgs, ModelArgs, RunArgs, ServeArgs, SimSubcommand, SuiteArgs,
     TraceCommand,
 };
-use kneexo_harness::runner::{RunOptions, run_scenario_with};
+use kneexo_harness::operator::Terminal;
+use kneexo_harness::runner::{RunError, RunOptions, run_scenario_operated};
 use kneexo_harness::scenario::Scenario;
 use kneexo_harness::serve::{Listen, ServeOptions, Server};
 use kneexo_harness::session::Interrupt;
@@ -253,7 +256,7 @@ fn run_one(args: &RunArgs, interrupt: &Interrupt) -> anyhow::Result<u8> {
         .as_deref()
         .map(TargetSpec::parse)
         .transpose()?;
-    let result = run_scenario_with(
+    let run = run_scenario_operated(
         &args.scenario,
         &RunOptions {
             target,
@@ -261,7 +264,19 @@ fn run_one(args: &RunArgs, interrupt: &Interrupt) -> anyhow::Result<u8> {
             interrupt: interrupt.clone(),
         },
         sim_control.as_ref(),
-    )?;
+        &mut Terminal::new(args.yes),
+    );
+    // Ctrl-C and the stop key: what was measured so far, then the error (exit 2).
+    let (result, interrupted) = match run {
+        Err(RunError::Interrupted { how, partial }) => {
+            let e = RunError::Interrupted {
+                how,
+                partial: partial.clone(),
+            };
+            (*partial, Some(e))
+        }
+        other => (other?, None),
+    };
     if args.json {
         outln!(
             "{}",
@@ -275,27 +290,28 @@ fn run_one(args: &RunArgs, interrupt: &Interrupt) -> anyhow::Result<u8> {
                 })),
                 "trace": result.trace,
                 "passed": result.passed(),
+                "ending": match &result.ending {
+                    kneexo_harness::runner::Ending::Completed => "completed".to_string(),
+                    kneexo_harness::runner::Ending::NotDetected(what) => {
+                        format!("{}: {what}", kneexo_harness::runner::NOT_DETECTED)
+                    }
+                    kneexo_harness::runner::Ending::Interrupted(how) => how.clone(),
+                },
                 "analysis": result.analysis,
                 "outcomes": result.outcomes,
             }))?
         );
     } else {
-        out!(
-            "{}",
-            report::run_report(
-                &result.scenario,
-                &result.target,
-                result.firmware.as_ref(),
-                &result.analysis,
-                &result.outcomes
-            )
-        );
+        out!("{}", report::ending_report(&result));
         outln!("trace: {}", result.trace.display());
     }
     export_beside(&result.trace, &args.export)?;
     if let Some(fig) = &args.plot {
         trace_plot::plot(&result.trace, fig, trace_plot::Window::default())?;
         eprintln!("figure: {}", fig.display());
+    }
+    if let Some(e) = interrupted {
+        return Err(e.into());
     }
     Ok(if result.passed() {
         EXIT_PASSED

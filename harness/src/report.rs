@@ -7,6 +7,7 @@ use kneexo_protocol::Leg;
 use kneexo_protocol::units::bar_gauge_from_pa;
 
 use crate::analysis::{Analysis, Outcome};
+use crate::runner::{Ending, NOT_DETECTED, RunResult};
 use crate::scenario::{Scenario, phase_name};
 use crate::targets::transport::EmulatedFirmware;
 
@@ -75,6 +76,62 @@ pub fn run_report(
     analysis: &Analysis,
     outcomes: &[Outcome],
 ) -> String {
+    let mut out = measured(scenario, target, firmware, analysis);
+    for o in outcomes {
+        let _ = writeln!(
+            out,
+            "{} {} ({}): {}",
+            if o.passed { "PASS" } else { "FAIL" },
+            o.label,
+            o.location,
+            o.detail
+        );
+    }
+    let failed = outcomes.iter().filter(|o| !o.passed).count();
+    let _ = writeln!(
+        out,
+        "\nverdict: {} ({} of {} expectations held)",
+        if failed == 0 { "PASS" } else { "FAIL" },
+        outcomes.len() - failed,
+        outcomes.len()
+    );
+    out
+}
+
+/// The report of a run, however it ended: [`run_report`] for a session that ran to its end;
+/// for one stopped early, what was measured up to then, why it ended and that its
+/// expectations were not checked.
+pub fn ending_report(r: &RunResult) -> String {
+    let why = match &r.ending {
+        Ending::Completed => {
+            return run_report(
+                &r.scenario,
+                &r.target,
+                r.firmware.as_ref(),
+                &r.analysis,
+                &r.outcomes,
+            );
+        }
+        Ending::NotDetected(what) => format!("{NOT_DETECTED}: {what}"),
+        Ending::Interrupted(how) => how.clone(),
+    };
+    let mut out = measured(&r.scenario, &r.target, r.firmware.as_ref(), &r.analysis);
+    let _ = writeln!(
+        out,
+        "partial report: the session ended after {:.1} s of the timeline; the device was made safe; expectations not checked",
+        (r.recording.end_s - r.recording.start_s).max(0.0)
+    );
+    let _ = writeln!(out, "\nverdict: {why}");
+    out
+}
+
+/// Header, the table per leg and the pump time: what was measured.
+fn measured(
+    scenario: &Scenario,
+    target: &str,
+    firmware: Option<&EmulatedFirmware>,
+    analysis: &Analysis,
+) -> String {
     let mut out = String::new();
     let _ = writeln!(out, "scenario {} on {target}", scenario.name);
     if let Some(f) = firmware {
@@ -115,23 +172,5 @@ pub fn run_report(
         out.push_str(&repetition_table(analysis, leg));
     }
     let _ = writeln!(out);
-    for o in outcomes {
-        let _ = writeln!(
-            out,
-            "{} {} ({}): {}",
-            if o.passed { "PASS" } else { "FAIL" },
-            o.label,
-            o.location,
-            o.detail
-        );
-    }
-    let failed = outcomes.iter().filter(|o| !o.passed).count();
-    let _ = writeln!(
-        out,
-        "\nverdict: {} ({} of {} expectations held)",
-        if failed == 0 { "PASS" } else { "FAIL" },
-        outcomes.len() - failed,
-        outcomes.len()
-    );
     out
 }

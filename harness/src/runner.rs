@@ -1,13 +1,18 @@
 //! One scenario file, start to verdict: load, open the target, run the session with a trace,
 //! analyse, check. The CLI's `run` and `suite` and the end-to-end tests all go through
 //! [`run_scenario`].
+//!
+//! On hardware (a target without a simulator's control channel) a person wears the exo: the
+//! operator confirms before anything is sent, and a session stopped early (Ctrl-C, the stop
+//! key, a movement not seen in time) still gives the figures of what was measured so far.
 
 use std::path::{Path, PathBuf};
 
 use kneexo_protocol::{PROTOCOL_VERSION, SCHEMA_ID};
 
 use crate::analysis::{Analysis, Outcome};
-use crate::scenario::{LoadError, Scenario};
+use crate::operator::{Confirmation, Operator, Terminal};
+use crate::scenario::{CueDriver, LoadError, Scenario};
 use crate::session::{Interrupt, Recording, Session, SessionError};
 use crate::targets::remote::{RemoteSimulator, TcpTransport, WithSimulator};
 use crate::targets::sim::{PlantModel, SimTarget, plant_params, plant_setup};
@@ -62,6 +67,41 @@ pub enum RunError {
         /// The target.
         target: String,
     },
+    /// The scenario asks for cues on the clock, and on hardware a person follows them: they
+    /// must wait for the device's state.
+    #[error(
+        "{location}: cues.driven_by = \"clock\" needs the simulated subject; on target {target} a person follows the cues, which wait for the device's state (leave driven_by out); nothing was sent"
+    )]
+    ClockOnHardware {
+        /// Where the scenario says so.
+        location: String,
+        /// The target.
+        target: String,
+    },
+    /// The operator did not confirm arming.
+    #[error("{target}: the operator did not confirm; nothing was sent")]
+    NotConfirmed {
+        /// The target.
+        target: String,
+    },
+    /// Nobody can confirm arming: stdin is not a terminal.
+    #[error(
+        "{target}: a person wears the exo and stdin is not a terminal, so nobody can confirm arming; on an unattended rig confirm in advance with --yes; nothing was sent"
+    )]
+    NoOneToConfirm {
+        /// The target.
+        target: String,
+    },
+    /// Ctrl-C or the stop key ended the session early; the device was made safe. The
+    /// figures of what was measured up to then are in `partial` (its expectations are not
+    /// checked), its trace kept.
+    #[error("{}: {how} at {:.1} s of the timeline; the device was made safe; partial trace: {}", partial.scenario.name, partial.recording.end_s - partial.recording.start_s, partial.trace.display())]
+    Interrupted {
+        /// Ctrl-C or the stop key.
+        how: String,
+        /// What was measured.
+        partial: Box<RunResult>,
+    },
     /// The session failed.
     #[error("{scenario}: {source}")]
     Session {
@@ -83,6 +123,21 @@ pub struct RunOptions {
     pub interrupt: Interrupt,
 }
 
+/// How a session ended.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Ending {
+    /// The whole script ran.
+    Completed,
+    /// A movement the cues expected was not seen in time: the session was stopped safely,
+    /// and the expectations were not checked.
+    NotDetected(String),
+    /// Ctrl-C or the stop key: the expectations were not checked.
+    Interrupted(String),
+}
+
+/// Label of the verdict of a session stopped for a movement not seen.
+pub const NOT_DETECTED: &str = "stopped: expected movement not detected";
+
 /// A finished run.
 #[derive(Debug, Clone)]
 pub struct RunResult {
@@ -100,12 +155,14 @@ pub struct RunResult {
     pub trace: PathBuf,
     /// The firmware under test, when it ran in an emulator.
     pub firmware: Option<EmulatedFirmware>,
+    /// How the session ended.
+    pub ending: Ending,
 }
 
 impl RunResult {
-    /// Whether every expectation held.
+    /// Whether the session ran to its end and every expectation held.
     pub fn passed(&self) -> bool {
-        self.outcomes.iter().all(|o| o.passed)
+        self.ending == Ending::Completed && self.outcomes.iter().all(|o| o.passed)
     }
 }
 
@@ -151,6 +208,17 @@ pub fn run_scenario_with(
     options: &RunOptions,
     sim_control: Option<&TargetSpec>,
 ) -> Result<RunResult, RunError> {
+    run_scenario_operated(path, options, sim_control, &mut Terminal::new(false))
+}
+
+/// As [`run_scenario_with`], with `operator` at the bench: on hardware it confirms arming
+/// before the target is opened, sees the cues and may stop the session.
+pub fn run_scenario_operated(
+    path: &Path,
+    options: &RunOptions,
+    sim_control: Option<&TargetSpec>,
+    operator: &mut dyn Operator,
+) -> Result<RunResult, RunError> {
     let scenario = Scenario::load(path, kneexo_firmware::DEFAULT_CONFIG)?;
     let source = std::fs::read_to_string(path).unwrap_or_default();
     if let (TargetSpec::Avr { .. }, Some(link)) = (&options.target, &scenario.link) {
@@ -177,6 +245,38 @@ pub fn run_scenario_with(
             action,
             target: options.target.to_string(),
         });
+    }
+    let person = !simulated && sim_control.is_none();
+    if person {
+        if let (Some(CueDriver::Clock), Some(location)) =
+            (scenario.cues.driven_by, &scenario.cues.location)
+        {
+            return Err(RunError::ClockOnHardware {
+                location: location.to_string(),
+                target: options.target.to_string(),
+            });
+        }
+        let question = format!(
+            "{}: arm the exo for `{}` ({:?} mode, {} movements, at least {:.0} s) with the person in it ready and seated?",
+            options.target,
+            scenario.name,
+            scenario.mode,
+            scenario.motion.len(),
+            scenario.motion_end_s()
+        );
+        match operator.confirm(&question) {
+            Confirmation::Yes => {}
+            Confirmation::No => {
+                return Err(RunError::NotConfirmed {
+                    target: options.target.to_string(),
+                });
+            }
+            Confirmation::NoOneToAsk => {
+                return Err(RunError::NoOneToConfirm {
+                    target: options.target.to_string(),
+                });
+            }
+        }
     }
     let mut transport: Box<dyn Transport> = match &options.target {
         TargetSpec::Sim => Box::new(SimTarget::new(&scenario.sim, scenario.seed)?),
@@ -226,24 +326,45 @@ pub fn run_scenario_with(
     );
     let (recording, result) = {
         let mut session = Session::new(transport.as_mut(), &mut trace, options.interrupt.clone());
+        if person {
+            session.set_operator(operator);
+        }
         let result = session.run(&scenario);
         (session.recording.clone(), result)
     };
     let end_t = transport.now_s();
-    if let Err(source) = result {
-        let reason = match source {
-            SessionError::Interrupted => "interrupted".to_string(),
-            ref e => format!("failed: {e}"),
-        };
-        trace.write(&Record::End { t: end_t, reason })?;
-        return Err(RunError::Session {
-            scenario: scenario.name.clone(),
-            source,
-        });
-    }
+    let ending = match result {
+        Ok(()) => Ending::Completed,
+        Err(SessionError::MovementNotSeen(what)) => Ending::NotDetected(what),
+        Err(SessionError::Interrupted) => Ending::Interrupted("interrupted (Ctrl-C)".into()),
+        Err(SessionError::Stopped) => Ending::Interrupted("stopped by the operator".into()),
+        Err(source) => {
+            trace.write(&Record::End {
+                t: end_t,
+                reason: format!("failed: {source}"),
+            })?;
+            return Err(RunError::Session {
+                scenario: scenario.name.clone(),
+                source,
+            });
+        }
+    };
     let model = PlantModel::new(plant_params(&plant_setup(&scenario.sim, scenario.seed)))?;
     let analysis = Analysis::of(&recording, &model);
-    let outcomes = analysis.verdicts(&scenario, &recording, &model);
+    let outcomes = match &ending {
+        Ending::Completed => analysis.verdicts(&scenario, &recording, &model),
+        Ending::NotDetected(what) => vec![Outcome {
+            label: NOT_DETECTED.into(),
+            location: scenario
+                .cues
+                .location
+                .as_ref()
+                .map_or_else(|| path.display().to_string(), ToString::to_string),
+            passed: false,
+            detail: what.clone(),
+        }],
+        Ending::Interrupted(_) => Vec::new(),
+    };
     for o in &outcomes {
         trace.write(&Record::Verdict {
             label: o.label.clone(),
@@ -254,10 +375,14 @@ pub fn run_scenario_with(
     }
     trace.write(&Record::End {
         t: end_t,
-        reason: "completed".into(),
+        reason: match &ending {
+            Ending::Completed => "completed".into(),
+            Ending::NotDetected(what) => format!("{NOT_DETECTED}: {what}"),
+            Ending::Interrupted(how) => how.clone(),
+        },
     })?;
     trace.flush()?;
-    Ok(RunResult {
+    let result = RunResult {
         scenario,
         target: transport.describe(),
         recording,
@@ -265,5 +390,13 @@ pub fn run_scenario_with(
         outcomes,
         trace: trace_path,
         firmware,
-    })
+        ending: ending.clone(),
+    };
+    match ending {
+        Ending::Interrupted(how) => Err(RunError::Interrupted {
+            how,
+            partial: Box::new(result),
+        }),
+        _ => Ok(result),
+    }
 }

@@ -3,19 +3,28 @@
 //!
 //! The session records what it saw in a [`Recording`], which [`crate::analysis`] turns into
 //! per-repetition figures and verdicts. It ends by putting the device in its safe state
-//! (disarm, mode unassisted) whatever happened, including Ctrl-C.
+//! (disarm, mode unassisted) whatever happened, including Ctrl-C and the stop key.
+//!
+//! The motion script's cues run on one of two drivers (`docs/SCENARIOS.md`, `[cues]`): the
+//! clock (each movement at its scripted time: the simulated subject follows it), or the
+//! device's state, for a person in the exo: a movement is cued only once the previous one
+//! was seen done (both knees standing or seated, by the scenario's thresholds) and, before a
+//! rise in assisted mode, both legs are charged, after a countdown; a movement not seen in
+//! time is warned about and then stops the session safely.
 
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 
 use kneexo_protocol::handshake::{self, HEARTBEAT_PERIOD_MS, Identity};
 use kneexo_protocol::sim::{Cue, Legs, LinkDamage, LinkSetup, Motion, SimCommand, SimReply};
+use kneexo_protocol::types::Phase;
 use kneexo_protocol::{
     Command, Config, Decoder, DeviceMessage, DeviceToHost, Event, Feed, HelloReply, HostToDevice,
-    Mode, NackReason, Telemetry, frame,
+    Mode, NackReason, Telemetry, Thresholds, frame, units,
 };
 
-use crate::scenario::{Action, Scenario};
+use crate::operator::Operator;
+use crate::scenario::{Action, CueDriver, Movement, Scenario, TimedAction, fault_name, phase_name};
 use crate::targets::sim::plant_setup;
 use crate::targets::transport::{Transport, TransportError};
 use crate::trace::{self, Direction, Record, TelemetryFrame, TraceError, TraceWriter};
@@ -74,9 +83,15 @@ pub enum SessionError {
         /// The target.
         target: String,
     },
-    /// The user interrupted the run.
+    /// The user interrupted the run (Ctrl-C).
     #[error("interrupted")]
     Interrupted,
+    /// The operator pressed the stop key.
+    #[error("stopped by the operator")]
+    Stopped,
+    /// A movement the cues expected was not seen in time: the session stopped safely.
+    #[error("stopped: expected movement not detected: {0}")]
+    MovementNotSeen(String),
 }
 
 /// A device message with the host time it arrived.
@@ -126,6 +141,9 @@ pub struct Recording {
     pub link: Option<LinkSetup>,
     /// What the simulated link did, host → device and device → host, read at the end.
     pub link_damage: Option<[LinkDamage; 2]>,
+    /// The configuration the device was armed with (its thresholds cut an unassisted session
+    /// into repetitions).
+    pub config: Option<Config>,
 }
 
 impl Recording {
@@ -172,6 +190,8 @@ pub struct Session<'a> {
     /// What the session saw.
     pub recording: Recording,
     answers: Vec<(u16, DeviceMessage)>,
+    operator: Option<&'a mut dyn Operator>,
+    ending: bool,
 }
 
 impl<'a> Session<'a> {
@@ -195,16 +215,45 @@ impl<'a> Session<'a> {
             last_config: kneexo_firmware::DEFAULT_CONFIG,
             recording: Recording::default(),
             answers: Vec::new(),
+            operator: None,
+            ending: false,
+        }
+    }
+
+    /// Shows the cues and countdowns to `operator`, and stops when it asks (without one they
+    /// are only logged).
+    pub fn set_operator(&mut self, operator: &'a mut dyn Operator) {
+        self.operator = Some(operator);
+    }
+
+    /// A line for the operator (without one, for the log only: nobody follows the cues).
+    fn say(&mut self, text: &str) {
+        match self.operator.as_deref_mut() {
+            Some(o) => o.say(text),
+            None => tracing::debug!(target: "operator", "{text}"),
         }
     }
 
     /// Runs the whole scenario: set-up, timeline, and the safe ending, which is attempted
     /// whatever happened before it.
     pub fn run(&mut self, scenario: &Scenario) -> Result<(), SessionError> {
+        if let Some(o) = self.operator.as_deref_mut() {
+            o.begin();
+        }
         let result = self.run_inner(scenario);
+        self.recording.end_s = self.transport.now_s();
         let safe = self.make_safe();
         let damage = self.read_link_damage();
+        if let Some(o) = self.operator.as_deref_mut() {
+            o.end();
+        }
         result.and(safe).and(damage)
+    }
+
+    /// Whether the cues wait for the device's state: always on hardware (a person is in the
+    /// exo), on a simulated target when the scenario asks.
+    pub fn device_driven(&mut self, scenario: &Scenario) -> bool {
+        self.transport.simulator().is_none() || scenario.cues.driven_by == Some(CueDriver::Device)
     }
 
     fn run_inner(&mut self, scenario: &Scenario) -> Result<(), SessionError> {
@@ -223,9 +272,11 @@ impl<'a> Session<'a> {
         self.handshake()?;
         self.setup(scenario.mode, scenario.config)?;
         self.recording.start_s = self.transport.now_s();
-        self.timeline(scenario)?;
-        self.recording.end_s = self.transport.now_s();
-        Ok(())
+        if self.device_driven(scenario) {
+            self.timeline_by_device(scenario)
+        } else {
+            self.timeline_by_clock(scenario)
+        }
     }
 
     /// Makes a simulated target the scenario's: power-cycles it into the scenario's plant
@@ -318,6 +369,7 @@ impl<'a> Session<'a> {
             })?;
         self.command_ok(Command::SetMode(mode), "the mode")?;
         self.command_ok(Command::Configure(config), "the configuration")?;
+        self.recording.config = Some(config);
         self.command_ok(Command::Arm, "arming")?;
         Ok(())
     }
@@ -332,31 +384,17 @@ impl<'a> Session<'a> {
         }
     }
 
-    fn timeline(&mut self, scenario: &Scenario) -> Result<(), SessionError> {
+    fn timeline_by_clock(&mut self, scenario: &Scenario) -> Result<(), SessionError> {
         let t0 = self.recording.start_s;
         let end = t0 + scenario.motion_end_s() + SETTLE_S;
         let mut cues = scenario.motion.iter().peekable();
         let mut actions = scenario.actions.iter().peekable();
-        let operator = self.transport.simulator().is_none();
-        let mut countdown: Option<(f64, u32)> = None;
         loop {
             let now = self.transport.now_s();
-            if operator && let Some(m) = cues.peek() {
-                // A person needs warning: announce each movement 3, 2 and 1 s ahead.
-                let left = t0 + m.start_s - now;
-                let whole = left.ceil() as u32;
-                if (1..=COUNTDOWN_S).contains(&whole) && countdown != Some((m.start_s, whole)) {
-                    countdown = Some((m.start_s, whole));
-                    eprintln!("    {} in {whole} s", motion_name(m.motion));
-                }
-            }
             while let Some(m) = cues.next_if(|m| t0 + m.start_s <= now) {
                 self.cue(m.motion, m.duration_s)?;
             }
-            while let Some(a) = actions.next_if(|a| t0 + a.at_s <= now) {
-                self.recording.action_times.push(now);
-                self.act(a.action)?;
-            }
+            self.actions_due(&mut actions, t0, now)?;
             if now >= end {
                 return Ok(());
             }
@@ -369,9 +407,160 @@ impl<'a> Session<'a> {
             .into_iter()
             .flatten()
             .fold(f64::INFINITY, f64::min);
-            // Wake at least every WAKE_S: the trace's flush bound and the operator's countdown
-            // hold even while the host is silent and the link quiet.
+            // Wake at least every WAKE_S: the trace's flush bound holds even while the host
+            // is silent and the link quiet.
             self.pump(next_event.min(now + WAKE_S).max(now))?;
+            self.heartbeat_if_due()?;
+        }
+    }
+
+    /// Runs the actions whose time has come.
+    fn actions_due(
+        &mut self,
+        actions: &mut std::iter::Peekable<std::slice::Iter<'_, TimedAction>>,
+        t0: f64,
+        now: f64,
+    ) -> Result<(), SessionError> {
+        while let Some(a) = actions.next_if(|a| t0 + a.at_s <= now) {
+            self.recording.action_times.push(now);
+            self.act(a.action)?;
+        }
+        Ok(())
+    }
+
+    /// The timeline driven by the device's state: each movement waits until the one before
+    /// it was seen done (its posture, both legs) and its own scripted start has come; a rise
+    /// in assisted mode also waits for both legs to be charged; a movement of the subject
+    /// (rise, sit-down) gets a countdown of [`COUNTDOWN_S`] with the device ready all along.
+    /// Actions stay on the clock. After the last movement's posture the session runs on
+    /// [`SETTLE_S`].
+    fn timeline_by_device(&mut self, scenario: &Scenario) -> Result<(), SessionError> {
+        let t0 = self.recording.start_s;
+        let mut actions = scenario.actions.iter().peekable();
+        let assisted = scenario.mode == Mode::Assisted;
+        // The subject starts seated.
+        let mut previous = Expected {
+            posture: Posture::Seated,
+            after: "the start".into(),
+            due_s: t0,
+        };
+        for m in &scenario.motion {
+            let charge = assisted && m.motion == Motion::StandUp;
+            let lead = if matches!(m.motion, Motion::StandUp | Motion::SitDown) {
+                f64::from(COUNTDOWN_S)
+            } else {
+                0.0
+            };
+            let at = self.await_ready(scenario, &mut actions, &previous, charge, lead, Some(m))?;
+            self.cue(m.motion, m.duration_s)?;
+            previous = Expected {
+                posture: Posture::after(m.motion),
+                after: format!("{} cued at {:.1} s", motion_name(m.motion), at - t0),
+                due_s: at + m.duration_s,
+            };
+        }
+        let seen = self.await_ready(scenario, &mut actions, &previous, false, 0.0, None)?;
+        let end = seen + SETTLE_S;
+        loop {
+            let now = self.transport.now_s();
+            self.actions_due(&mut actions, t0, now)?;
+            if now >= end {
+                return Ok(());
+            }
+            let next = actions.peek().map_or(end, |a| (t0 + a.at_s).min(end));
+            self.pump(next.min(self.next_heartbeat_s()).min(now + WAKE_S).max(now))?;
+            self.heartbeat_if_due()?;
+        }
+    }
+
+    /// Waits until `previous`'s posture is seen (and both legs charged, with `charge`), then
+    /// `lead` seconds more of the same with a countdown, and at least until `previous` is
+    /// due; returns the time. Warns, then fails with [`SessionError::MovementNotSeen`], when
+    /// the posture or the charge is not seen within the scenario's bounds past `previous`'s
+    /// due time.
+    fn await_ready(
+        &mut self,
+        scenario: &Scenario,
+        actions: &mut std::iter::Peekable<std::slice::Iter<'_, TimedAction>>,
+        previous: &Expected,
+        charge: bool,
+        lead: f64,
+        next: Option<&Movement>,
+    ) -> Result<f64, SessionError> {
+        let t0 = self.recording.start_s;
+        let bounds = &scenario.cues;
+        let th = scenario.config.thresholds;
+        let mut ready_since: Option<f64> = None;
+        let mut said: Option<u32> = None;
+        let mut warned = (false, false);
+        loop {
+            let now = self.transport.now_s();
+            self.actions_due(actions, t0, now)?;
+            let state = self.recording.telemetry.last().map(|s| s.value);
+            let posture = state.is_some_and(|s| previous.posture.holds(&s, th));
+            let charged =
+                !charge || state.is_some_and(|s| s.legs.iter().all(|l| l.phase == Phase::Charged));
+            let late = now - previous.due_s;
+            if !posture {
+                let what = format!(
+                    "{} after {}: {}",
+                    previous.posture.describe(th),
+                    previous.after,
+                    describe_knees(state)
+                );
+                if late >= bounds.movement_stop_s {
+                    return Err(SessionError::MovementNotSeen(format!(
+                        "{what}, {:.1} s past its scripted end (cues.movement_stop_s = {})",
+                        late, bounds.movement_stop_s
+                    )));
+                }
+                if late >= bounds.movement_warn_s && !warned.0 {
+                    warned.0 = true;
+                    tracing::warn!(target: "operator", "{what}");
+                    self.say(&format!(
+                        "!!! not seen yet: {what}; stopping in {:.0} s",
+                        bounds.movement_stop_s - late
+                    ));
+                }
+            } else if !charged {
+                let what = format!("both legs charged: {}", describe_device(state));
+                if late >= bounds.charge_stop_s {
+                    return Err(SessionError::MovementNotSeen(format!(
+                        "{what}, {:.1} s past the rise's scripted time (cues.charge_stop_s = {})",
+                        late, bounds.charge_stop_s
+                    )));
+                }
+                if late >= bounds.charge_warn_s && !warned.1 {
+                    warned.1 = true;
+                    tracing::warn!(target: "operator", "waiting for {what}");
+                    self.say(&format!(
+                        "!!! still waiting for {what}; stopping in {:.0} s",
+                        bounds.charge_stop_s - late
+                    ));
+                }
+            }
+            let mut wake = now + WAKE_S;
+            if posture && charged {
+                let since = *ready_since.get_or_insert(now);
+                let at = previous.due_s.max(since + lead);
+                if now >= at {
+                    return Ok(now);
+                }
+                if let Some(m) = next
+                    && lead > 0.0
+                {
+                    let whole = (at - now).ceil() as u32;
+                    if (1..=COUNTDOWN_S).contains(&whole) && said != Some(whole) {
+                        said = Some(whole);
+                        self.say(&format!("    {} in {whole} s", motion_name(m.motion)));
+                    }
+                }
+                wake = wake.min(at);
+            } else if ready_since.take().is_some() && said.is_some() {
+                said = None;
+                self.say("    wait: the device is not ready any more");
+            }
+            self.pump(wake.min(self.next_heartbeat_s()).max(now))?;
             self.heartbeat_if_due()?;
         }
     }
@@ -411,10 +600,9 @@ impl<'a> Session<'a> {
             }
         } else {
             tracing::info!(target: "operator", "{} now, for {duration_s:.1} s", motion_name(motion));
-            eprintln!(
-                ">>> {} now ({duration_s:.1} s)",
-                motion_name(motion).to_uppercase()
-            );
+            if let Some(o) = self.operator.as_deref_mut() {
+                o.cue(motion, duration_s);
+            }
         }
         Ok(())
     }
@@ -481,10 +669,12 @@ impl<'a> Session<'a> {
     pub fn make_safe(&mut self) -> Result<(), SessionError> {
         self.silent_until_s = f64::NEG_INFINITY;
         let was = std::mem::take(&mut self.interrupt);
+        self.ending = true;
         let r = self
             .request(Command::Disarm, "disarm")
             .and_then(|_| self.request(Command::SetMode(Mode::Unassisted), "unassisted mode"))
             .map(|_| ());
+        self.ending = false;
         self.interrupt = was;
         r
     }
@@ -548,6 +738,12 @@ impl<'a> Session<'a> {
     pub fn pump(&mut self, until_s: f64) -> Result<(), SessionError> {
         if self.interrupt.raised() {
             return Err(SessionError::Interrupted);
+        }
+        if !self.ending
+            && let Some(o) = self.operator.as_deref_mut()
+            && o.stop_requested()
+        {
+            return Err(SessionError::Stopped);
         }
         loop {
             self.rx.clear();
@@ -651,6 +847,87 @@ impl<'a> Session<'a> {
             }
         }
         Ok(())
+    }
+}
+
+/// A posture of both legs, by the scenario's thresholds.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Posture {
+    /// Both knees above the seated angle.
+    Seated,
+    /// Both knees below the standing angle.
+    Standing,
+}
+
+impl Posture {
+    /// Where a movement leaves the subject.
+    fn after(m: Motion) -> Posture {
+        match m {
+            Motion::Sit | Motion::SitDown => Posture::Seated,
+            Motion::Stand | Motion::StandUp => Posture::Standing,
+        }
+    }
+
+    fn holds(self, s: &Telemetry, th: Thresholds) -> bool {
+        s.legs.iter().all(|l| match self {
+            Posture::Seated => l.knee_angle_mrad > th.seated_angle_mrad,
+            Posture::Standing => l.knee_angle_mrad < th.standing_angle_mrad,
+        })
+    }
+
+    fn describe(self, th: Thresholds) -> String {
+        let deg = |mrad: i16| units::deg_from_rad(f64::from(mrad) * 1e-3);
+        match self {
+            Posture::Seated => format!(
+                "seated (both knees above {:.1}°)",
+                deg(th.seated_angle_mrad)
+            ),
+            Posture::Standing => format!(
+                "standing (both knees below {:.1}°)",
+                deg(th.standing_angle_mrad)
+            ),
+        }
+    }
+}
+
+/// The posture the cues wait for, after which movement, due when.
+struct Expected {
+    posture: Posture,
+    after: String,
+    due_s: f64,
+}
+
+fn describe_knees(state: Option<Telemetry>) -> String {
+    match state {
+        None => "no telemetry".into(),
+        Some(s) => format!(
+            "knees left {:.0}°, right {:.0}°",
+            units::deg_from_rad(f64::from(s.legs[0].knee_angle_mrad) * 1e-3),
+            units::deg_from_rad(f64::from(s.legs[1].knee_angle_mrad) * 1e-3)
+        ),
+    }
+}
+
+fn describe_device(state: Option<Telemetry>) -> String {
+    match state {
+        None => "no telemetry".into(),
+        Some(s) => {
+            let faults: Vec<&str> = kneexo_protocol::types::Fault::ALL
+                .into_iter()
+                .filter(|f| s.faults.contains(*f))
+                .map(fault_name)
+                .collect();
+            format!(
+                "phases left {}, right {}, faults {}",
+                phase_name(s.legs[0].phase),
+                phase_name(s.legs[1].phase),
+                if faults.is_empty() {
+                    "none".into()
+                } else {
+                    faults.join(", ")
+                }
+            )
+        }
     }
 }
 

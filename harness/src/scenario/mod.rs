@@ -122,6 +122,58 @@ pub struct LinkImpairments {
     pub location: Location,
 }
 
+/// What drives the cues of the motion script.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+pub enum CueDriver {
+    /// Each movement at its scripted time (the simulated subject follows it).
+    Clock,
+    /// Each movement when the device's state allows it and the previous one was seen done.
+    Device,
+}
+
+/// A scenario's `[cues]` section: what the cues wait for on the device, and how long.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct CueSettings {
+    /// What drives the cues; `None`: the target's default (the device on hardware, the
+    /// clock on a simulated target).
+    pub driven_by: Option<CueDriver>,
+    /// Past a movement's scripted end, how long the harness waits for its posture before it
+    /// warns, s.
+    pub movement_warn_s: f64,
+    /// Past a movement's scripted end, how long before it stops the session safely, s.
+    pub movement_stop_s: f64,
+    /// Past the scripted time of a rise, how long it waits for both legs to be charged before
+    /// it warns, s.
+    pub charge_warn_s: f64,
+    /// … and before it stops the session safely, s.
+    pub charge_stop_s: f64,
+    /// Where the file sets `driven_by`.
+    #[serde(skip)]
+    pub location: Option<Location>,
+}
+
+impl Default for CueSettings {
+    fn default() -> CueSettings {
+        CueSettings {
+            driven_by: None,
+            movement_warn_s: DEFAULT_MOVEMENT_WARN_S,
+            movement_stop_s: DEFAULT_MOVEMENT_STOP_S,
+            charge_warn_s: DEFAULT_CHARGE_WARN_S,
+            charge_stop_s: DEFAULT_CHARGE_STOP_S,
+            location: None,
+        }
+    }
+}
+
+/// Default of `[cues] movement_warn_s`, s.
+pub const DEFAULT_MOVEMENT_WARN_S: f64 = 2.0;
+/// Default of `[cues] movement_stop_s`, s.
+pub const DEFAULT_MOVEMENT_STOP_S: f64 = 6.0;
+/// Default of `[cues] charge_warn_s`, s.
+pub const DEFAULT_CHARGE_WARN_S: f64 = 30.0;
+/// Default of `[cues] charge_stop_s`, s.
+pub const DEFAULT_CHARGE_STOP_S: f64 = 60.0;
+
 /// One movement of the subject, at its place in the timeline.
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
 pub struct Movement {
@@ -352,6 +404,8 @@ pub struct Scenario {
     pub sim: SimSettings,
     /// Impairments of the virtual serial link (simulator only); `None`: the target's own.
     pub link: Option<LinkImpairments>,
+    /// What the cues wait for.
+    pub cues: CueSettings,
     /// The subject's movements, in time order, back to back.
     pub motion: Vec<Movement>,
     /// Timed actions, in time order.
@@ -466,6 +520,10 @@ impl Resolver<'_> {
             .link
             .as_ref()
             .map(|l| keep(p, self.link(l, raw.scenario.seed)));
+        let cues = match &raw.cues {
+            Some(c) => keep(p, self.cues(c)),
+            None => Some(CueSettings::default()),
+        };
         let mut motion = Vec::new();
         let mut t = 0.0;
         for item in &raw.motion {
@@ -482,7 +540,9 @@ impl Resolver<'_> {
             .iter()
             .filter_map(|e| keep(p, self.expect(e)))
             .collect();
-        let (Some((mode, config)), Some(sim), true) = (device, sim, problems.is_empty()) else {
+        let (Some((mode, config)), Some(sim), Some(cues), true) =
+            (device, sim, cues, problems.is_empty())
+        else {
             problems.sort_by_key(|e| (e.location.line, e.location.col));
             return Err(ScenarioErrors(problems));
         };
@@ -495,10 +555,57 @@ impl Resolver<'_> {
             config,
             sim,
             link,
+            cues,
             motion,
             actions,
             expectations,
         })
+    }
+
+    fn cues(&self, c: &Spanned<raw::Cues>) -> Result<CueSettings, ScenarioError> {
+        let r = c.get_ref();
+        let mut out = CueSettings::default();
+        if let Some(d) = &r.driven_by {
+            out.driven_by = Some(match d.get_ref().as_str() {
+                "clock" => CueDriver::Clock,
+                "device" => CueDriver::Device,
+                other => {
+                    return Err(self.error(
+                        d.span(),
+                        format!("unknown cues.driven_by `{other}`, expected `clock` or `device`"),
+                    ));
+                }
+            });
+            out.location = Some(self.location(d.span().start));
+        }
+        let bound = |v: &Option<Spanned<f64>>, key: &str, default: f64| match v {
+            None => Ok(default),
+            Some(v) => self.finite_in(v, 0.1, 3_600.0, key, "seconds"),
+        };
+        out.movement_warn_s = bound(
+            &r.movement_warn_s,
+            "cues.movement_warn_s",
+            out.movement_warn_s,
+        )?;
+        out.movement_stop_s = bound(
+            &r.movement_stop_s,
+            "cues.movement_stop_s",
+            out.movement_stop_s,
+        )?;
+        out.charge_warn_s = bound(&r.charge_warn_s, "cues.charge_warn_s", out.charge_warn_s)?;
+        out.charge_stop_s = bound(&r.charge_stop_s, "cues.charge_stop_s", out.charge_stop_s)?;
+        for (warn, stop, key) in [
+            (out.movement_warn_s, out.movement_stop_s, "movement"),
+            (out.charge_warn_s, out.charge_stop_s, "charge"),
+        ] {
+            if warn > stop {
+                return Err(self.error(
+                    c.span(),
+                    format!("cues.{key}_warn_s ({warn} s) must not be above cues.{key}_stop_s ({stop} s)"),
+                ));
+            }
+        }
+        Ok(out)
     }
 
     fn link(&self, l: &Spanned<raw::Link>, seed: u64) -> Result<LinkImpairments, ScenarioError> {
@@ -870,9 +977,6 @@ impl Resolver<'_> {
                         })
                     })
                     .collect::<Result<Vec<_>, _>>()?;
-                if sequence.is_empty() {
-                    return Err(self.error(seq.span(), "sequence must not be empty"));
-                }
                 (
                     Check::PhaseSequence {
                         legs: self.legs(&r.leg)?,

@@ -15,6 +15,7 @@ pub struct File {
     #[serde(default)]
     pub sim: Sim,
     pub link: Option<Spanned<Link>>,
+    pub cues: Option<Spanned<Cues>>,
     #[serde(default)]
     pub motion: Vec<Spanned<MotionItem>>,
     #[serde(default)]
@@ -80,6 +81,17 @@ pub struct Link {
     pub dup_rate: Option<Spanned<f64>>,
     pub delay_ms: Option<Spanned<f64>>,
     pub seed: Option<Spanned<u64>>,
+}
+
+/// What the cues wait for, and how long.
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Cues {
+    pub driven_by: Option<Spanned<String>>,
+    pub movement_warn_s: Option<Spanned<f64>>,
+    pub movement_stop_s: Option<Spanned<f64>>,
+    pub charge_warn_s: Option<Spanned<f64>>,
+    pub charge_stop_s: Option<Spanned<f64>>,
 }
 
 /// One entry of the motion script: a single movement or a repeat block.
