@@ -2,14 +2,16 @@
 //! rise, the paper's key figures per repetition and leg (pressures at the named points,
 //! torques, refill times), and each expectation of the scenario checked against them.
 //!
-//! Definitions (also in `docs/SCENARIOS.md`): a repetition of a leg starts when the leg
-//! enters `torque`; its phases are those it enters until its next rise or the end of the
-//! timeline. Values at a transition are read from the first telemetry sample at or after the
+//! Definitions (also in `docs/SCENARIOS.md`): in an assisted session a repetition of a leg
+//! starts when the leg enters `torque`; in an unassisted or bench session, where the device
+//! has no cycle, it starts when the knee leaves the seated zone and counts once the knee
+//! reaches the standing zone (the device's own seated and standing angles). Its phases are
+//! those it enters until its next rise or the end of the timeline. Values at a transition are read from the first telemetry sample at or after the
 //! transition's device time. Torque is the measured cylinder force times the lever arm of the
 //! plant model at the measured knee angle.
 
 use kneexo_protocol::types::{Cause, Fault, FaultFlags, Leg, Phase};
-use kneexo_protocol::{Actuators, EventKind, Telemetry, units};
+use kneexo_protocol::{Actuators, EventKind, Mode, Telemetry, Thresholds, units};
 
 use crate::scenario::{Check, LegSelection, Point, Scenario, fault_name, nack_name, phase_name};
 use crate::session::Recording;
@@ -54,6 +56,92 @@ pub struct LegRepetition {
     pub sit_peak_torque_nm: Option<f64>,
     /// Duration of the top-up after this repetition, s.
     pub refill_s: Option<f64>,
+}
+
+/// Whether the timeline ran the assisted cycle: some telemetry sample of it says so.
+fn assisted(rec: &Recording, end: f64) -> bool {
+    rec.telemetry
+        .iter()
+        .filter(|s| s.t >= rec.start_s && s.t <= end)
+        .any(|s| s.value.mode == Mode::Assisted)
+}
+
+/// Where a knee is, by the device's thresholds.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Zone {
+    Seated,
+    Between,
+    Standing,
+}
+
+fn zone(knee_mrad: i16, th: &Thresholds) -> Zone {
+    if knee_mrad > th.seated_angle_mrad {
+        Zone::Seated
+    } else if knee_mrad < th.standing_angle_mrad {
+        Zone::Standing
+    } else {
+        Zone::Between
+    }
+}
+
+/// One leg's repetitions from the knee's movements (no assisted cycle): each starts at the
+/// first sample out of the seated zone after the knee was seated, and counts once the knee
+/// reaches the standing zone; its sit peak is the largest torque from standing until the
+/// knee is seated again. Its phases are filled in by the caller.
+fn movement_repetitions(
+    rec: &Recording,
+    model: &dyn Model,
+    leg: Leg,
+    th: &Thresholds,
+    end: f64,
+) -> Vec<LegRepetition> {
+    let mut reps: Vec<LegRepetition> = Vec::new();
+    let mut seated = false;
+    let mut left_seat: Option<&crate::session::Timed<Telemetry>> = None;
+    let mut standing_since_us: Option<u64> = None;
+    let timeline = rec
+        .telemetry
+        .iter()
+        .filter(|s| s.t >= rec.start_s && s.t <= end);
+    for s in timeline {
+        let z = zone(s.value.legs[leg.index()].knee_angle_mrad, th);
+        if let Some(from_us) = standing_since_us
+            && z == Zone::Seated
+        {
+            if let Some(r) = reps.last_mut() {
+                r.sit_peak_torque_nm = max_torque(rec, model, leg, from_us, s.value.time_us);
+            }
+            standing_since_us = None;
+        }
+        match z {
+            Zone::Seated => {
+                seated = true;
+                left_seat = None;
+            }
+            Zone::Between if seated && left_seat.is_none() => left_seat = Some(s),
+            Zone::Standing if seated => {
+                let rise = left_seat.unwrap_or(s);
+                let window_end = rise.value.time_us + (RISE_TORQUE_WINDOW_S * 1e6) as u64;
+                reps.push(LegRepetition {
+                    rise_s: rise.t,
+                    rise_pa: Some(rise.value.manifold_pressure_pa as f64),
+                    rise_torque_nm: max_torque(rec, model, leg, rise.value.time_us, window_end),
+                    standing_pa: Some(s.value.manifold_pressure_pa as f64),
+                    standing_torque_nm: Some(leg_torque(model, s.value, leg)),
+                    ..LegRepetition::default()
+                });
+                seated = false;
+                left_seat = None;
+                standing_since_us = Some(s.value.time_us);
+            }
+            _ => {}
+        }
+    }
+    // Sat down after the last stand, but not seated before the end: the peak so far.
+    if let (Some(from_us), Some(r)) = (standing_since_us, reps.last_mut()) {
+        r.sit_peak_torque_nm = max_torque(rec, model, leg, from_us, u64::MAX);
+    }
+    reps
 }
 
 /// A session cut into repetitions.
@@ -146,6 +234,28 @@ impl Analysis {
         let telemetry = rec.telemetry_values();
         let at = |time_us: u64| sample_at(&telemetry, time_us);
         let mut out = Analysis::default();
+        out.pump_on_s = pump_on_s(rec, end);
+        out.faults = faults_raised(rec, end);
+        if !assisted(rec, end) {
+            let th = rec
+                .config
+                .unwrap_or(kneexo_firmware::DEFAULT_CONFIG)
+                .thresholds;
+            for leg in Leg::BOTH {
+                let mut reps = movement_repetitions(rec, model, leg, &th, end);
+                for i in 0..reps.len() {
+                    let until = reps.get(i + 1).map_or(f64::INFINITY, |n| n.rise_s);
+                    let from = reps[i].rise_s;
+                    reps[i].phases = transitions
+                        .iter()
+                        .filter(|t| t.leg == leg && t.t >= from && t.t < until)
+                        .map(|t| (t.to, t.cause))
+                        .collect();
+                }
+                out.legs[leg.index()] = reps;
+            }
+            return out;
+        }
         for leg in Leg::BOTH {
             let tr: Vec<&Transition> = transitions.iter().filter(|t| t.leg == leg).collect();
             let mut reps: Vec<LegRepetition> = Vec::new();
@@ -202,8 +312,6 @@ impl Analysis {
             }
             out.legs[leg.index()] = reps;
         }
-        out.pump_on_s = pump_on_s(rec, end);
-        out.faults = faults_raised(rec, end);
         out
     }
 
@@ -273,10 +381,12 @@ impl Analysis {
                         }
                     }
                 }
-                (
-                    true,
-                    format!("{want} repetitions of {}", expected.join(" → ")),
-                )
+                let each = if expected.is_empty() {
+                    "no phase change".to_string()
+                } else {
+                    expected.join(" → ")
+                };
+                (true, format!("{want} repetitions of {each}"))
             }
             Check::PressureAt {
                 point,
