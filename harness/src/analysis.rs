@@ -1047,6 +1047,70 @@ mod tests {
         }
     }
 
+    /// An unassisted session: the device stays in `safe`; the knee's movements make the
+    /// repetitions. A dip out of the seat that does not reach standing (a shuffle) and a
+    /// wobble around the standing threshold are not repetitions of their own.
+    #[test]
+    fn unassisted_repetitions_come_from_the_knee_crossing_the_seated_and_standing_zones() {
+        let th = kneexo_firmware::DEFAULT_CONFIG.thresholds;
+        let (seat, stand) = (th.seated_angle_mrad, th.standing_angle_mrad);
+        // Knee angles every 10 ms: seated, a shuffle to just below the seat and back, a
+        // rise to standing with a wobble across the standing threshold, a sit-down, a
+        // second rise, and the end while still standing.
+        let path: Vec<i16> = [
+            vec![seat + 300; 5],
+            vec![seat - 50; 3],
+            vec![seat + 300; 3],
+            vec![
+                seat - 200,
+                600,
+                stand - 10,
+                stand + 10,
+                stand - 10,
+                stand - 50,
+            ],
+            vec![600, seat + 200, seat + 300],
+            vec![seat - 100, stand - 40, stand - 40],
+        ]
+        .concat();
+        let telemetry: Vec<Timed<Telemetry>> = path
+            .iter()
+            .enumerate()
+            .map(|(i, &knee)| {
+                let mut s = sample(10_000 * (i as u64 + 1), Phase::Safe, FaultFlags::NONE);
+                s.value.mode = Mode::Unassisted;
+                for l in &mut s.value.legs {
+                    l.knee_angle_mrad = knee;
+                }
+                s
+            })
+            .collect();
+        let rise_1 = telemetry[11].t;
+        let rise_2 = telemetry[20].t;
+        let rec = Recording {
+            telemetry,
+            end_s: 1.0,
+            ..Recording::default()
+        };
+        let a = Analysis::of(&rec, &model());
+        for leg in &a.legs {
+            let rises: Vec<f64> = leg.iter().map(|r| r.rise_s).collect();
+            assert_eq!(rises, [rise_1, rise_2], "two repetitions");
+            assert!(
+                leg[0].sit_peak_torque_nm.is_some(),
+                "sat down after the first"
+            );
+            assert!(
+                leg.iter()
+                    .all(|r| r.phases.is_empty() && r.charged_pa.is_none())
+            );
+            assert!(
+                leg.iter()
+                    .all(|r| r.standing_pa.is_some() && r.rise_torque_nm.is_some())
+            );
+        }
+    }
+
     /// The events of a rise and of a latched fault were lost on the link; the telemetry
     /// that followed shows both, so the analysis still sees the repetition and the fault.
     #[test]

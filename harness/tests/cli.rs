@@ -258,7 +258,7 @@ fn a_serial_port_that_does_not_exist_exits_2() {
     let s = d.write("quiet.toml", QUIET);
     let port = d.path("ttyNONE");
     let target = format!("serial:{}", port.display());
-    let o = kneexo(&d.0, args!["run", s, "--target", target]);
+    let o = kneexo(&d.0, args!["run", s, "--target", target, "--yes"]);
     assert_eq!(code(&o), 2, "{}", said(&o));
     assert!(
         text(&o.stderr).contains("cannot open serial port"),

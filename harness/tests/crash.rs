@@ -38,6 +38,7 @@ fn a_run_killed_with_sigkill_keeps_its_trace_up_to_the_last_100_ms() {
         .arg(format!("serial:{device}"))
         .arg("--trace")
         .arg(&trace_path)
+        .arg("--yes")
         .spawn()
         .expect("kneexo starts");
 
