@@ -233,9 +233,11 @@ impl Analysis {
         let transitions = phase_changes(rec);
         let telemetry = rec.telemetry_values();
         let at = |time_us: u64| sample_at(&telemetry, time_us);
-        let mut out = Analysis::default();
-        out.pump_on_s = pump_on_s(rec, end);
-        out.faults = faults_raised(rec, end);
+        let mut out = Analysis {
+            pump_on_s: pump_on_s(rec, end),
+            faults: faults_raised(rec, end),
+            ..Analysis::default()
+        };
         if !assisted(rec, end) {
             let th = rec
                 .config
