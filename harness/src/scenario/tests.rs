@@ -253,3 +253,25 @@ fn a_misspelled_phase_points_at_its_name() {
         "{e}"
     );
 }
+
+#[test]
+fn cues_take_a_driver_and_bounds_with_documented_defaults() {
+    let s = parse(GOOD).unwrap();
+    assert_eq!(s.cues, CueSettings::default());
+    assert_eq!(s.cues.driven_by, None, "the target's default");
+    let with = |cues: &str| format!("{GOOD}\n[cues]\n{cues}\n");
+    let s = parse(&with("driven_by = \"device\"\nmovement_stop_s = 9.5")).unwrap();
+    assert_eq!(s.cues.driven_by, Some(CueDriver::Device));
+    assert_eq!(s.cues.movement_stop_s, 9.5);
+    assert_eq!(s.cues.movement_warn_s, DEFAULT_MOVEMENT_WARN_S);
+    let e = err(&with("driven_by = \"wall\""));
+    assert!(
+        e.contains("unknown cues.driven_by `wall`, expected `clock` or `device`"),
+        "{e}"
+    );
+    let e = err(&with("charge_warn_s = 40.0\ncharge_stop_s = 20.0"));
+    assert!(
+        e.contains("cues.charge_warn_s (40 s) must not be above cues.charge_stop_s (20 s)"),
+        "{e}"
+    );
+}
