@@ -179,6 +179,10 @@ pub struct RunArgs {
     /// watch the session).
     #[arg(long, requires = "live")]
     pub live_allow_remote: bool,
+    /// On hardware, arm without asking (an unattended rig). Without it the harness asks on
+    /// the terminal before it sends anything, and refuses when stdin is not a terminal.
+    #[arg(long, short = 'y')]
+    pub yes: bool,
 }
 
 /// An export format of `--export`.

@@ -576,3 +576,40 @@ impl Worker {
         }
     }
 }
+
+/// An operator whose lines are printed by the live view, above its status line, so that
+/// the line being redrawn does not overwrite them; the confirmation, the stop key and the
+/// terminal stay the inner operator's.
+pub struct AboveStatus<'a> {
+    inner: &'a mut dyn crate::operator::Operator,
+    tap: LiveTap,
+}
+
+impl<'a> AboveStatus<'a> {
+    /// `inner`'s lines through `tap`.
+    pub fn new(inner: &'a mut dyn crate::operator::Operator, tap: LiveTap) -> AboveStatus<'a> {
+        AboveStatus { inner, tap }
+    }
+}
+
+impl crate::operator::Operator for AboveStatus<'_> {
+    fn say(&mut self, line: &str) {
+        self.tap.send(LiveItem::Say(line.to_string()));
+    }
+
+    fn confirm(&mut self, question: &str) -> crate::operator::Confirmation {
+        self.inner.confirm(question)
+    }
+
+    fn begin(&mut self) {
+        self.inner.begin();
+    }
+
+    fn end(&mut self) {
+        self.inner.end();
+    }
+
+    fn stop_requested(&mut self) -> bool {
+        self.inner.stop_requested()
+    }
+}

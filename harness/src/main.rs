@@ -1,7 +1,9 @@
 //! The `kneexo` binary: `main -> run -> ExitCode`. Parses the command line, runs the
 //! subcommand through the library, prints its output, or its error once, whole. Exit codes:
-//! 0 every expectation held, 1 an expectation failed (or traces differ), 2 the harness could
-//! not run (bad file, no device, version mismatch, interrupted).
+//! 0 every expectation held, 1 an expectation failed (or traces differ, or an expected
+//! movement was not detected and the session stopped), 2 the harness could not run (bad
+//! file, no device, version mismatch, not confirmed) or was interrupted (Ctrl-C, the stop
+//! key: the partial report is printed first).
 
 use std::process::ExitCode;
 
@@ -11,8 +13,9 @@ use kneexo_harness::cli::{
     Cli, Command, ExportFormat, FlashArgs, ModelArgs, RunArgs, ServeArgs, SimSubcommand, SuiteArgs,
     TraceCommand,
 };
-use kneexo_harness::live::{Live, LiveOptions};
-use kneexo_harness::runner::{RunOptions, run_scenario_live};
+use kneexo_harness::live::{AboveStatus, Live, LiveOptions};
+use kneexo_harness::operator::{Operator, Terminal};
+use kneexo_harness::runner::{RunError, RunOptions, run_scenario_operated};
 use kneexo_harness::scenario::Scenario;
 use kneexo_harness::serve::{Listen, ServeOptions, Server};
 use kneexo_harness::session::Interrupt;
@@ -275,7 +278,17 @@ fn run_one(args: &RunArgs, interrupt: &Interrupt) -> anyhow::Result<u8> {
         None
     };
     let tap = live.as_ref().map(Live::tap);
-    let result = run_scenario_live(
+    // On a live view's terminal the operator's lines go above its status line.
+    let mut terminal = Terminal::new(args.yes);
+    let mut above;
+    let operator: &mut dyn Operator = match &tap {
+        Some(tap) => {
+            above = AboveStatus::new(&mut terminal, tap.clone());
+            &mut above
+        }
+        None => &mut terminal,
+    };
+    let run = run_scenario_operated(
         &args.scenario,
         &RunOptions {
             target,
@@ -284,33 +297,38 @@ fn run_one(args: &RunArgs, interrupt: &Interrupt) -> anyhow::Result<u8> {
         },
         sim_control.as_ref(),
         tap.as_ref(),
+        operator,
     );
     if let Some(live) = live {
         live.finish();
     }
-    let result = result?;
+    // Ctrl-C and the stop key: what was measured so far, then the error (exit 2).
+    let (result, interrupted) = match run {
+        Err(RunError::Interrupted { how, partial }) => {
+            let e = RunError::Interrupted {
+                how,
+                partial: partial.clone(),
+            };
+            (*partial, Some(e))
+        }
+        other => (other?, None),
+    };
     if args.json {
         outln!(
             "{}",
             serde_json::to_string_pretty(&report::run_json(&result))?
         );
     } else {
-        out!(
-            "{}",
-            report::run_report(
-                &result.scenario,
-                &result.target,
-                result.firmware.as_ref(),
-                &result.analysis,
-                &result.outcomes
-            )
-        );
+        out!("{}", report::ending_report(&result));
         outln!("trace: {}", result.trace.display());
     }
     export_beside(&result.trace, &args.export)?;
     if let Some(fig) = &args.plot {
         trace_plot::plot(&result.trace, fig, trace_plot::Window::default())?;
         eprintln!("figure: {}", fig.display());
+    }
+    if let Some(e) = interrupted {
+        return Err(e.into());
     }
     Ok(if result.passed() {
         EXIT_PASSED

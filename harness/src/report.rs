@@ -12,7 +12,7 @@ use kneexo_plant_sim::report::PAPER_TABLE_1;
 use serde_json::json;
 
 use crate::analysis::{Analysis, Outcome};
-use crate::runner::RunResult;
+use crate::runner::{Ending, NOT_DETECTED, RunResult};
 use crate::scenario::{Scenario, fault_name, phase_name};
 use crate::targets::transport::EmulatedFirmware;
 use crate::trace::derived::paper_state;
@@ -83,6 +83,62 @@ pub fn run_report(
     analysis: &Analysis,
     outcomes: &[Outcome],
 ) -> String {
+    let mut out = measured(scenario, target, firmware, analysis);
+    for o in outcomes {
+        let _ = writeln!(
+            out,
+            "{} {} ({}): {}",
+            if o.passed { "PASS" } else { "FAIL" },
+            o.label,
+            o.location,
+            o.detail
+        );
+    }
+    let failed = outcomes.iter().filter(|o| !o.passed).count();
+    let _ = writeln!(
+        out,
+        "\nverdict: {} ({} of {} expectations held)",
+        if failed == 0 { "PASS" } else { "FAIL" },
+        outcomes.len() - failed,
+        outcomes.len()
+    );
+    out
+}
+
+/// The report of a run, however it ended: [`run_report`] for a session that ran to its end;
+/// for one stopped early, what was measured up to then, why it ended and that its
+/// expectations were not checked.
+pub fn ending_report(r: &RunResult) -> String {
+    let why = match &r.ending {
+        Ending::Completed => {
+            return run_report(
+                &r.scenario,
+                &r.target,
+                r.firmware.as_ref(),
+                &r.analysis,
+                &r.outcomes,
+            );
+        }
+        Ending::NotDetected(what) => format!("{NOT_DETECTED}: {what}"),
+        Ending::Interrupted(how) => how.clone(),
+    };
+    let mut out = measured(&r.scenario, &r.target, r.firmware.as_ref(), &r.analysis);
+    let _ = writeln!(
+        out,
+        "partial report: the session ended after {:.1} s of the timeline; the device was made safe; expectations not checked",
+        (r.recording.end_s - r.recording.start_s).max(0.0)
+    );
+    let _ = writeln!(out, "\nverdict: {why}");
+    out
+}
+
+/// Header, the table per leg and the pump time: what was measured.
+fn measured(
+    scenario: &Scenario,
+    target: &str,
+    firmware: Option<&EmulatedFirmware>,
+    analysis: &Analysis,
+) -> String {
     let mut out = String::new();
     let _ = writeln!(out, "scenario {} on {target}", scenario.name);
     if let Some(f) = firmware {
@@ -123,24 +179,6 @@ pub fn run_report(
         out.push_str(&repetition_table(analysis, leg));
     }
     let _ = writeln!(out);
-    for o in outcomes {
-        let _ = writeln!(
-            out,
-            "{} {} ({}): {}",
-            if o.passed { "PASS" } else { "FAIL" },
-            o.label,
-            o.location,
-            o.detail
-        );
-    }
-    let failed = outcomes.iter().filter(|o| !o.passed).count();
-    let _ = writeln!(
-        out,
-        "\nverdict: {} ({} of {} expectations held)",
-        if failed == 0 { "PASS" } else { "FAIL" },
-        outcomes.len() - failed,
-        outcomes.len()
-    );
     out
 }
 
@@ -262,6 +300,11 @@ pub fn run_json(result: &RunResult) -> serde_json::Value {
         })),
         "trace": result.trace,
         "passed": result.passed(),
+        "ending": match &result.ending {
+            Ending::Completed => "completed".to_string(),
+            Ending::NotDetected(what) => format!("{NOT_DETECTED}: {what}"),
+            Ending::Interrupted(how) => how.clone(),
+        },
         "initial_charge_s": a.initial_charge_s,
         "pump_on_s": a.pump_on_s,
         "repetitions": {"left": leg(Leg::Left), "right": leg(Leg::Right)},

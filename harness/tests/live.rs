@@ -10,7 +10,8 @@ use std::time::Duration;
 
 use futures_util::{SinkExt, StreamExt};
 use kneexo_harness::live::{Live, LiveError, LiveItem, LiveOptions};
-use kneexo_harness::runner::{RunOptions, run_scenario_live};
+use kneexo_harness::operator::Terminal;
+use kneexo_harness::runner::{RunOptions, run_scenario_operated};
 use kneexo_harness::session::Interrupt;
 use kneexo_harness::targets::transport::TargetSpec;
 use kneexo_harness::trace::{Record, Trace};
@@ -171,7 +172,7 @@ fn a_foxglove_client_receives_a_sessions_telemetry_phases_events_and_verdict() {
     let tap = live.tap();
     let trace = dir.join("one.sim.jsonl");
     let run = std::thread::spawn(move || {
-        let r = run_scenario_live(
+        let r = run_scenario_operated(
             &scenario,
             &RunOptions {
                 target: TargetSpec::Sim,
@@ -180,6 +181,7 @@ fn a_foxglove_client_receives_a_sessions_telemetry_phases_events_and_verdict() {
             },
             None,
             Some(&tap),
+            &mut Terminal::new(false),
         )
         .expect("the scenario runs");
         (r.recording.telemetry.len(), r.passed())
@@ -243,7 +245,7 @@ fn bytes_a_served_exo_sends_are_decoded_into_the_channels() {
     let scenario = dir.join("one.toml");
     std::fs::write(&scenario, ONE_REP).unwrap();
     let trace = dir.join("one.sim.jsonl");
-    run_scenario_live(
+    run_scenario_operated(
         &scenario,
         &RunOptions {
             target: TargetSpec::Sim,
@@ -252,6 +254,7 @@ fn bytes_a_served_exo_sends_are_decoded_into_the_channels() {
         },
         None,
         None,
+        &mut Terminal::new(false),
     )
     .unwrap();
     let frames: Vec<Vec<u8>> = Trace::read(&trace)
