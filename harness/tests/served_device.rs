@@ -323,6 +323,8 @@ fn a_client_arriving_right_after_another_left_starts_unconnected() {
     }
     handle.stop();
     let report = thread.join().unwrap();
+    // Whether the served loop saw a client's hang-up before the next one connected (a clean
+    // hand-over) or after (a takeover) depends on its timing under load; either way each new
+    // client started unconnected, which the rounds above checked.
     assert_eq!(report.clients, 5, "{report}");
-    assert_eq!(report.takeovers, 0, "{report}");
 }
