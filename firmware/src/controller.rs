@@ -18,7 +18,10 @@
 //! remain (`HeartbeatNotResumed` when only `HeartbeatLost` remains because no frame came
 //! between the host's silence and the `ClearFault`); `Bench` only armed in bench mode, and
 //! its pump is refused (and cut) at the setpoint ceiling; `ReadConfig` answers the
-//! configuration in force. A hello, accepted or refused, ends the running session: the
+//! configuration in force; `ReadCalibration` answers the stored calibration;
+//! `WriteCalibration` only while disarmed, puts a valid record in force and hands it to the
+//! board's store when it differs from the one in force (WIRE.md §5 "Calibration"); `Arm`
+//! is refused with `NotCalibrated` while the device holds no valid calibration. A hello, accepted or refused, ends the running session: the
 //! device disarms (its `ArmChanged` and `PhaseChanged` events go out in the old session,
 //! before the hello reply); an accepted hello starts the new one from the default
 //! configuration ([`crate::DEFAULT_CONFIG`]) in the mode that was selected.
@@ -41,8 +44,9 @@
 use kneexo_protocol::plant::SensorSample;
 use kneexo_protocol::sensor::SensorCalibration;
 use kneexo_protocol::{
-    Actuators, Board as BoardKind, Cause, Command, EventKind, Fault, FaultFlags, Leg, LegTelemetry,
-    Mode, NO_READING, NO_READING_PA, NackReason, Phase, ResetCause, Telemetry,
+    Actuators, Board as BoardKind, CalibrationRecord, Cause, Command, EventKind, Fault, FaultFlags,
+    Leg, LegTelemetry, Mode, NO_READING, NO_READING_PA, NackReason, Phase, ResetCause,
+    StoredCalibration, Telemetry,
 };
 
 use crate::cycle::Cycle;
@@ -50,7 +54,7 @@ use crate::detect::{Knee, KneeState};
 use crate::endpoint::{Admission, Endpoint, Session};
 use crate::limits::SETPOINT_CEILING_PA;
 use crate::measure::{Measurements, Scaling};
-use crate::outbox::{Answer, Outbox, config_len};
+use crate::outbox::{Answer, Outbox, calibration_len, config_len};
 use crate::pump::{self, PressureBand, Pump};
 use crate::received::{DerivedConfig, Received, Stage};
 use crate::settings::Settings;
@@ -94,6 +98,10 @@ fn derived<'a>(
 /// The control core.
 pub struct Controller {
     calibration: SensorCalibration,
+    /// The device's zeros, or why it has none; every sample is corrected by a valid one.
+    stored: StoredCalibration,
+    /// Where an accepted `WriteCalibration`'s record goes to be kept (the board's EEPROM).
+    store: Option<fn(&CalibrationRecord)>,
     derived: Option<Derived>,
     settings: Settings,
     endpoint: Endpoint,
@@ -119,15 +127,23 @@ pub struct Controller {
 }
 
 impl Controller {
-    /// A core at boot: unassisted, disarmed, default settings, no session.
-    pub const fn new(board: BoardKind, calibration: SensorCalibration) -> Controller {
+    /// A core at boot: unassisted, disarmed, default settings, no session; `stored`: the
+    /// calibration the device holds (a board with storage loads it at boot,
+    /// [`Controller::load_calibration`]).
+    pub const fn new(
+        board: BoardKind,
+        calibration: SensorCalibration,
+        stored: StoredCalibration,
+    ) -> Controller {
         Controller {
             calibration,
+            stored,
+            store: None,
             derived: None,
             settings: Settings::DEFAULT,
             endpoint: Endpoint::new(board),
             received: Received::new(),
-            outbox: Outbox::booted(),
+            outbox: Outbox::booted().with_calibration(stored),
             supervisor: Supervisor::new(),
             faults: FaultFlags::NONE,
             mode: Mode::Unassisted,
@@ -159,6 +175,24 @@ impl Controller {
     /// The board sets it once, before the first tick, from its reset flags.
     pub fn set_reset_cause(&mut self, cause: ResetCause) {
         self.endpoint.set_reset_cause(cause);
+    }
+
+    /// The calibration the board found in its storage at boot, before the first tick.
+    pub fn load_calibration(&mut self, stored: StoredCalibration) {
+        self.stored = stored;
+        self.outbox.set_calibration(stored);
+    }
+
+    /// Where the records of accepted `WriteCalibration`s go to be kept: called once per
+    /// write that changes the record in force, in the tick that carries it out (so it must
+    /// return quickly; the board's EEPROM writer only starts there).
+    pub fn set_calibration_store(&mut self, store: fn(&CalibrationRecord)) {
+        self.store = Some(store);
+    }
+
+    /// The calibration the device holds.
+    pub fn calibration(&self) -> StoredCalibration {
+        self.stored
     }
 
     /// Derives the count thresholds from the calibration now instead of in the first step
@@ -284,6 +318,10 @@ impl Controller {
     pub fn step(&mut self, now_us: u64, sample: &SensorSample) -> Actuators {
         let derived = derived(&mut self.derived, &self.calibration, &self.settings);
         let (band, ceiling_adc) = (derived.band, derived.ceiling_adc);
+        let sample = &match &self.stored {
+            StoredCalibration::Valid(record) => record.correct(sample),
+            _ => *sample,
+        };
         self.sample = *sample;
 
         let found = self
@@ -436,7 +474,7 @@ impl Controller {
         .measure(&self.sample)
     }
 
-    /// The last raw sample.
+    /// The last sample, corrected by the calibration when the device holds a valid one.
     pub fn sample(&self) -> SensorSample {
         self.sample
     }
@@ -533,6 +571,12 @@ impl Controller {
             }
             Command::ClearFault => self.clear_faults(now_us),
             Command::Bench { actuators } => self.bench_command(actuators),
+            Command::ReadCalibration => {
+                let len = calibration_len(&self.stored) as u8;
+                self.outbox.answer(Answer::Calibration { request_id, len });
+                return;
+            }
+            Command::WriteCalibration(record) => self.write_calibration(record),
             Command::ReadConfig => {
                 let len = config_len(&self.settings.config()) as u8;
                 self.outbox.answer(Answer::Config { request_id, len });
@@ -593,7 +637,27 @@ impl Controller {
         self.outbox.set_config(settings.config());
     }
 
+    fn write_calibration(&mut self, record: CalibrationRecord) -> Result<(), NackReason> {
+        if self.armed {
+            return Err(NackReason::NotDisarmed);
+        }
+        if !record.is_valid() {
+            return Err(NackReason::InvalidValue);
+        }
+        if self.stored != StoredCalibration::Valid(record) {
+            self.stored = StoredCalibration::Valid(record);
+            self.outbox.set_calibration(self.stored);
+            if let Some(store) = self.store {
+                store(&record);
+            }
+        }
+        Ok(())
+    }
+
     fn arm(&mut self, now_us: u64) -> Result<(), NackReason> {
+        if self.stored.record().is_none() {
+            return Err(NackReason::NotCalibrated);
+        }
         if !self.faults.is_empty() {
             return Err(NackReason::FaultLatched);
         }

@@ -51,7 +51,7 @@ use kneexo_protocol::handshake::Identity;
 use kneexo_protocol::{
     Actuators, Board as BoardKind, Config, DeviceMessage, DeviceToHost, Event, EventKind,
     FaultFlags, HelloReply, LegTelemetry, LinkCounters, Mode, NackReason, Phase, ResetCause,
-    RxErrors, Telemetry,
+    RxErrors, StoredCalibration, Telemetry,
 };
 
 use crate::board::MAX_RX_PER_TICK;
@@ -203,6 +203,14 @@ pub enum Answer {
         /// Echoed.
         nonce: u32,
     },
+    /// [`DeviceMessage::Calibration`] with the outbox's calibration
+    /// ([`Outbox::set_calibration`]).
+    Calibration {
+        /// Echoed.
+        request_id: u16,
+        /// The encoded length of that calibration, bytes ([`calibration_len`]).
+        len: u8,
+    },
     /// [`DeviceMessage::Config`] with the outbox's configuration ([`Outbox::set_config`]).
     Config {
         /// Echoed.
@@ -227,14 +235,30 @@ pub const fn config_len(config: &Config) -> usize {
         + varint_len(config.telemetry_period_ms as u32)
 }
 
+/// Postcard's length of a stored calibration, bytes (at most 16).
+pub const fn calibration_len(stored: &StoredCalibration) -> usize {
+    TAG + match stored {
+        StoredCalibration::Valid(r) => {
+            varint_len(r.angle_zero_counts[0] as u32)
+                + varint_len(r.angle_zero_counts[1] as u32)
+                + varint_len(r.pressure_zero_adc as u32)
+                + varint_len(r.force_zero_adc[0] as u32)
+                + varint_len(r.force_zero_adc[1] as u32)
+        }
+        StoredCalibration::Missing | StoredCalibration::Corrupt => 0,
+        StoredCalibration::OtherVersion { .. } => 1,
+    }
+}
+
 /// Postcard's zigzag of an `i16`, as the varint it is sent as.
 const fn zigzag(n: i16) -> u32 {
     (((n as i32) << 1) ^ ((n as i32) >> 15)) as u16 as u32
 }
 
 impl Answer {
-    /// The message sent, a configuration answer with `config`.
-    pub fn message(self, config: &Config) -> DeviceMessage {
+    /// The message sent, a configuration answer with `config`, a calibration answer with
+    /// `calibration`.
+    pub fn message(self, config: &Config, calibration: &StoredCalibration) -> DeviceMessage {
         match self {
             Answer::HelloReply {
                 request_id,
@@ -258,6 +282,10 @@ impl Answer {
                 request_id,
                 config: *config,
             },
+            Answer::Calibration { request_id, .. } => DeviceMessage::Calibration {
+                request_id,
+                stored: *calibration,
+            },
         }
     }
 
@@ -278,7 +306,9 @@ impl Answer {
             Answer::Ack { request_id } => (request_id, 0),
             Answer::Nack { request_id, .. } => (request_id, TAG),
             Answer::Pong { request_id, nonce } => (request_id, varint_len(nonce)),
-            Answer::Config { request_id, len } => (request_id, len as usize),
+            Answer::Config { request_id, len } | Answer::Calibration { request_id, len } => {
+                (request_id, len as usize)
+            }
         };
         TAG + varint_len(request_id as u32) + rest
     }
@@ -397,6 +427,8 @@ pub struct Outbox {
     telemetry_queued: bool,
     /// The configuration a [`Answer::Config`] carries.
     config: Config,
+    /// The calibration a [`Answer::Calibration`] carries.
+    calibration: StoredCalibration,
 }
 
 impl Default for Outbox {
@@ -464,6 +496,7 @@ impl Outbox {
             },
             telemetry_queued: false,
             config: DEFAULT_CONFIG,
+            calibration: StoredCalibration::Missing,
         }
     }
 
@@ -483,6 +516,20 @@ impl Outbox {
     pub fn set_config(&mut self, config: Config) {
         while self.frame_pending() {}
         self.config = config;
+    }
+
+    /// This outbox, its calibration answers carrying `calibration` (for a controller's
+    /// construction, before anything is queued).
+    pub const fn with_calibration(mut self, calibration: StoredCalibration) -> Outbox {
+        self.calibration = calibration;
+        self
+    }
+
+    /// The calibration that calibration answers carry from now on; what is still queued is
+    /// framed first, as for [`Outbox::set_config`].
+    pub fn set_calibration(&mut self, calibration: StoredCalibration) {
+        while self.frame_pending() {}
+        self.calibration = calibration;
     }
 
     /// Switches deferred framing on or off (see the module notes). Switched off, what is
@@ -520,6 +567,7 @@ impl Outbox {
                 &entry.message,
                 &mut self.telemetry,
                 &self.config,
+                &self.calibration,
             ),
             None => None,
         };
@@ -789,6 +837,7 @@ impl Outbox {
             message,
             &mut self.telemetry,
             &self.config,
+            &self.calibration,
         )?;
         self.len += n;
         Some(n)
@@ -814,6 +863,7 @@ fn frame_into(
     message: &Queued,
     telemetry: &mut DeviceToHost,
     config: &Config,
+    calibration: &StoredCalibration,
 ) -> Option<usize> {
     let result = match *message {
         Queued::Event(event) => frame::encode_into_ring(
@@ -828,7 +878,7 @@ fn frame_into(
         Queued::Answer(answer) => frame::encode_into_ring(
             &DeviceToHost {
                 seq,
-                message: answer.message(config),
+                message: answer.message(config, calibration),
             },
             ring,
             tail,
@@ -1005,6 +1055,7 @@ mod tests {
                 DeviceMessage::Nack { .. } => 'N',
                 DeviceMessage::HelloReply(_) => 'H',
                 DeviceMessage::Config { .. } => 'C',
+                DeviceMessage::Calibration { .. } => 'K',
             })
             .collect()
     }
@@ -1129,17 +1180,35 @@ mod tests {
 
     #[test]
     fn max_frame_len_is_the_frame_length_at_the_longest_seq() {
-        let check = |answer: Answer, config: Config| {
+        let check_with = |answer: Answer, config: Config, calibration: StoredCalibration| {
             for (seq, slack) in [(u16::MAX, 0), (16_384, 0), (16_383, 1), (127, 2), (0, 2)] {
                 let mut bytes = [0u8; MAX_FRAME_LEN];
-                let message = answer.message(&config);
+                let message = answer.message(&config, &calibration);
                 let n = frame::encode(&DeviceToHost { seq, message }, &mut bytes).unwrap();
                 assert_eq!(n + slack, answer.max_frame_len(), "{answer:?} at seq {seq}");
                 assert_eq!(n, answer.frame_len(seq), "{answer:?} at seq {seq}");
             }
         };
+        let check =
+            |answer: Answer, config: Config| check_with(answer, config, StoredCalibration::Missing);
         for request_id in [0, 127, 128, 16_383, 16_384, u16::MAX] {
             let d = DEFAULT_CONFIG;
+            let record = |angle: u16, adc: u16| kneexo_protocol::CalibrationRecord {
+                angle_zero_counts: [angle, 4095 - angle],
+                pressure_zero_adc: adc,
+                force_zero_adc: [adc, 1023 - adc],
+            };
+            for stored in [
+                StoredCalibration::Missing,
+                StoredCalibration::Corrupt,
+                StoredCalibration::OtherVersion { version: 255 },
+                StoredCalibration::Valid(record(0, 0)),
+                StoredCalibration::Valid(record(127, 128)),
+                StoredCalibration::Valid(record(4095, 1023)),
+            ] {
+                let len = calibration_len(&stored) as u8;
+                check_with(Answer::Calibration { request_id, len }, d, stored);
+            }
             check(Answer::Ack { request_id }, d);
             for reason in [NackReason::NotConnected, NackReason::FaultPersists] {
                 check(Answer::Nack { request_id, reason }, d);
@@ -1479,6 +1548,8 @@ mod tests {
             Command::Bench {
                 actuators: Actuators::SAFE,
             },
+            Command::ReadCalibration,
+            Command::WriteCalibration(kneexo_protocol::CalibrationRecord::NOMINAL),
         ];
         let shortest = commands
             .iter()

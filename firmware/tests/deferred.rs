@@ -72,7 +72,11 @@ fn framing_one_message_a_tick_keeps_every_message_in_order() {
 #[test]
 fn under_deferred_framing_the_step_frames_nothing() {
     let mut board = HostBoard::new();
-    let mut ctl = Controller::new(HostBoard::KIND, common::CAL);
+    let mut ctl = Controller::new(
+        HostBoard::KIND,
+        common::CAL,
+        kneexo_protocol::StoredCalibration::Valid(kneexo_protocol::CalibrationRecord::NOMINAL),
+    );
     ctl.set_deferred_framing(true);
     board.set_sample(common::Si::SEATED_AMBIENT.sample());
     assert_eq!(

@@ -227,7 +227,11 @@ impl Board for SlowBoard {
 
 #[test]
 fn the_driver_measures_the_step_and_counts_overruns() {
-    let mut ctl = Controller::new(SlowBoard::KIND, common::CAL);
+    let mut ctl = Controller::new(
+        SlowBoard::KIND,
+        common::CAL,
+        kneexo_protocol::StoredCalibration::Valid(kneexo_protocol::CalibrationRecord::NOMINAL),
+    );
     let mut board = SlowBoard {
         inner: HostBoard::new(),
         per_read_us: 300,

@@ -81,7 +81,11 @@ fn frame_of(request_id: u16, command: Command) -> Vec<u8> {
 #[test]
 fn a_configure_not_yet_derived_waits_with_what_follows_it() {
     let mut board = HostBoard::new();
-    let mut ctl = Controller::new(HostBoard::KIND, common::CAL);
+    let mut ctl = Controller::new(
+        HostBoard::KIND,
+        common::CAL,
+        kneexo_protocol::StoredCalibration::Valid(kneexo_protocol::CalibrationRecord::NOMINAL),
+    );
     ctl.prepare();
     board.set_sample(common::Si::SEATED_AMBIENT.sample());
     let tick = |ctl: &mut Controller, board: &mut HostBoard| {
@@ -135,7 +139,11 @@ fn a_configure_not_yet_derived_waits_with_what_follows_it() {
 
 #[test]
 fn a_refused_configure_needs_only_its_first_stage() {
-    let mut ctl = Controller::new(HostBoard::KIND, common::CAL);
+    let mut ctl = Controller::new(
+        HostBoard::KIND,
+        common::CAL,
+        kneexo_protocol::StoredCalibration::Valid(kneexo_protocol::CalibrationRecord::NOMINAL),
+    );
     let mut invalid = DEFAULT_CONFIG;
     invalid.thresholds.dwell_ms = 0;
     let bytes = frame_of(1, Command::Configure(invalid));

@@ -37,7 +37,7 @@ fn tick_output(rig: &mut Rig) -> Vec<DeviceToHost> {
 }
 
 /// A message as one letter (T telemetry, E event, H hello reply, A ack, N nack, P pong,
-/// C configuration) and,
+/// C configuration, K calibration) and,
 /// for an answer, the request id.
 fn shape(m: &DeviceToHost) -> (char, Option<u16>) {
     match m.message {
@@ -48,6 +48,7 @@ fn shape(m: &DeviceToHost) -> (char, Option<u16>) {
         DeviceMessage::Nack { request_id, .. } => ('N', Some(request_id)),
         DeviceMessage::Pong { request_id, .. } => ('P', Some(request_id)),
         DeviceMessage::Config { request_id, .. } => ('C', Some(request_id)),
+        DeviceMessage::Calibration { request_id, .. } => ('K', Some(request_id)),
     }
 }
 
@@ -231,7 +232,13 @@ impl Host {
                 sent: 0,
                 wire: Vec::new(),
             },
-            ctl: Controller::new(Line::KIND, CAL),
+            ctl: Controller::new(
+                Line::KIND,
+                CAL,
+                kneexo_protocol::StoredCalibration::Valid(
+                    kneexo_protocol::CalibrationRecord::NOMINAL,
+                ),
+            ),
             decoder: Decoder::new(),
             inbox: Vec::new(),
             next_id: 1,

@@ -36,7 +36,11 @@ fn custom() -> Config {
 #[test]
 fn the_first_byte_after_boot_is_a_lone_delimiter() {
     let mut board = HostBoard::new();
-    let mut ctl = kneexo_firmware::Controller::new(HostBoard::KIND, common::CAL);
+    let mut ctl = kneexo_firmware::Controller::new(
+        HostBoard::KIND,
+        common::CAL,
+        kneexo_protocol::StoredCalibration::Valid(kneexo_protocol::CalibrationRecord::NOMINAL),
+    );
     board.set_sample(common::Si::SEATED_AMBIENT.sample());
     board.wait_tick();
     run_tick(&mut board, &mut ctl);

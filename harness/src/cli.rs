@@ -35,6 +35,56 @@ pub enum Command {
     /// The virtual exo outside the harness.
     #[command(subcommand)]
     Sim(SimSubcommand),
+    /// Zero the pressure sensor and both load cells (exo vented and unloaded) and the knee
+    /// encoders (standing straight, checked sitting), and store the zeros on the device.
+    Calibrate(CalibrateArgs),
+}
+
+/// Arguments of `kneexo calibrate`.
+#[derive(Debug, Args)]
+pub struct CalibrateArgs {
+    /// Where (see `kneexo run --target`; the simulated plant by default).
+    #[arg(long, default_value = "sim", conflicts_with = "port")]
+    pub target: String,
+    /// The exo's serial port: the same as `--target serial:PORT`.
+    #[arg(long)]
+    pub port: Option<String>,
+    /// A served virtual exo's control channel (see `kneexo run --sim-control`).
+    #[arg(long)]
+    pub sim_control: Option<String>,
+    /// Take each pose without confirming with Enter: 5 s each, announced on the terminal.
+    #[arg(long)]
+    pub yes: bool,
+    /// Telemetry frames averaged per pose.
+    #[arg(long, default_value_t = crate::calibrate::DEFAULT_SAMPLES)]
+    pub samples: usize,
+    /// On a simulated target, offset a sensor of the plant first, `SENSOR=COUNTS`
+    /// (`angle_left`, `angle_right`, `pressure`, `force_left`, `force_right`): something
+    /// for the calibration to find. Repeatable.
+    #[arg(long, value_name = "SENSOR=COUNTS", value_parser = parse_sensor_offset)]
+    pub sim_offset: Vec<(kneexo_protocol::Sensor, i16)>,
+    /// The trace (default: kneexo-traces/calibrate.sim.jsonl on the simulator,
+    /// calibrate.UNIXTIME.jsonl otherwise).
+    #[arg(long)]
+    pub trace: Option<PathBuf>,
+    /// Print the result as JSON.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// `SENSOR=COUNTS` of `--sim-offset`.
+pub fn parse_sensor_offset(s: &str) -> Result<(kneexo_protocol::Sensor, i16), String> {
+    let (name, counts) = s
+        .split_once('=')
+        .ok_or_else(|| format!("`{s}`: expected SENSOR=COUNTS"))?;
+    let sensor = crate::scenario::named(crate::scenario::SENSORS, name).ok_or_else(|| {
+        let names: Vec<&str> = crate::scenario::SENSORS.iter().map(|(n, _)| *n).collect();
+        format!("`{name}`: not a sensor (one of {})", names.join(", "))
+    })?;
+    let counts = counts
+        .parse::<i16>()
+        .map_err(|e| format!("`{counts}`: not a count ({e})"))?;
+    Ok((sensor, counts))
 }
 
 /// Arguments of `kneexo flash`.

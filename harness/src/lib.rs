@@ -16,6 +16,8 @@
 //!   simulator's control channel.
 //! - [`session`]: handshake, configuration, the timeline of cues and actions, heartbeats,
 //!   the safe ending. [`runner`]: a scenario file from start to verdict.
+//! - [`calibrate`]: `kneexo calibrate`, the sensor zeros stored on the device, and the
+//!   calibration check before arming.
 //! - [`analysis`]: repetitions, key figures, expectations checked. [`report`]: the table and
 //!   verdict a run prints. [`suite`]: a folder of scenarios, JUnit XML.
 //! - [`trace`]: the JSON Lines trace (written as the session goes); [`trace::tools`]:
@@ -28,6 +30,7 @@
 #![warn(missing_docs)]
 
 pub mod analysis;
+pub mod calibrate;
 pub mod cli;
 pub mod flash;
 pub mod ports;

@@ -8,8 +8,8 @@ use std::process::ExitCode;
 use anyhow::Context;
 use clap::Parser;
 use kneexo_harness::cli::{
-    Cli, Command, ExportFormat, FlashArgs, ModelArgs, RunArgs, ServeArgs, SimSubcommand, SuiteArgs,
-    TraceCommand,
+    CalibrateArgs, Cli, Command, ExportFormat, FlashArgs, ModelArgs, RunArgs, ServeArgs,
+    SimSubcommand, SuiteArgs, TraceCommand,
 };
 use kneexo_harness::runner::{RunOptions, run_scenario_with};
 use kneexo_harness::scenario::Scenario;
@@ -163,6 +163,7 @@ fn run(cli: Cli, interrupt: &Interrupt) -> anyhow::Result<u8> {
         }
         Command::Sim(SimSubcommand::Serve(args)) => serve(&args, interrupt),
         Command::Flash(args) => flash(&args, interrupt.clone()),
+        Command::Calibrate(args) => calibrate(&args, interrupt.clone()),
         Command::Ports => {
             let list = ports::list().context("cannot list serial ports")?;
             if list.is_empty() {
@@ -243,6 +244,61 @@ fn flash(args: &FlashArgs, interrupt: Interrupt) -> anyhow::Result<u8> {
         h.reset_cause
     );
     outln!("trace: {}", done.trace.display());
+    Ok(EXIT_PASSED)
+}
+
+fn calibrate(args: &CalibrateArgs, interrupt: Interrupt) -> anyhow::Result<u8> {
+    use kneexo_harness::calibrate::{self, CalibrateOptions, describe};
+    let target = match &args.port {
+        Some(port) => TargetSpec::parse(&format!("serial:{port}"))?,
+        None => TargetSpec::parse(&args.target)?,
+    };
+    let sim_control = args
+        .sim_control
+        .as_deref()
+        .map(TargetSpec::parse)
+        .transpose()?;
+    let trace = args.trace.clone().unwrap_or_else(|| {
+        let stem = match target {
+            TargetSpec::Sim => "sim".to_string(),
+            TargetSpec::Avr { .. } => "avr".to_string(),
+            _ => std::time::SystemTime::now()
+                .duration_since(std::time::UNIX_EPOCH)
+                .map(|d| d.as_secs())
+                .unwrap_or(0)
+                .to_string(),
+        };
+        std::path::PathBuf::from(format!("kneexo-traces/calibrate.{stem}.jsonl"))
+    });
+    let done = calibrate::run(&CalibrateOptions {
+        target,
+        sim_control,
+        trace: trace.clone(),
+        samples: args.samples,
+        yes: args.yes,
+        sim_offsets: args.sim_offset.clone(),
+        interrupt,
+    })?;
+    if args.json {
+        outln!("{}", serde_json::to_string_pretty(&done)?);
+        return Ok(EXIT_PASSED);
+    }
+    let v = &done.vented;
+    outln!(
+        "vented and unloaded: {:.4} bar gauge, load cells {:.1} / {:.1} N",
+        (v.pressure_pa - kneexo_protocol::units::ATMOSPHERE_PA) / 1e5,
+        v.force_n[0],
+        v.force_n[1]
+    );
+    let deg = |r: [f64; 2]| format!("{:.2}° / {:.2}°", r[0].to_degrees(), r[1].to_degrees());
+    outln!("standing straight: knees {}", deg(done.standing.angle_rad));
+    outln!("sitting: knees {}", deg(done.sitting.angle_rad));
+    outln!("before: {}", describe(&done.before));
+    outln!(
+        "after:  {} (written, read back)",
+        describe(&kneexo_protocol::StoredCalibration::Valid(done.after))
+    );
+    outln!("trace: {}", trace.display());
     Ok(EXIT_PASSED)
 }
 

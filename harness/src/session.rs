@@ -12,7 +12,7 @@ use kneexo_protocol::handshake::{self, HEARTBEAT_PERIOD_MS, Identity};
 use kneexo_protocol::sim::{Cue, Legs, LinkDamage, LinkSetup, Motion, SimCommand, SimReply};
 use kneexo_protocol::{
     Command, Config, Decoder, DeviceMessage, DeviceToHost, Event, Feed, HelloReply, HostToDevice,
-    Mode, NackReason, Telemetry, frame,
+    Mode, NackReason, StoredCalibration, Telemetry, frame,
 };
 
 use crate::scenario::{Action, Scenario};
@@ -74,6 +74,16 @@ pub enum SessionError {
         /// The target.
         target: String,
     },
+    /// The device holds no valid sensor calibration, so it would refuse to arm.
+    #[error(
+        "the device has no valid sensor calibration ({state}) and refuses to arm: with the exo vented and unloaded, run `kneexo calibrate --target {target}` first"
+    )]
+    NotCalibrated {
+        /// What the device reported, in words.
+        state: String,
+        /// The target.
+        target: String,
+    },
     /// The user interrupted the run.
     #[error("interrupted")]
     Interrupted,
@@ -104,6 +114,10 @@ pub struct Refusal {
 pub struct Recording {
     /// The device's hello reply.
     pub hello: Option<HelloReply>,
+    /// The device's sensor calibration, read right after the hello; for a simulated
+    /// device that had none, the nominal record the session wrote
+    /// ([`crate::calibrate::ensure_calibrated`]).
+    pub calibration: Option<StoredCalibration>,
     /// Host time at which the timeline began (after arming), s.
     pub start_s: f64,
     /// Host time at which the timeline ended, s.
@@ -221,6 +235,7 @@ impl<'a> Session<'a> {
             self.prepare_simulator(scenario)?;
         }
         self.handshake()?;
+        crate::calibrate::ensure_calibrated(self)?;
         self.setup(scenario.mode, scenario.config)?;
         self.recording.start_s = self.transport.now_s();
         self.timeline(scenario)?;
@@ -302,7 +317,23 @@ impl<'a> Session<'a> {
                 schema_id: hello.schema_id,
             },
         )?;
+        self.recording.calibration = Some(crate::calibrate::read(self)?);
         Ok(hello)
+    }
+
+    /// Whether the target has a simulator (its plant and subject can be commanded).
+    pub fn simulated(&mut self) -> bool {
+        self.transport.simulator().is_some()
+    }
+
+    /// The target's name.
+    pub fn target(&self) -> String {
+        self.transport.describe()
+    }
+
+    /// Seconds since the transport opened, on its clock.
+    pub fn now_s(&self) -> f64 {
+        self.transport.now_s()
     }
 
     fn setup(&mut self, mode: Mode, config: Config) -> Result<(), SessionError> {
@@ -381,7 +412,8 @@ impl<'a> Session<'a> {
         due.max(self.silent_until_s)
     }
 
-    fn heartbeat_if_due(&mut self) -> Result<(), SessionError> {
+    /// Sends a heartbeat when one is due (half the heartbeat period after the last frame).
+    pub fn heartbeat_if_due(&mut self) -> Result<(), SessionError> {
         let now = self.transport.now_s();
         if now >= self.next_heartbeat_s() {
             self.send(Command::Heartbeat)?;
@@ -453,7 +485,8 @@ impl<'a> Session<'a> {
         self.last_config
     }
 
-    fn sim(&mut self, command: SimCommand) -> Result<SimReply, SessionError> {
+    /// A request on the simulator's control channel, traced; an error on a target without.
+    pub fn sim(&mut self, command: SimCommand) -> Result<SimReply, SessionError> {
         let t = self.transport.now_s();
         let sim = self
             .transport

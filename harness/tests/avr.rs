@@ -413,6 +413,21 @@ impl Host {
         }
     }
 
+    /// What the board holds as its calibration.
+    fn read_calibration(&mut self) -> kneexo_protocol::StoredCalibration {
+        match self.request(kneexo_protocol::Command::ReadCalibration) {
+            kneexo_protocol::DeviceMessage::Calibration { stored, .. } => stored,
+            other => panic!("a calibration read answered with {other:?}"),
+        }
+    }
+
+    /// Writes the plant's zeros (the nominal record) as the board's calibration.
+    fn calibrate(&mut self) {
+        self.ack(kneexo_protocol::Command::WriteCalibration(
+            kneexo_protocol::CalibrationRecord::NOMINAL,
+        ));
+    }
+
     fn ack(&mut self, command: kneexo_protocol::Command) {
         let reply = self.request(command);
         assert!(
@@ -434,6 +449,7 @@ fn a_hung_board_is_reset_by_its_watchdog(nonce: u32) {
         host.tick();
     }
     assert_eq!(host.hello().reset_cause, ResetCause::PowerOn);
+    host.calibrate();
     host.ack(Command::ClearFault);
     host.ack(Command::SetMode(Mode::Bench));
     host.ack(Command::Arm);
@@ -472,6 +488,52 @@ fn a_hung_board_is_reset_by_its_watchdog(nonce: u32) {
     assert_eq!(host.hello().reset_cause, ResetCause::Watchdog);
 }
 
+/// A new board (simavr's EEPROM is erased, every byte 0xFF) has no calibration and refuses
+/// to arm; a written record is stored in the EEPROM by the EEPROM-ready interrupt and is
+/// what the board boots with after a reset (a watchdog reset of the hang-test build).
+#[test]
+fn a_new_board_refuses_to_arm_until_calibrated_and_keeps_its_calibration_across_a_reset() {
+    use kneexo_protocol::{CalibrationRecord, Command, NackReason, ResetCause, StoredCalibration};
+    let mut host = Host::new(&hang_test_elf());
+    for _ in 0..20 {
+        host.tick();
+    }
+    assert_eq!(host.hello().reset_cause, ResetCause::PowerOn);
+    assert_eq!(host.read_calibration(), StoredCalibration::Missing);
+    let reply = host.request(Command::Arm);
+    assert!(
+        matches!(
+            reply,
+            kneexo_protocol::DeviceMessage::Nack {
+                reason: NackReason::NotCalibrated,
+                ..
+            }
+        ),
+        "{reply:?}"
+    );
+    let record = CalibrationRecord {
+        angle_zero_counts: [1_100, 990],
+        pressure_zero_adc: 98,
+        force_zero_adc: [520, 505],
+    };
+    host.ack(Command::WriteCalibration(record));
+    assert_eq!(host.read_calibration(), StoredCalibration::Valid(record));
+    // 15 bytes of 3.4 ms each at most; heartbeats meanwhile.
+    for i in 0..100 {
+        if i % 50 == 0 {
+            host.send(Command::Heartbeat);
+        }
+        host.tick();
+    }
+    host.send(Command::Ping { nonce: 0xDEAD_0001 });
+    for _ in 0..80 {
+        host.tick();
+    }
+    assert_eq!(host.hello().reset_cause, ResetCause::Watchdog);
+    assert_eq!(host.read_calibration(), StoredCalibration::Valid(record));
+    host.ack(Command::Arm);
+}
+
 #[test]
 fn a_spinning_firmware_is_reset_by_the_watchdog_with_every_output_off() {
     a_hung_board_is_reset_by_its_watchdog(0xDEAD_0001);
@@ -496,6 +558,7 @@ fn the_static_ram_and_the_deepest_stack_fit_six_of_the_eight_kilobytes() {
         host.tick();
     }
     host.hello();
+    host.calibrate();
     host.ack(Command::ClearFault);
     host.ack(Command::SetMode(Mode::Assisted));
     host.ack(Command::Arm);
@@ -634,7 +697,9 @@ fn a_line_slower_than_the_boards_uart_is_refused_naming_its_section() {
 /// (a bench pump at 5.5 bar gauge, which the default plant cannot reach while sitting).
 fn exercise_every_path(host: &mut Host, restart: bool, mut on_path: impl FnMut(&mut Host, &str)) {
     use kneexo_protocol::sim::PlantFault;
-    use kneexo_protocol::{Command, DeviceMessage, Mode, NackReason, Sensor};
+    use kneexo_protocol::{
+        CalibrationRecord, Command, DeviceMessage, Mode, NackReason, Sensor, StoredCalibration,
+    };
     let local = kneexo_protocol::handshake::Identity::LOCAL;
     let hello = Command::Hello {
         protocol_version: local.protocol_version,
@@ -730,6 +795,46 @@ fn exercise_every_path(host: &mut Host, restart: bool, mut on_path: impl FnMut(&
         "nack_wrong_mode",
         Some(Command::Bench { actuators: valves }),
         &nack(NackReason::WrongMode),
+    );
+    path(
+        host,
+        "nack_not_calibrated",
+        Some(Command::Arm),
+        &nack(NackReason::NotCalibrated),
+    );
+    path(
+        host,
+        "read_calibration_missing",
+        Some(Command::ReadCalibration),
+        &|m| {
+            matches!(
+                m,
+                DeviceMessage::Calibration {
+                    stored: StoredCalibration::Missing,
+                    ..
+                }
+            )
+        },
+    );
+    path(
+        host,
+        "write_calibration",
+        Some(Command::WriteCalibration(CalibrationRecord::NOMINAL)),
+        &ack,
+    );
+    path(
+        host,
+        "read_calibration",
+        Some(Command::ReadCalibration),
+        &|m| {
+            matches!(
+                m,
+                DeviceMessage::Calibration {
+                    stored: StoredCalibration::Valid(r),
+                    ..
+                } if *r == CalibrationRecord::NOMINAL
+            )
+        },
     );
     path(host, "arm", Some(Command::Arm), &ack);
     path(

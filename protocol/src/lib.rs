@@ -7,13 +7,14 @@
 //!   channel, [`plant`]: the processor-in-the-loop plant link; [`types`]: their vocabulary.
 //! - [`frame`]: `cobs(postcard(msg) ‖ crc32c) ‖ 0x00`; [`decoder`]: the streaming decoder.
 //! - [`handshake`]: version and schema check, heartbeat rules.
-//! - [`sensor`]: raw sensor scaling; [`units`]: the gauge-bar ↔ absolute-Pa conversions.
+//! - [`sensor`]: raw sensor scaling; [`calibration`]: the device's stored zeros; [`units`]: the gauge-bar ↔ absolute-Pa conversions.
 //!
 //! The byte-level specification is `WIRE.md` beside this crate.
 #![cfg_attr(not(any(test, feature = "std")), no_std)]
 #![deny(unsafe_code)]
 #![warn(missing_docs)]
 
+pub mod calibration;
 pub mod decoder;
 pub mod error;
 pub mod frame;
@@ -25,6 +26,7 @@ pub mod sim;
 pub mod types;
 pub mod units;
 
+pub use calibration::{CalibrationRecord, StoredCalibration};
 pub use decoder::{Decoder, DecoderStats, Feed};
 pub use error::{DecodeError, EncodeError};
 pub use frame::Channel;

@@ -13,6 +13,7 @@
 use postcard_schema::Schema;
 use serde::{Deserialize, Serialize};
 
+use crate::calibration::{CalibrationRecord, StoredCalibration};
 use crate::types::{Actuators, Board, Cause, Fault, FaultFlags, Leg, Mode, Phase, ResetCause};
 
 /// A host request: an id the device echoes in its answer, and the command.
@@ -74,6 +75,12 @@ pub enum Command {
     },
     /// Reads the configuration in force back; answered by [`DeviceMessage::Config`].
     ReadConfig,
+    /// Reads the device's sensor calibration; answered by [`DeviceMessage::Calibration`].
+    ReadCalibration,
+    /// Puts a sensor calibration in force and stores it on the device (only while disarmed;
+    /// `InvalidValue` when a value is out of range,
+    /// [`crate::calibration::CalibrationRecord::is_valid`]).
+    WriteCalibration(CalibrationRecord),
 }
 
 /// The controller's parameters.
@@ -161,6 +168,13 @@ pub enum DeviceMessage {
         /// The active configuration (the defaults until a `Configure` in this session).
         config: Config,
     },
+    /// Answer to [`Command::ReadCalibration`]: the device's calibration, or why it has none.
+    Calibration {
+        /// The request answered.
+        request_id: u16,
+        /// What the device holds.
+        stored: StoredCalibration,
+    },
 }
 
 impl DeviceMessage {
@@ -172,7 +186,8 @@ impl DeviceMessage {
             DeviceMessage::Ack { request_id }
             | DeviceMessage::Nack { request_id, .. }
             | DeviceMessage::Pong { request_id, .. }
-            | DeviceMessage::Config { request_id, .. } => Some(request_id),
+            | DeviceMessage::Config { request_id, .. }
+            | DeviceMessage::Calibration { request_id, .. } => Some(request_id),
             DeviceMessage::Telemetry(_) | DeviceMessage::Event(_) => None,
         }
     }
@@ -237,6 +252,9 @@ pub enum NackReason {
     /// `HeartbeatLost` stays latched: no valid host frame arrived between the silence and
     /// this `ClearFault` (the heartbeats have not resumed).
     HeartbeatNotResumed,
+    /// `Arm` refused: the device has no valid sensor calibration (none stored, a damaged
+    /// record or one of another version); write one with `WriteCalibration` first.
+    NotCalibrated,
 }
 
 /// "No reading" in a telemetry field of type `i16` (knee angle, knee velocity, cylinder

@@ -5,7 +5,7 @@
 use kneexo_protocol::{PROTOCOL_VERSION, SCHEMA_ID};
 
 /// The schema id of protocol version 3 as documented in WIRE.md.
-const PINNED_SCHEMA_ID: u32 = 0xdd37_e5c6;
+const PINNED_SCHEMA_ID: u32 = 0x04a6_c3ab;
 
 #[test]
 fn schema_id_is_pinned_to_the_documented_layout() {
@@ -230,7 +230,7 @@ fn the_schema_id_recomputed_from_wire_md_is_the_schema_id() {
         .into_iter()
         .map(|(name, body)| (name, tokens(&body)))
         .collect();
-    assert_eq!(defs.len(), 44, "every type of the six message sets");
+    assert_eq!(defs.len(), 46, "every type of the six message sets");
     let root = vec!["WireSchema".to_string()];
     let mut at = 0;
     let basis = 0xcbf2_9ce4_8422_2325;

@@ -99,6 +99,11 @@ fn table() -> Vec<(&'static str, Any)> {
             tx_dropped: 0,
         },
     };
+    let record = CalibrationRecord {
+        angle_zero_counts: [1_100, 990],
+        pressure_zero_adc: 98,
+        force_zero_adc: [520, 505],
+    };
     vec![
         (
             "host.hello",
@@ -119,6 +124,11 @@ fn table() -> Vec<(&'static str, Any)> {
         ("host.clear_fault", host(8, Command::ClearFault)),
         ("host.ping", host(9, Command::Ping { nonce: 0xDEAD_BEEF })),
         ("host.read_config", host(11, Command::ReadConfig)),
+        ("host.read_calibration", host(12, Command::ReadCalibration)),
+        (
+            "host.write_calibration",
+            host(13, Command::WriteCalibration(record)),
+        ),
         (
             "host.bench",
             host(
@@ -179,6 +189,46 @@ fn table() -> Vec<(&'static str, Any)> {
                 DeviceMessage::Config {
                     request_id: 11,
                     config,
+                },
+            ),
+        ),
+        (
+            "device.calibration",
+            device(
+                49,
+                DeviceMessage::Calibration {
+                    request_id: 12,
+                    stored: StoredCalibration::Valid(record),
+                },
+            ),
+        ),
+        (
+            "device.calibration.missing",
+            device(
+                50,
+                DeviceMessage::Calibration {
+                    request_id: 12,
+                    stored: StoredCalibration::Missing,
+                },
+            ),
+        ),
+        (
+            "device.calibration.other_version",
+            device(
+                51,
+                DeviceMessage::Calibration {
+                    request_id: 12,
+                    stored: StoredCalibration::OtherVersion { version: 2 },
+                },
+            ),
+        ),
+        (
+            "device.nack.not_calibrated",
+            device(
+                52,
+                DeviceMessage::Nack {
+                    request_id: 5,
+                    reason: NackReason::NotCalibrated,
                 },
             ),
         ),
@@ -542,8 +592,8 @@ fn every_command_device_message_and_event_kind_has_a_vector() {
     // Variant counts, kept honest by exhaustive matches: adding a variant breaks the build
     // here until a vector is added.
     let table = table();
-    let mut commands = [false; 11];
-    let mut device_msgs = [false; 7];
+    let mut commands = [false; 13];
+    let mut device_msgs = [false; 8];
     let mut events = [false; 7];
     for (_, m) in &table {
         match m {
@@ -560,6 +610,8 @@ fn every_command_device_message_and_event_kind_has_a_vector() {
                     Command::Ping { .. } => 8,
                     Command::Bench { .. } => 9,
                     Command::ReadConfig => 10,
+                    Command::ReadCalibration => 11,
+                    Command::WriteCalibration(_) => 12,
                 }] = true
             }
             Any::Device(d) => {
@@ -582,6 +634,7 @@ fn every_command_device_message_and_event_kind_has_a_vector() {
                     }
                     DeviceMessage::Pong { .. } => 5,
                     DeviceMessage::Config { .. } => 6,
+                    DeviceMessage::Calibration { .. } => 7,
                 }] = true
             }
             _ => {}

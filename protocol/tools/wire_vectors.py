@@ -211,7 +211,8 @@ FAULT = {f: i for i, f in enumerate(
      "PumpTimeout"])}
 NACK = {n: i for i, n in enumerate(
     ["NotConnected", "VersionMismatch", "WrongMode", "NotDisarmed", "NotArmed", "AboveCeiling",
-     "InvalidValue", "FaultLatched", "FaultPersists", "HeartbeatNotResumed"])}
+     "InvalidValue", "FaultLatched", "FaultPersists", "HeartbeatNotResumed", "NotCalibrated"])}
+STORED_CALIBRATION = {"Valid": 0, "Missing": 1, "Corrupt": 2, "OtherVersion": 3}
 BOARD = {"Mega2560": 0, "CortexM": 1, "HostSimulator": 2}
 RESET_CAUSE = {c: i for i, c in enumerate(
     ["PowerOn", "External", "BrownOut", "Watchdog", "Jtag", "Unknown"])}
@@ -226,6 +227,9 @@ CONFIG = cat(varint(421_325), varint(10_000),
              zigzag(1_500), zigzag(300), zigzag(400), varint(100), varint(800), varint(20),
              varint(250), varint(10))
 
+# A calibration record: encoder zeros left, right; pressure zero; load-cell zeros left, right.
+RECORD = cat(varint(1_100), varint(990), varint(98), varint(520), varint(505))
+
 VECTORS = [
     ("host.hello", host(1, 0, varint(PROTOCOL_VERSION), varint(SCHEMA_ID))),
     ("host.heartbeat", host(2, 1)),
@@ -238,6 +242,8 @@ VECTORS = [
     ("host.ping", host(9, 8, varint(0xDEADBEEF))),
     ("host.bench", host(10, 9, u8(0b10_0011))),
     ("host.read_config", host(11, 10)),
+    ("host.read_calibration", host(12, 11)),
+    ("host.write_calibration", host(13, 12, RECORD)),
     ("device.hello_reply", device(0, 0, varint(1), varint(PROTOCOL_VERSION), varint(SCHEMA_ID), boolean(True),
                                   u8(0), u8(1), u8(0), varint(BOARD["HostSimulator"]),
                                   varint(1000), varint(RESET_CAUSE["Watchdog"]))),
@@ -246,6 +252,13 @@ VECTORS = [
     ("device.nack.heartbeat_not_resumed", device(3, 2, varint(8),
                                                  varint(NACK["HeartbeatNotResumed"]))),
     ("device.config", device(48, 6, varint(11), CONFIG)),
+    ("device.calibration", device(49, 7, varint(12), varint(STORED_CALIBRATION["Valid"]), RECORD)),
+    ("device.calibration.missing", device(50, 7, varint(12),
+                                          varint(STORED_CALIBRATION["Missing"]))),
+    ("device.calibration.other_version", device(51, 7, varint(12),
+                                                varint(STORED_CALIBRATION["OtherVersion"]),
+                                                u8(2))),
+    ("device.nack.not_calibrated", device(52, 2, varint(5), varint(NACK["NotCalibrated"]))),
     ("device.telemetry", device(1234, 3, varint(152_345_000),
                                 leg(1867, -1520, 1890, PHASE["Torque"]),
                                 leg(1859, -1498, 1874, PHASE["Torque"]),

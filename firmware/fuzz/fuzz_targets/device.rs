@@ -20,7 +20,7 @@ impl Device {
         let cal = SensorCalibration::DEFAULT;
         let knee = cal.counts_from_angle_rad(1.6);
         Device {
-            controller: Controller::new(Board::HostSimulator, cal),
+            controller: Controller::new(Board::HostSimulator, cal, kneexo_protocol::StoredCalibration::Valid(kneexo_protocol::CalibrationRecord::NOMINAL)),
             sample: SensorSample {
                 angle_counts: [knee, knee],
                 pressure_adc: cal.adc_from_pressure_pa(101_325.0),

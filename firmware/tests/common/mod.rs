@@ -77,7 +77,13 @@ impl Rig {
     pub fn new() -> Rig {
         let mut rig = Rig {
             board: HostBoard::new(),
-            ctl: Controller::new(HostBoard::KIND, CAL),
+            ctl: Controller::new(
+                HostBoard::KIND,
+                CAL,
+                kneexo_protocol::StoredCalibration::Valid(
+                    kneexo_protocol::CalibrationRecord::NOMINAL,
+                ),
+            ),
             decoder: Decoder::new(),
             inbox: Vec::new(),
             next_id: 1,

@@ -5,15 +5,16 @@
 //! peripheral has one owner module: [`reset`] (first instructions, reset cause),
 //! [`clock`] (Timer1: tick and µs clock), [`serial`] (USART0 rings), [`sensors`] (ADC and the
 //! sample), [`encoders`] (TWI, TCA9548A, AS5600), [`outputs`] (PORTA), [`watchdog`],
-//! [`stack`] (painting); `hang_test` only in the test build. Every pin, channel, address,
-//! clock and scaling comes from `kneexo_mega2560_map`.
+//! [`stack`] (painting), [`eeprom`] (the stored calibration); `hang_test` only in the test
+//! build. Every pin, channel, address, clock and scaling comes from `kneexo_mega2560_map`.
 //!
 //! ## Boot and main loop
 //!
 //! ```text
 //!  reset ──.init3 (reset.rs)──▶ gates low, MCUSR saved and cleared, watchdog off
 //!        ──.init4 (avr-libc)──▶ .data copied, .bss cleared ──main()──▶ Boot
-//!  Boot: stack painted, core prepared, USART0 on (0x00 queued), ADC + TWI on (first
+//!  Boot: stack painted, core prepared, calibration loaded from the EEPROM (erased or
+//!        damaged: the core refuses to arm until one is written), USART0 on (0x00 queued), ADC + TWI on (first
 //!        round), Timer1 started, watchdog armed (32 ms), interrupts on ──▶ Idle
 //!  Idle ──a tick is due (Timer1 counted a compare match not yet served)──▶ Control
 //!  Idle ──no tick due──▶ Between (between.rs): bytes moved from the core's ring to the UART
@@ -67,6 +68,7 @@
 
 mod between;
 mod clock;
+mod eeprom;
 mod encoders;
 #[cfg(feature = "hang-test")]
 mod hang_test;
@@ -80,12 +82,16 @@ mod watchdog;
 use core::ptr::addr_of_mut;
 
 use kneexo_firmware::Controller;
-use kneexo_protocol::Board as BoardKind;
 use kneexo_protocol::sensor::SensorCalibration;
+use kneexo_protocol::{Board as BoardKind, StoredCalibration};
 
-/// The control core, in a static so that its RAM is counted in `.bss`.
-static mut CONTROLLER: Controller =
-    Controller::new(BoardKind::Mega2560, SensorCalibration::DEFAULT);
+/// The control core, in a static so that its RAM is counted in `.bss`; its calibration is
+/// the EEPROM's, loaded at boot.
+static mut CONTROLLER: Controller = Controller::new(
+    BoardKind::Mega2560,
+    SensorCalibration::DEFAULT,
+    StoredCalibration::Missing,
+);
 
 #[cfg(feature = "hang-test")]
 static mut HANG_TEST: hang_test::HangTest = hang_test::HangTest::new();
@@ -98,6 +104,8 @@ fn main() -> ! {
     controller.prepare();
     controller.set_deferred_framing(true);
     controller.set_reset_cause(reset::last_cause());
+    controller.load_calibration(eeprom::load());
+    controller.set_calibration_store(eeprom::store);
     #[cfg(feature = "hang-test")]
     // SAFETY: the only reference to HANG_TEST, taken once.
     let hang_test = unsafe { &mut *addr_of_mut!(HANG_TEST) };

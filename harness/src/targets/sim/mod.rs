@@ -20,7 +20,9 @@ use kneexo_protocol::sensor::SensorCalibration;
 use kneexo_protocol::sim::{
     LinkSetup, PlantSetup, SimCommand, SimPump, SimRefusal, SimReply, SimRequest,
 };
-use kneexo_protocol::{Board, Decoder, Feed, Leg, ResetCause, frame};
+use kneexo_protocol::{
+    Board, CalibrationRecord, Decoder, Feed, Leg, ResetCause, StoredCalibration, frame,
+};
 
 use crate::scenario::SimSettings;
 use crate::targets::line::{IDEAL_LINK, Line};
@@ -161,9 +163,25 @@ pub struct VirtualExo {
 }
 
 impl VirtualExo {
-    /// A virtual exo at time 0: the subject seated, the firmware just booted.
+    /// A virtual exo at time 0: the subject seated, the firmware just booted, calibrated to
+    /// its plant's zeros (the nominal record: the plant's sensors have no offset of their
+    /// own; an injected `SensorOffset` is one calibration can find).
     pub fn new(params: Params, seed: u64) -> Result<VirtualExo, PlantError> {
-        let mut controller = Controller::new(Board::HostSimulator, SensorCalibration::DEFAULT);
+        VirtualExo::with_calibration(
+            params,
+            seed,
+            StoredCalibration::Valid(CalibrationRecord::NOMINAL),
+        )
+    }
+
+    /// A virtual exo at time 0 whose firmware holds `stored` as its calibration.
+    pub fn with_calibration(
+        params: Params,
+        seed: u64,
+        stored: StoredCalibration,
+    ) -> Result<VirtualExo, PlantError> {
+        let mut controller =
+            Controller::new(Board::HostSimulator, SensorCalibration::DEFAULT, stored);
         controller.set_reset_cause(ResetCause::PowerOn);
         // As the firmware's own main loop does before its first tick.
         controller.prepare();
@@ -274,8 +292,10 @@ impl Exo for VirtualExo {
         &mut self.plant
     }
 
+    /// The calibration survives, as in the board's EEPROM.
     fn power_cycle(&mut self, params: Params, seed: u64) -> Result<(), ExoError> {
-        *self = VirtualExo::new(params, seed)?;
+        let stored = self.controller.calibration();
+        *self = VirtualExo::with_calibration(params, seed, stored)?;
         Ok(())
     }
 }
