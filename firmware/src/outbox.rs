@@ -258,7 +258,11 @@ const fn zigzag(n: i16) -> u32 {
 impl Answer {
     /// The message sent, a configuration answer with `config`, a calibration answer with
     /// `calibration`.
-    pub fn message(self, config: &Config, calibration: &StoredCalibration) -> DeviceMessage {
+    pub fn message(self, carried: &Carried) -> DeviceMessage {
+        let Carried {
+            config,
+            calibration,
+        } = carried;
         match self {
             Answer::HelloReply {
                 request_id,
@@ -425,10 +429,18 @@ pub struct Outbox {
     /// [`Queued::Telemetry`] in the queue refers to it (`telemetry_queued`).
     telemetry: DeviceToHost,
     telemetry_queued: bool,
+    /// What configuration and calibration answers carry.
+    carried: Carried,
+}
+
+/// What the answers that report the device's state carry: their values change rarely, so
+/// the outbox holds them once instead of in every held answer.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Carried {
     /// The configuration a [`Answer::Config`] carries.
-    config: Config,
+    pub config: Config,
     /// The calibration a [`Answer::Calibration`] carries.
-    calibration: StoredCalibration,
+    pub calibration: StoredCalibration,
 }
 
 impl Default for Outbox {
@@ -495,8 +507,10 @@ impl Outbox {
                 }),
             },
             telemetry_queued: false,
-            config: DEFAULT_CONFIG,
-            calibration: StoredCalibration::Missing,
+            carried: Carried {
+                config: DEFAULT_CONFIG,
+                calibration: StoredCalibration::Missing,
+            },
         }
     }
 
@@ -515,13 +529,13 @@ impl Outbox {
     /// its own tick.
     pub fn set_config(&mut self, config: Config) {
         while self.frame_pending() {}
-        self.config = config;
+        self.carried.config = config;
     }
 
     /// This outbox, its calibration answers carrying `calibration` (for a controller's
     /// construction, before anything is queued).
     pub const fn with_calibration(mut self, calibration: StoredCalibration) -> Outbox {
-        self.calibration = calibration;
+        self.carried.calibration = calibration;
         self
     }
 
@@ -529,7 +543,7 @@ impl Outbox {
     /// framed first, as for [`Outbox::set_config`].
     pub fn set_calibration(&mut self, calibration: StoredCalibration) {
         while self.frame_pending() {}
-        self.calibration = calibration;
+        self.carried.calibration = calibration;
     }
 
     /// Switches deferred framing on or off (see the module notes). Switched off, what is
@@ -566,8 +580,7 @@ impl Outbox {
                 entry.seq,
                 &entry.message,
                 &mut self.telemetry,
-                &self.config,
-                &self.calibration,
+                &self.carried,
             ),
             None => None,
         };
@@ -836,8 +849,7 @@ impl Outbox {
             seq,
             message,
             &mut self.telemetry,
-            &self.config,
-            &self.calibration,
+            &self.carried,
         )?;
         self.len += n;
         Some(n)
@@ -862,8 +874,7 @@ fn frame_into(
     seq: u16,
     message: &Queued,
     telemetry: &mut DeviceToHost,
-    config: &Config,
-    calibration: &StoredCalibration,
+    carried: &Carried,
 ) -> Option<usize> {
     let result = match *message {
         Queued::Event(event) => frame::encode_into_ring(
@@ -878,7 +889,7 @@ fn frame_into(
         Queued::Answer(answer) => frame::encode_into_ring(
             &DeviceToHost {
                 seq,
-                message: answer.message(config, calibration),
+                message: answer.message(carried),
             },
             ring,
             tail,
@@ -1183,7 +1194,10 @@ mod tests {
         let check_with = |answer: Answer, config: Config, calibration: StoredCalibration| {
             for (seq, slack) in [(u16::MAX, 0), (16_384, 0), (16_383, 1), (127, 2), (0, 2)] {
                 let mut bytes = [0u8; MAX_FRAME_LEN];
-                let message = answer.message(&config, &calibration);
+                let message = answer.message(&Carried {
+                    config,
+                    calibration,
+                });
                 let n = frame::encode(&DeviceToHost { seq, message }, &mut bytes).unwrap();
                 assert_eq!(n + slack, answer.max_frame_len(), "{answer:?} at seq {seq}");
                 assert_eq!(n, answer.frame_len(seq), "{answer:?} at seq {seq}");

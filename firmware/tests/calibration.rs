@@ -133,7 +133,7 @@ fn the_record_in_force_corrects_every_reading() {
     assert!(after.manifold_pressure_pa.abs_diff(101_325) < 600);
     // A seated knee on the corrected encoder reads its angle from the new zero.
     let mut seated = Si::SEATED_AMBIENT.sample();
-    seated.angle_counts[0] = seated.angle_counts[0] + 50;
+    seated.angle_counts[0] += 50;
     rig.set_raw(seated);
     rig.ticks(300);
     let deg = rig.last_telemetry().legs[0].knee_angle_mrad as f32 / 1000.0;

@@ -240,13 +240,11 @@ impl Client {
             matches!(answer, DeviceMessage::Ack { .. }),
             "ClearFault answered {answer:?}"
         );
-        for command in [Command::Arm] {
-            let answer = self.request(command, counts);
-            assert!(
-                matches!(answer, DeviceMessage::Ack { .. }),
-                "{command:?} answered {answer:?}"
-            );
-        }
+        let answer = self.request(Command::Arm, counts);
+        assert!(
+            matches!(answer, DeviceMessage::Ack { .. }),
+            "Arm answered {answer:?}"
+        );
         counts.sessions += 1;
     }
 

@@ -707,9 +707,14 @@ mod tests {
             angle_rad: [0.0; 2],
         };
         assert_eq!(zeros(&n, &vented, &at_rest()).unwrap(), n);
-        // The atmosphere is 0.3 of a count from the nominal pressure zero, 0 N half a count
-        // from the nominal force zero: both round to the same zero.
-        assert_eq!(zeros(&n, &at_rest(), &at_rest()).unwrap(), n);
+        // The atmosphere is 0.3 of a count below the nominal pressure zero: the same zero;
+        // 0 N is half a count below the nominal force zero (511.5 of 512): either count.
+        let r = zeros(&n, &at_rest(), &at_rest()).unwrap();
+        assert_eq!(r.pressure_zero_adc, n.pressure_zero_adc);
+        assert!(
+            r.force_zero_adc.iter().all(|z| (511..=512).contains(z)),
+            "{r:?}"
+        );
     }
 
     #[test]

@@ -629,6 +629,72 @@ fn trace_summary_reads_a_trace_and_names_its_scenario() {
     let out = text(&o.stdout);
     assert!(out.contains("quiet"), "{}", said(&o));
     assert!(out.contains("sim"), "the target: {}", said(&o));
+    assert!(
+        out.contains(
+            "calibration valid: encoders 1024 / 1024 counts, pressure 102 counts, load cells 512 / 512 counts"
+        ),
+        "the device's calibration: {}",
+        said(&o)
+    );
+}
+
+#[test]
+fn calibrate_json_finds_a_sim_offset_and_traces_the_write() {
+    let d = TempDir::new("calibrate");
+    let o = kneexo(
+        &d.0,
+        args![
+            "calibrate",
+            "--sim-offset",
+            "pressure=-7",
+            "--samples",
+            "50",
+            "--json"
+        ],
+    );
+    assert_eq!(code(&o), 0, "{}", said(&o));
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).expect("JSON on stdout");
+    assert_eq!(
+        v["before"]["Valid"]["pressure_zero_adc"],
+        102,
+        "{}",
+        said(&o)
+    );
+    assert_eq!(v["after"]["pressure_zero_adc"], 95, "{}", said(&o));
+    assert_eq!(v["after"]["angle_zero_counts"][0], 1024, "{}", said(&o));
+    let trace = d.path("kneexo-traces/calibrate.sim.jsonl");
+    let s = kneexo(&d.0, args!["trace", "summary", trace]);
+    assert!(
+        text(&s.stdout)
+            .contains("calibration valid: encoders 1024 / 1024 counts, pressure 95 counts"),
+        "{}",
+        said(&s)
+    );
+}
+
+#[test]
+fn calibrate_refuses_bad_offsets_and_offsets_on_hardware_before_opening_it() {
+    let d = TempDir::new("calibrate-bad");
+    let o = kneexo(&d.0, args!["calibrate", "--sim-offset", "knee=3"]);
+    assert_eq!(code(&o), 2, "{}", said(&o));
+    assert!(text(&o.stderr).contains("`knee`: not a sensor (one of angle_left, angle_right, pressure, force_left, force_right)"), "{}", said(&o));
+    let o = kneexo(
+        &d.0,
+        args![
+            "calibrate",
+            "--port",
+            "/dev/kneexo-no-such-port",
+            "--sim-offset",
+            "pressure=3"
+        ],
+    );
+    assert_eq!(code(&o), 2, "{}", said(&o));
+    assert!(
+        text(&o.stderr)
+            .contains("--sim-offset needs a simulated target; serial:/dev/kneexo-no-such-port"),
+        "{}",
+        said(&o)
+    );
 }
 
 #[test]

@@ -1,6 +1,6 @@
 //! Session traces: every frame in both directions with host time, the decoded messages, the
-//! scenario, the identities of both ends, and the verdicts, as JSON Lines (format:
-//! `docs/TRACE.md`).
+//! scenario, the identities of both ends and the device's sensor calibration
+//! ([`Trace::calibration`]), and the verdicts, as JSON Lines (format: `docs/TRACE.md`).
 //!
 //! Each line is one [`Record`] in a `{"type": …, "data": …}` envelope. A telemetry frame,
 //! the bulk of a trace, is one compact [`Record::Telemetry`] line holding only its bytes and
@@ -24,7 +24,10 @@ use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
 use kneexo_protocol::sim::{SimCommand, SimReply};
-use kneexo_protocol::{DecodeError, DeviceToHost, HostToDevice};
+use kneexo_protocol::{
+    CalibrationRecord, Command, DecodeError, DeviceMessage, DeviceToHost, HostToDevice,
+    StoredCalibration,
+};
 use serde::{Deserialize, Serialize};
 
 /// Trace format name, in the header.
@@ -393,6 +396,40 @@ impl Trace {
             truncated: reader.truncated,
             closed,
         })
+    }
+
+    /// The device's sensor calibration when the session began: what the device answered to
+    /// the `ReadCalibration` after its hello, or the record of an acknowledged
+    /// `WriteCalibration` after that, up to the first `Arm` sent. `None` for a trace of a
+    /// harness that did not ask (before calibration was stored on the device).
+    pub fn calibration(&self) -> Option<StoredCalibration> {
+        let mut state = None;
+        let mut writing: Option<(u16, CalibrationRecord)> = None;
+        for r in &self.records {
+            match r {
+                Record::Sent { message, .. } => match message.command {
+                    Command::Arm => break,
+                    Command::WriteCalibration(record) => {
+                        writing = Some((message.request_id, record));
+                    }
+                    _ => {}
+                },
+                Record::Received { message, .. } => match message.message {
+                    DeviceMessage::Calibration { stored, .. } => state = Some(stored),
+                    DeviceMessage::Ack { request_id } => {
+                        if let Some((id, record)) = writing
+                            && id == request_id
+                        {
+                            state = Some(StoredCalibration::Valid(record));
+                            writing = None;
+                        }
+                    }
+                    _ => {}
+                },
+                _ => {}
+            }
+        }
+        state
     }
 }
 

@@ -110,6 +110,15 @@ pub fn summary(trace: &Trace) -> String {
             }
         }
     }
+    let _ = writeln!(
+        out,
+        "calibration {}",
+        match trace.calibration() {
+            Some(stored) => crate::calibrate::describe(&stored),
+            None =>
+                "not recorded (a trace written before the device stored its calibration)".into(),
+        }
+    );
     let (mut tx, mut rx, mut rx_err) = (0usize, 0usize, 0usize);
     let mut last_t: f64 = 0.0;
     for r in &trace.records {
