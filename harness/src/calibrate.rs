@@ -41,7 +41,7 @@ use kneexo_protocol::{PROTOCOL_VERSION, SCHEMA_ID, Sensor};
 use crate::scenario::SimSettings;
 use crate::session::{Interrupt, Session, SessionError};
 use crate::targets::remote::{RemoteSimulator, TcpTransport, WithSimulator};
-use crate::targets::sim::{SimTarget, plant_params, plant_setup};
+use crate::targets::sim::{SimTarget, VirtualExo, plant_params, plant_setup};
 use crate::targets::transport::{SerialTransport, TargetSpec, Transport, TransportError};
 use crate::trace::{FORMAT, FORMAT_VERSION, Header, Record, TraceError, TraceWriter};
 
@@ -581,37 +581,45 @@ pub enum RunError {
     Calibrate(#[from] CalibrateError),
 }
 
-/// Opens the target, runs the hello and [`calibrate`], traces everything.
-pub fn run(options: &CalibrateOptions) -> Result<Calibrated, RunError> {
-    let simulated = matches!(options.target, TargetSpec::Sim | TargetSpec::Avr { .. })
-        || options.sim_control.is_some();
-    if !simulated && !options.sim_offsets.is_empty() {
-        return Err(RunError::OffsetsNeedSimulator {
-            target: options.target.to_string(),
-        });
-    }
-    let sim = SimSettings {
+/// The plant seed of a bench procedure against a simulated target.
+pub const BENCH_SEED: u64 = 1;
+
+/// A simulated plant's settings for a bench procedure: the device's pump, the subject as
+/// calibrated, no tremor.
+pub fn default_sim() -> SimSettings {
+    SimSettings {
         pump: SimPump::Bd04a20l,
         seated_angle_rad: None,
         right_leg_delay_s: 0.0,
         right_seated_offset_rad: 0.0,
         tremor_rad: 0.0,
-    };
-    const SEED: u64 = 1;
-    let mut transport: Box<dyn Transport> = match &options.target {
-        TargetSpec::Sim => Box::new(SimTarget::new(&sim, SEED)?),
-        TargetSpec::Avr { elf } => Box::new(SimTarget::with_exo(crate::targets::emulated_board(
-            elf.as_deref(),
-            plant_params(&plant_setup(&sim, SEED)),
-            SEED,
-        )?)),
-        TargetSpec::Serial { path, baud } => Box::new(SerialTransport::open(path, *baud)?),
-        TargetSpec::Tcp { addr } => Box::new(TcpTransport::connect(addr)?),
-    };
-    if let Some(spec) = &options.sim_control {
+    }
+}
+
+/// Opens a bench procedure's target (a simulated one against `plant`) and its trace, named
+/// `name` in the header.
+pub fn open_bench(
+    target: &TargetSpec,
+    sim_control: Option<&TargetSpec>,
+    plant: kneexo_plant_sim::Params,
+    trace: &std::path::Path,
+    name: &str,
+) -> Result<(Box<dyn Transport>, TraceWriter), RunError> {
+    let simulated =
+        matches!(target, TargetSpec::Sim | TargetSpec::Avr { .. }) || sim_control.is_some();
+    let mut transport: Box<dyn Transport> =
+        match target {
+            TargetSpec::Sim => Box::new(SimTarget::with_exo(VirtualExo::new(plant, BENCH_SEED)?)),
+            TargetSpec::Avr { elf } => Box::new(SimTarget::with_exo(
+                crate::targets::emulated_board(elf.as_deref(), plant, BENCH_SEED)?,
+            )),
+            TargetSpec::Serial { path, baud } => Box::new(SerialTransport::open(path, *baud)?),
+            TargetSpec::Tcp { addr } => Box::new(TcpTransport::connect(addr)?),
+        };
+    if let Some(spec) = sim_control {
         transport = Box::new(WithSimulator::new(transport, RemoteSimulator::open(spec)?));
     }
-    if let Some(dir) = options.trace.parent().filter(|d| !d.as_os_str().is_empty()) {
+    if let Some(dir) = trace.parent().filter(|d| !d.as_os_str().is_empty()) {
         std::fs::create_dir_all(dir).map_err(|source| TraceError::Io {
             path: dir.to_path_buf(),
             source,
@@ -621,11 +629,11 @@ pub fn run(options: &CalibrateOptions) -> Result<Calibrated, RunError> {
     let header = Header {
         format: FORMAT.into(),
         format_version: FORMAT_VERSION,
-        scenario: "calibrate".into(),
+        scenario: name.into(),
         scenario_file: String::new(),
         scenario_source: String::new(),
         target: transport.describe(),
-        seed: SEED,
+        seed: BENCH_SEED,
         harness_version: env!("CARGO_PKG_VERSION").into(),
         protocol_version: PROTOCOL_VERSION,
         schema_id: SCHEMA_ID,
@@ -638,7 +646,27 @@ pub fn run(options: &CalibrateOptions) -> Result<Calibrated, RunError> {
         firmware_sha256: firmware.as_ref().map(|f| f.sha256.clone()),
         emulator: firmware.as_ref().map(|f| f.emulator.clone()),
     };
-    let mut trace = TraceWriter::create(&options.trace, header)?;
+    let writer = TraceWriter::create(trace, header)?;
+    Ok((transport, writer))
+}
+
+/// Opens the target, runs the hello and [`calibrate`], traces everything.
+pub fn run(options: &CalibrateOptions) -> Result<Calibrated, RunError> {
+    let simulated = matches!(options.target, TargetSpec::Sim | TargetSpec::Avr { .. })
+        || options.sim_control.is_some();
+    if !simulated && !options.sim_offsets.is_empty() {
+        return Err(RunError::OffsetsNeedSimulator {
+            target: options.target.to_string(),
+        });
+    }
+    let plant = plant_params(&plant_setup(&default_sim(), BENCH_SEED));
+    let (mut transport, mut trace) = open_bench(
+        &options.target,
+        options.sim_control.as_ref(),
+        plant,
+        &options.trace,
+        "calibrate",
+    )?;
     let result = {
         let mut session = Session::new(transport.as_mut(), &mut trace, options.interrupt.clone());
         let mut subject: Box<dyn Subject> = if session.simulated() {

@@ -38,6 +38,48 @@ pub enum Command {
     /// Zero the pressure sensor and both load cells (exo vented and unloaded) and the knee
     /// encoders (standing straight, checked sitting), and store the zeros on the device.
     Calibrate(CalibrateArgs),
+    /// Identify the device's components on the rig or against the plant.
+    #[command(subcommand)]
+    Identify(IdentifyCommand),
+}
+
+/// `kneexo identify …`.
+#[derive(Debug, Subcommand)]
+pub enum IdentifyCommand {
+    /// The paper's pump characterisation: vent, fill in bench mode, fit
+    /// p(t) = p_max (1 − e^(−t/k)); prints p_max, k and R².
+    Pump(IdentifyPumpArgs),
+}
+
+/// Arguments of `kneexo identify pump`.
+#[derive(Debug, Args)]
+pub struct IdentifyPumpArgs {
+    /// Where (see `kneexo run --target`; the plant by default).
+    #[arg(long, default_value = "sim", conflicts_with = "port")]
+    pub target: String,
+    /// The exo's serial port: the same as `--target serial:PORT`.
+    #[arg(long)]
+    pub port: Option<String>,
+    /// A served virtual exo's control channel (see `kneexo run --sim-control`).
+    #[arg(long)]
+    pub sim_control: Option<String>,
+    /// How long the pump fills, s (the firmware cuts a pump after 30 s).
+    #[arg(long, default_value_t = crate::identify::DEFAULT_FILL_S)]
+    pub fill_s: f64,
+    /// The simulated plant's pump: `BD-04A-20L` (the device's) or `BD-07A-35L`.
+    #[arg(long, default_value = "BD-04A-20L")]
+    pub pump: String,
+    /// The simulated plant with both PAMs on the manifold, as the exo is built (default:
+    /// one, as in the paper's pump figure).
+    #[arg(long)]
+    pub both_pams: bool,
+    /// The trace (default: kneexo-traces/identify-pump.sim.jsonl on the simulator,
+    /// identify-pump.UNIXTIME.jsonl otherwise).
+    #[arg(long)]
+    pub trace: Option<PathBuf>,
+    /// Print `{"p_max_bar", "k_s", "r2", …}` as JSON.
+    #[arg(long)]
+    pub json: bool,
 }
 
 /// Arguments of `kneexo calibrate`.

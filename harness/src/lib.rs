@@ -18,6 +18,8 @@
 //!   the safe ending. [`runner`]: a scenario file from start to verdict.
 //! - [`calibrate`]: `kneexo calibrate`, the sensor zeros stored on the device, and the
 //!   calibration check before arming.
+//! - [`identify`]: `kneexo identify pump`, the paper's pump characterisation (Eq. 1 fitted
+//!   to a bench-mode fill).
 //! - [`analysis`]: repetitions, key figures, expectations checked. [`report`]: the table and
 //!   verdict a run prints. [`suite`]: a folder of scenarios, JUnit XML.
 //! - [`trace`]: the JSON Lines trace (written as the session goes); [`trace::tools`]:
@@ -33,6 +35,7 @@ pub mod analysis;
 pub mod calibrate;
 pub mod cli;
 pub mod flash;
+pub mod identify;
 pub mod ports;
 pub mod report;
 pub mod runner;

@@ -8,8 +8,8 @@ use std::process::ExitCode;
 use anyhow::Context;
 use clap::Parser;
 use kneexo_harness::cli::{
-    CalibrateArgs, Cli, Command, ExportFormat, FlashArgs, ModelArgs, RunArgs, ServeArgs,
-    SimSubcommand, SuiteArgs, TraceCommand,
+    CalibrateArgs, Cli, Command, ExportFormat, FlashArgs, IdentifyCommand, IdentifyPumpArgs,
+    ModelArgs, RunArgs, ServeArgs, SimSubcommand, SuiteArgs, TraceCommand,
 };
 use kneexo_harness::runner::{RunOptions, run_scenario_with};
 use kneexo_harness::scenario::Scenario;
@@ -164,6 +164,7 @@ fn run(cli: Cli, interrupt: &Interrupt) -> anyhow::Result<u8> {
         Command::Sim(SimSubcommand::Serve(args)) => serve(&args, interrupt),
         Command::Flash(args) => flash(&args, interrupt.clone()),
         Command::Calibrate(args) => calibrate(&args, interrupt.clone()),
+        Command::Identify(IdentifyCommand::Pump(args)) => identify_pump(&args, interrupt.clone()),
         Command::Ports => {
             let list = ports::list().context("cannot list serial ports")?;
             if list.is_empty() {
@@ -247,6 +248,76 @@ fn flash(args: &FlashArgs, interrupt: Interrupt) -> anyhow::Result<u8> {
     Ok(EXIT_PASSED)
 }
 
+/// `kneexo-traces/NAME.sim.jsonl` (or `.avr.`) on a simulated target, `NAME.UNIXTIME.jsonl`
+/// otherwise.
+fn bench_trace(name: &str, target: &TargetSpec) -> std::path::PathBuf {
+    let stem = match target {
+        TargetSpec::Sim => "sim".to_string(),
+        TargetSpec::Avr { .. } => "avr".to_string(),
+        _ => std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map(|d| d.as_secs())
+            .unwrap_or(0)
+            .to_string(),
+    };
+    std::path::PathBuf::from(format!("kneexo-traces/{name}.{stem}.jsonl"))
+}
+
+fn identify_pump(args: &IdentifyPumpArgs, interrupt: Interrupt) -> anyhow::Result<u8> {
+    use kneexo_harness::identify::{PumpOptions, run_pump};
+    let target = match &args.port {
+        Some(port) => TargetSpec::parse(&format!("serial:{port}"))?,
+        None => TargetSpec::parse(&args.target)?,
+    };
+    let sim_control = args
+        .sim_control
+        .as_deref()
+        .map(TargetSpec::parse)
+        .transpose()?;
+    let pump = [kneexo_plant_sim::BD_04A_20L, kneexo_plant_sim::BD_07A_35L]
+        .into_iter()
+        .find(|p| p.name == args.pump)
+        .ok_or_else(|| {
+            anyhow::anyhow!(
+                "--pump `{}`: expected `BD-04A-20L` or `BD-07A-35L`",
+                args.pump
+            )
+        })?;
+    let trace = args
+        .trace
+        .clone()
+        .unwrap_or_else(|| bench_trace("identify-pump", &target));
+    let fit = run_pump(&PumpOptions {
+        target,
+        sim_control,
+        trace: trace.clone(),
+        fill_s: args.fill_s,
+        pump,
+        one_pam: !args.both_pams,
+        interrupt,
+    })?;
+    if args.json {
+        outln!("{}", serde_json::to_string_pretty(&fit)?);
+        return Ok(EXIT_PASSED);
+    }
+    outln!(
+        "p(t) = p_max (1 - e^(-t/k)): p_max = {:.3} bar, k = {:.4} s, R² = {:.4} ({} samples over {:.2} s, last {:.3} bar gauge)",
+        fit.p_max_bar,
+        fit.k_s,
+        fit.r2,
+        fit.samples,
+        fit.duration_s,
+        fit.last_bar
+    );
+    if fit.stopped_early {
+        outln!(
+            "the pump stopped before the fill time: the firmware cuts a bench pump at 5.5 bar gauge, so p_max is extrapolated from the curve below it"
+        );
+    }
+    outln!("trace: {}", trace.display());
+    Ok(EXIT_PASSED)
+}
+
 fn calibrate(args: &CalibrateArgs, interrupt: Interrupt) -> anyhow::Result<u8> {
     use kneexo_harness::calibrate::{self, CalibrateOptions, describe};
     let target = match &args.port {
@@ -258,18 +329,10 @@ fn calibrate(args: &CalibrateArgs, interrupt: Interrupt) -> anyhow::Result<u8> {
         .as_deref()
         .map(TargetSpec::parse)
         .transpose()?;
-    let trace = args.trace.clone().unwrap_or_else(|| {
-        let stem = match target {
-            TargetSpec::Sim => "sim".to_string(),
-            TargetSpec::Avr { .. } => "avr".to_string(),
-            _ => std::time::SystemTime::now()
-                .duration_since(std::time::UNIX_EPOCH)
-                .map(|d| d.as_secs())
-                .unwrap_or(0)
-                .to_string(),
-        };
-        std::path::PathBuf::from(format!("kneexo-traces/calibrate.{stem}.jsonl"))
-    });
+    let trace = args
+        .trace
+        .clone()
+        .unwrap_or_else(|| bench_trace("calibrate", &target));
     let done = calibrate::run(&CalibrateOptions {
         target,
         sim_control,

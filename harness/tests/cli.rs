@@ -673,6 +673,26 @@ fn calibrate_json_finds_a_sim_offset_and_traces_the_write() {
 }
 
 #[test]
+fn identify_pump_json_gives_the_papers_three_figures() {
+    let d = TempDir::new("identify");
+    let o = kneexo(&d.0, args!["identify", "pump", "--fill-s", "6", "--json"]);
+    assert_eq!(code(&o), 0, "{}", said(&o));
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).expect("JSON on stdout");
+    for key in ["p_max_bar", "k_s", "r2"] {
+        assert_number(&v[key], key);
+    }
+    let p_max = v["p_max_bar"].as_f64().unwrap();
+    assert!((3.2..3.45).contains(&p_max), "{}", said(&o));
+    let o = kneexo(&d.0, args!["identify", "pump", "--pump", "BD-99"]);
+    assert_eq!(code(&o), 2, "{}", said(&o));
+    assert!(
+        text(&o.stderr).contains("--pump `BD-99`: expected `BD-04A-20L` or `BD-07A-35L`"),
+        "{}",
+        said(&o)
+    );
+}
+
+#[test]
 fn calibrate_refuses_bad_offsets_and_offsets_on_hardware_before_opening_it() {
     let d = TempDir::new("calibrate-bad");
     let o = kneexo(&d.0, args!["calibrate", "--sim-offset", "knee=3"]);
