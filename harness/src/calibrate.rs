@@ -277,9 +277,10 @@ pub fn read(session: &mut Session<'_>) -> Result<StoredCalibration, SessionError
             what: "the calibration".into(),
             reason,
         }),
-        other => Err(SessionError::Transport(TransportError::Simulator(format!(
-            "the calibration read was answered with {other:?}"
-        )))),
+        other => Err(SessionError::Unexpected {
+            what: "the calibration read".into(),
+            answer: format!("{other:?}"),
+        }),
     }
 }
 

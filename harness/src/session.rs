@@ -74,6 +74,14 @@ pub enum SessionError {
         /// The target.
         target: String,
     },
+    /// The device answered a request with a message of another kind.
+    #[error("the device answered {what} with {answer}")]
+    Unexpected {
+        /// The request.
+        what: String,
+        /// The answer, in debug form.
+        answer: String,
+    },
     /// The device holds no valid sensor calibration, so it would refuse to arm.
     #[error(
         "the device has no valid sensor calibration ({state}) and refuses to arm: with the exo vented and unloaded, run `kneexo calibrate --target {target}` first"
