@@ -53,7 +53,7 @@ use crate::cycle::Cycle;
 use crate::detect::{Knee, KneeState};
 use crate::endpoint::{Admission, Endpoint, Session};
 use crate::limits::SETPOINT_CEILING_PA;
-use crate::measure::{Measurements, Scaling};
+use crate::measure::{Correction, Measurements, Scaling};
 use crate::outbox::{Answer, Outbox, calibration_len, config_len};
 use crate::pump::{self, PressureBand, Pump};
 use crate::received::{DerivedConfig, Received, Stage};
@@ -95,11 +95,21 @@ fn derived<'a>(
     slot.get_or_insert_with(|| Derived::new(calibration, settings))
 }
 
+/// The correction of a valid stored record.
+const fn correction_of(stored: &StoredCalibration) -> Option<Correction> {
+    match stored {
+        StoredCalibration::Valid(record) => Some(Correction::new(record)),
+        _ => None,
+    }
+}
+
 /// The control core.
 pub struct Controller {
     calibration: SensorCalibration,
-    /// The device's zeros, or why it has none; every sample is corrected by a valid one.
+    /// The device's zeros, or why it has none.
     stored: StoredCalibration,
+    /// A valid record's correction, applied to every sample.
+    correction: Option<Correction>,
     /// Where an accepted `WriteCalibration`'s record goes to be kept (the board's EEPROM).
     store: Option<fn(&CalibrationRecord)>,
     derived: Option<Derived>,
@@ -138,6 +148,7 @@ impl Controller {
         Controller {
             calibration,
             stored,
+            correction: correction_of(&stored),
             store: None,
             derived: None,
             settings: Settings::DEFAULT,
@@ -180,6 +191,7 @@ impl Controller {
     /// The calibration the board found in its storage at boot, before the first tick.
     pub fn load_calibration(&mut self, stored: StoredCalibration) {
         self.stored = stored;
+        self.correction = correction_of(&stored);
         self.outbox.set_calibration(stored);
     }
 
@@ -318,9 +330,9 @@ impl Controller {
     pub fn step(&mut self, now_us: u64, sample: &SensorSample) -> Actuators {
         let derived = derived(&mut self.derived, &self.calibration, &self.settings);
         let (band, ceiling_adc) = (derived.band, derived.ceiling_adc);
-        let sample = &match &self.stored {
-            StoredCalibration::Valid(record) => record.correct(sample),
-            _ => *sample,
+        let sample = &match &self.correction {
+            Some(correction) => correction.apply(sample),
+            None => *sample,
         };
         self.sample = *sample;
 
@@ -646,6 +658,11 @@ impl Controller {
         }
         if self.stored != StoredCalibration::Valid(record) {
             self.stored = StoredCalibration::Valid(record);
+            self.correction = Some(Correction::new(&record));
+            self.supervisor.rezero();
+            for knee in &mut self.knees {
+                knee.reset();
+            }
             self.outbox.set_calibration(self.stored);
             if let Some(store) = self.store {
                 store(&record);

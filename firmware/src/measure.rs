@@ -11,6 +11,7 @@
 //! [`READ_FAILED`] in that field of the [`SensorSample`]; no real reading has that value
 //! (encoder counts are 12 bit, ADC counts 10 bit).
 
+use kneexo_protocol::CalibrationRecord;
 use kneexo_protocol::plant::SensorSample;
 use kneexo_protocol::sensor::{ADC_MAX, AS5600_COUNTS_PER_REV, SensorCalibration};
 
@@ -182,9 +183,102 @@ impl Scaling {
     }
 }
 
+/// A calibration record as the step applies it (WIRE.md §5 "Calibration"): each reading
+/// moved by the nominal zero minus the record's, so that the scaling, the supervisor and
+/// the telemetry see a device with the nominal zeros. The differences are taken once, when
+/// the record comes into force; per sample it is 16-bit adds (a per-sample version in
+/// 32-bit arithmetic cost ≈ 0.9 KB of the ATmega2560's flash).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Correction {
+    /// Added to each encoder reading, modulo 4096.
+    angle_counts: [u16; 2],
+    /// Added to the pressure and the two load-cell readings, then clamped to 0 … 1023.
+    adc_counts: [i16; 3],
+}
+
+impl Correction {
+    /// The correction of a record (valid or not: the values' range is the caller's check).
+    pub const fn new(record: &CalibrationRecord) -> Correction {
+        let n = &CalibrationRecord::NOMINAL;
+        let rev = AS5600_COUNTS_PER_REV;
+        let (z, nz) = (record.angle_zero_counts, n.angle_zero_counts);
+        Correction {
+            angle_counts: [
+                (nz[0] + rev - z[0] % rev) % rev,
+                (nz[1] + rev - z[1] % rev) % rev,
+            ],
+            adc_counts: [
+                n.pressure_zero_adc as i16 - record.pressure_zero_adc as i16,
+                n.force_zero_adc[0] as i16 - record.force_zero_adc[0] as i16,
+                n.force_zero_adc[1] as i16 - record.force_zero_adc[1] as i16,
+            ],
+        }
+    }
+
+    /// The sample corrected: encoder counts modulo 4096 and ADC counts clamped to 0 … 1023
+    /// (a reading above 1023, which a 10-bit ADC does not give, first to 1023);
+    /// [`READ_FAILED`] stays.
+    #[inline(never)]
+    pub fn apply(&self, sample: &SensorSample) -> SensorSample {
+        let mut out = *sample;
+        for (c, d) in out.angle_counts.iter_mut().zip(self.angle_counts) {
+            if *c != READ_FAILED {
+                *c = c.wrapping_add(d) & (AS5600_COUNTS_PER_REV - 1);
+            }
+        }
+        let adc = |raw: u16, d: i16| {
+            if raw == READ_FAILED {
+                raw
+            } else {
+                (raw.min(ADC_MAX) as i16 + d).clamp(0, ADC_MAX as i16) as u16
+            }
+        };
+        out.pressure_adc = adc(out.pressure_adc, self.adc_counts[0]);
+        out.force_adc[0] = adc(out.force_adc[0], self.adc_counts[1]);
+        out.force_adc[1] = adc(out.force_adc[1], self.adc_counts[2]);
+        out
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn correction_moves_each_reading_to_the_nominal_zero() {
+        let r = CalibrationRecord {
+            angle_zero_counts: [1100, 4090],
+            pressure_zero_adc: 110,
+            force_zero_adc: [500, 530],
+        };
+        let c = Correction::new(&r);
+        let at_zero = SensorSample {
+            angle_counts: r.angle_zero_counts,
+            pressure_adc: r.pressure_zero_adc,
+            force_adc: r.force_zero_adc,
+        };
+        let n = CalibrationRecord::NOMINAL;
+        let z = c.apply(&at_zero);
+        assert_eq!(z.angle_counts, n.angle_zero_counts);
+        assert_eq!(z.pressure_adc, n.pressure_zero_adc);
+        assert_eq!(z.force_adc, n.force_zero_adc);
+        // 10 counts of flexion past a zero of 4090 wrap to 4; ADC clamps at the rails.
+        let c2 = c.apply(&SensorSample {
+            angle_counts: [READ_FAILED, 4],
+            pressure_adc: 1023,
+            force_adc: [0, READ_FAILED],
+        });
+        assert_eq!(c2.angle_counts, [READ_FAILED, 1034]);
+        assert_eq!(c2.pressure_adc, 1015);
+        assert_eq!(c2.force_adc, [12, READ_FAILED]);
+        // The nominal record corrects nothing.
+        let same = SensorSample {
+            angle_counts: [7, 4095],
+            pressure_adc: 0,
+            force_adc: [1023, 511],
+        };
+        assert_eq!(Correction::new(&n).apply(&same), same);
+    }
 
     #[test]
     fn the_affine_scaling_agrees_with_the_calibration_over_every_count() {

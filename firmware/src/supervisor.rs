@@ -190,6 +190,18 @@ impl Supervisor {
         self.limits = Some(CountLimits::new(scaling));
     }
 
+    /// The readings move by a new calibration: the rules that compare a reading with an
+    /// earlier one (jumps, the pressure-stuck window, the damper's anchors) start afresh,
+    /// so the step a new zero makes is not taken for a sensor fault.
+    pub fn rezero(&mut self) {
+        let p = &mut self.previous;
+        p.angle_ok = [false; 2];
+        p.pressure_ok = false;
+        p.force_ok = [false; 2];
+        self.pressure_window = None;
+        self.damper_anchor = [None; 2];
+    }
+
     /// The faults whose condition held at the last check: these cannot be cleared.
     /// `HeartbeatLost` is present while the host is silent and until a second valid frame
     /// arrived after the silence.

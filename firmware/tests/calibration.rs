@@ -173,3 +173,20 @@ fn the_store_sees_each_change_once() {
     );
     assert_eq!(STORED.load(Ordering::SeqCst), 2);
 }
+
+/// As the Mega 2560 runs the core: deferred framing (one message framed after each tick)
+/// and the split receive path. The write is answered, and the step its new zeros make in
+/// the corrected readings (20 load-cell counts ≈ 48 N in one tick, beyond the jump rule)
+/// is not taken for a sensor fault: the device arms.
+#[test]
+fn a_write_is_answered_under_deferred_framing_and_its_step_is_no_sensor_jump() {
+    let mut rig = booted_with(StoredCalibration::Valid(CalibrationRecord::NOMINAL));
+    rig.defer_framing(1);
+    rig.split_receive = true;
+    rig.ok(Command::WriteCalibration(offset_record()));
+    rig.ticks(50);
+    assert!(rig.ctl.faults().is_empty(), "{:?}", rig.ctl.faults());
+    rig.ok(Command::SetMode(Mode::Assisted));
+    rig.ok(Command::Arm);
+    assert_eq!(read(&mut rig), StoredCalibration::Valid(offset_record()));
+}

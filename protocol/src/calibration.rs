@@ -6,8 +6,9 @@
 //! scaling, the same for every device); a [`CalibrationRecord`] is what differs between two
 //! devices built alike: where each encoder reads a straight knee, what the pressure sensor
 //! reads vented and what each load cell reads unloaded. The device corrects every raw
-//! sample by the record ([`CalibrationRecord::correct`]) before it scales it, so a
-//! calibrated device reads 0 rad standing straight, the atmosphere vented and 0 N unloaded.
+//! sample by the record before it scales it (WIRE.md §5 "Calibration"; the firmware's
+//! `measure::Correction`), so a calibrated device reads 0 rad standing straight, the
+//! atmosphere vented and 0 N unloaded.
 //!
 //! What the device holds is a [`StoredCalibration`]: a valid record, or why it has none
 //! (nothing stored, a damaged record, a record of another layout). Without a valid record
@@ -21,8 +22,7 @@
 use postcard_schema::Schema;
 use serde::{Deserialize, Serialize};
 
-use crate::plant::{READ_FAILED, SensorSample};
-use crate::sensor::{ADC_MAX, AS5600_COUNTS_PER_REV, SensorCalibration};
+use crate::sensor::{AS5600_COUNTS_PER_REV, SensorCalibration};
 
 /// Layout version of the stored image. Moves when the image's layout or meaning changes; a
 /// device that finds another version refuses to use the record.
@@ -149,51 +149,6 @@ impl CalibrationRecord {
             self.force_zero_adc[1],
         ]
     }
-
-    /// The raw sample as a device with the nominal zeros would read it: each reading moved
-    /// by ([`CalibrationRecord::NOMINAL`]'s zero − this zero). Encoder counts wrap at 4096,
-    /// ADC counts clamp to 0 … 1023, and [`READ_FAILED`] stays. Integer work only (the
-    /// board does it every tick).
-    pub fn correct(&self, sample: &SensorSample) -> SensorSample {
-        let nominal = &CalibrationRecord::NOMINAL;
-        let angle = |i: usize| {
-            let raw = sample.angle_counts[i];
-            if raw == READ_FAILED {
-                return raw;
-            }
-            let shifted = raw
-                .wrapping_add(nominal.angle_zero_counts[i])
-                .wrapping_sub(self.angle_zero_counts[i]);
-            shifted & (AS5600_COUNTS_PER_REV - 1)
-        };
-        let adc = |raw: u16, zero: u16, nominal: u16| {
-            if raw == READ_FAILED {
-                return raw;
-            }
-            let moved = raw as i32 + nominal as i32 - zero as i32;
-            moved.clamp(0, ADC_MAX as i32) as u16
-        };
-        SensorSample {
-            angle_counts: [angle(0), angle(1)],
-            pressure_adc: adc(
-                sample.pressure_adc,
-                self.pressure_zero_adc,
-                nominal.pressure_zero_adc,
-            ),
-            force_adc: [
-                adc(
-                    sample.force_adc[0],
-                    self.force_zero_adc[0],
-                    nominal.force_zero_adc[0],
-                ),
-                adc(
-                    sample.force_adc[1],
-                    self.force_zero_adc[1],
-                    nominal.force_zero_adc[1],
-                ),
-            ],
-        }
-    }
 }
 
 #[cfg(test)]
@@ -277,28 +232,5 @@ mod tests {
             ..record()
         };
         assert!(!bad_angle.is_valid());
-    }
-
-    #[test]
-    fn correction_moves_each_reading_to_the_nominal_zero() {
-        let r = record();
-        let at_zero = SensorSample {
-            angle_counts: r.angle_zero_counts,
-            pressure_adc: r.pressure_zero_adc,
-            force_adc: r.force_zero_adc,
-        };
-        let c = r.correct(&at_zero);
-        assert_eq!(c.angle_counts, [1024, 1024]);
-        assert_eq!(c.pressure_adc, 102);
-        assert_eq!(c.force_adc, [512, 512]);
-        // 10 counts of flexion past a zero of 4090 wrap to 4; ADC clamps at the rails.
-        let c = r.correct(&SensorSample {
-            angle_counts: [READ_FAILED, 4],
-            pressure_adc: 1023,
-            force_adc: [0, READ_FAILED],
-        });
-        assert_eq!(c.angle_counts, [READ_FAILED, 1034]);
-        assert_eq!(c.pressure_adc, 1015);
-        assert_eq!(c.force_adc, [12, READ_FAILED]);
     }
 }

@@ -9,10 +9,12 @@
 //!
 //! A byte's erase-and-write takes 3.4 ms (datasheet), more than three control periods, so
 //! nothing waits for it: [`store`] (called by the core in the tick that accepts a
-//! `WriteCalibration`) copies the image and enables the interrupt; the interrupt, which
-//! fires whenever the EEPROM is ready, compares the stored bytes with the image from where
-//! it left off, starts the write of the first that differs and returns; with none left it
-//! disables itself. Unchanged bytes are never written (wear: the cells take ≈ 100 000
+//! `WriteCalibration`) copies the image and, unless a write is under way, starts the first
+//! byte's write itself; the EEPROM-ready interrupt, which fires when a write has ended,
+//! compares the stored bytes with the image from where it left off, starts the write of
+//! the first that differs and returns; with none left it disables itself. (The chip raises
+//! EE_READY whenever EERIE is set and the EEPROM idle, simavr only when a write ends: the
+//! first write started here works on both.) Unchanged bytes are never written (wear: the cells take ≈ 100 000
 //! writes each), and a second `store` during a write restarts the comparison on the new
 //! image. A reset during the write can leave a mixed image: its CRC then fails, and the
 //! next boot reads `Corrupt` and refuses to arm, as for any damaged record.
@@ -67,13 +69,26 @@ pub fn store(record: &CalibrationRecord) {
         // SAFETY: interrupts are off, so the EEPROM interrupt is not reading the image.
         unsafe { *PENDING.0.get() = image };
         NEXT.store(0, Ordering::Relaxed);
-        eeprom().eecr().modify(|_, w| w.eerie().set_bit());
+        if eeprom().eecr().read().eepe().bit_is_set() {
+            // A write is under way: its end's interrupt goes on with the new image.
+            eeprom().eecr().modify(|_, w| w.eerie().set_bit());
+        } else {
+            advance();
+        }
     });
 }
 
 #[avr_device::interrupt(atmega2560)]
 fn EE_READY() {
-    // SAFETY: see `Pending`: the main loop does not touch the image while this runs.
+    advance();
+}
+
+/// Starts the write of the next image byte that differs from the EEPROM's and enables the
+/// interrupt for its end, or with none left disables the interrupt. The EEPROM must be
+/// idle and the interrupts off.
+fn advance() {
+    // SAFETY: see `Pending`: the image is written only with interrupts off, and this runs
+    // with them off.
     let image = unsafe { &*PENDING.0.get() };
     let mut i = NEXT.load(Ordering::Relaxed) as usize;
     while i < CALIBRATION_IMAGE_LEN {
@@ -81,6 +96,7 @@ fn EE_READY() {
         if read_byte(address) != image[i] {
             NEXT.store(i as u8 + 1, Ordering::Relaxed);
             write_byte(address, image[i]);
+            eeprom().eecr().modify(|_, w| w.eerie().set_bit());
             return;
         }
         i += 1;
@@ -90,7 +106,7 @@ fn EE_READY() {
 }
 
 /// Starts the erase-and-write of one byte (EEPM 0: atomic). The EEPROM must be idle and the
-/// interrupts off (the EEPROM interrupt's own context).
+/// interrupts off (the timed sequence must not be interrupted).
 fn write_byte(address: u16, value: u8) {
     let e = eeprom();
     e.eear().write(|w| w.set(address));
