@@ -186,8 +186,9 @@ impl Scaling {
 /// A calibration record as the step applies it (WIRE.md §5 "Calibration"): each reading
 /// moved by the nominal zero minus the record's, so that the scaling, the supervisor and
 /// the telemetry see a device with the nominal zeros. The differences are taken once, when
-/// the record comes into force; per sample it is 16-bit adds (a per-sample version in
-/// 32-bit arithmetic cost ≈ 0.9 KB of the ATmega2560's flash).
+/// the record comes into force; per sample it is 16-bit adds, out of line: ≈ 0.7 KB of the
+/// ATmega2560's flash in the probe (the same correction in 32-bit arithmetic inside the step
+/// took ≈ 0.9 KB).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct Correction {
     /// Added to each encoder reading, modulo 4096.
