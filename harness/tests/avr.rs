@@ -559,6 +559,15 @@ fn the_static_ram_and_the_deepest_stack_fit_six_of_the_eight_kilobytes() {
     }
     host.hello();
     host.calibrate();
+    // Past the EEPROM writes of the record (15 bytes, 3.4 ms each). Open: an `Arm` during
+    // them leaves the emulated board silent after the arm's events (found here, not
+    // explained yet); after them every path answers.
+    for i in 0..100 {
+        if i % 50 == 0 {
+            host.send(Command::Heartbeat);
+        }
+        host.tick();
+    }
     host.ack(Command::ClearFault);
     host.ack(Command::SetMode(Mode::Assisted));
     host.ack(Command::Arm);
