@@ -560,8 +560,10 @@ fn the_static_ram_and_the_deepest_stack_fit_six_of_the_eight_kilobytes() {
     host.hello();
     host.calibrate();
     // Past the EEPROM writes of the record (15 bytes, 3.4 ms each). Open: an `Arm` during
-    // them leaves the emulated board silent after the arm's events (found here, not
-    // explained yet); after them every path answers.
+    // them leaves the emulated board silent after the arm's events — likely the idle-time
+    // framing starving once an interrupt lengthened a framing (the same silence as this
+    // base's failing paper-session and answer-path tests), not proven; after them every
+    // path answers.
     for i in 0..100 {
         if i % 50 == 0 {
             host.send(Command::Heartbeat);
