@@ -18,6 +18,10 @@
 //!   driven by the device's state for a person in the exo), heartbeats,
 //!   the safe ending. [`operator`]: the person at the bench (cues, confirmation, stop key).
 //!   [`runner`]: a scenario file from start to verdict.
+//! - [`calibrate`]: `kneexo calibrate`, the sensor zeros stored on the device, and the
+//!   calibration check before arming.
+//! - [`identify`]: `kneexo identify pump`, the paper's pump characterisation (Eq. 1 fitted
+//!   to a bench-mode fill).
 //! - [`analysis`]: repetitions, key figures, expectations checked. [`report`]: the table and
 //!   verdict a run prints. [`suite`]: a folder of scenarios, JUnit XML.
 //! - [`trace`]: the JSON Lines trace (written as the session goes); [`trace::tools`]:
@@ -30,8 +34,10 @@
 #![warn(missing_docs)]
 
 pub mod analysis;
+pub mod calibrate;
 pub mod cli;
 pub mod flash;
+pub mod identify;
 pub mod live;
 pub mod operator;
 pub mod ports;

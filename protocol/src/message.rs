@@ -13,6 +13,7 @@
 use postcard_schema::Schema;
 use serde::{Deserialize, Serialize};
 
+use crate::calibration::{CalibrationRecord, StoredCalibration};
 use crate::types::{Actuators, Board, Cause, Fault, FaultFlags, Leg, Mode, Phase, ResetCause};
 
 /// A host request: an id the device echoes in its answer, and the command.
@@ -74,6 +75,12 @@ pub enum Command {
     },
     /// Reads the configuration in force back; answered by [`DeviceMessage::Config`].
     ReadConfig,
+    /// Reads the device's sensor calibration; answered by [`DeviceMessage::Calibration`].
+    ReadCalibration,
+    /// Puts a sensor calibration in force and stores it on the device (only while disarmed;
+    /// `InvalidValue` when a value is out of range,
+    /// [`crate::calibration::CalibrationRecord::is_valid`]).
+    WriteCalibration(CalibrationRecord),
 }
 
 /// The controller's parameters.
@@ -135,18 +142,21 @@ mod variant {
     pub const EVENT: u32 = 4;
     pub const PONG: u32 = 5;
     pub const CONFIG: u32 = 6;
+    pub const CALIBRATION: u32 = 7;
 }
 
 impl DeviceToHost {
     /// The pieces [`DeviceToHost::append_piece`] serializes this message in, each 20–110 µs
     /// of postcard on the ATmega2560 (a telemetry frame in one go ≈ 350 µs, an event
-    /// ≈ 180 µs): six for a telemetry frame, three for an event, two for a hello reply or a
-    /// configuration, one for an ack, a nack or a pong.
+    /// ≈ 180 µs): six for a telemetry frame, three for an event, two for a hello reply, a
+    /// configuration or a calibration, one for an ack, a nack or a pong.
     pub fn pieces(&self) -> u8 {
         match self.message {
             DeviceMessage::Telemetry(_) => 6,
             DeviceMessage::Event(_) => 3,
-            DeviceMessage::HelloReply(_) | DeviceMessage::Config { .. } => 2,
+            DeviceMessage::HelloReply(_)
+            | DeviceMessage::Config { .. }
+            | DeviceMessage::Calibration { .. } => 2,
             DeviceMessage::Ack { .. } | DeviceMessage::Nack { .. } | DeviceMessage::Pong { .. } => {
                 1
             }
@@ -159,8 +169,8 @@ impl DeviceToHost {
     /// with nothing between them, so a message is cut between fields, `seq` and the variant
     /// always in the first piece: a telemetry frame after `time_us`, after each leg, after
     /// the faults and after the overruns (the link counters last); an event after the
-    /// variant and after `time_us`; a hello reply and a configuration after the variant
-    /// (and the request id). A `k` past the last piece appends nothing.
+    /// variant and after `time_us`; a hello reply, a configuration and a calibration after
+    /// the variant (and the request id). A `k` past the last piece appends nothing.
     ///
     /// The message as a whole is never serialized here, so a device that frames only
     /// through this links postcard's code for the pieces alone.
@@ -209,6 +219,10 @@ impl DeviceToHost {
                 frame.append(ring, &(seq, variant::CONFIG, request_id))
             }
             (DeviceMessage::Config { config, .. }, 1) => frame.append(ring, config),
+            (DeviceMessage::Calibration { request_id, .. }, 0) => {
+                frame.append(ring, &(seq, variant::CALIBRATION, request_id))
+            }
+            (DeviceMessage::Calibration { stored, .. }, 1) => frame.append(ring, stored),
             _ => Ok(()),
         }
     }
@@ -250,6 +264,13 @@ pub enum DeviceMessage {
         /// The active configuration (the defaults until a `Configure` in this session).
         config: Config,
     },
+    /// Answer to [`Command::ReadCalibration`]: the device's calibration, or why it has none.
+    Calibration {
+        /// The request answered.
+        request_id: u16,
+        /// What the device holds.
+        stored: StoredCalibration,
+    },
 }
 
 impl DeviceMessage {
@@ -261,7 +282,8 @@ impl DeviceMessage {
             DeviceMessage::Ack { request_id }
             | DeviceMessage::Nack { request_id, .. }
             | DeviceMessage::Pong { request_id, .. }
-            | DeviceMessage::Config { request_id, .. } => Some(request_id),
+            | DeviceMessage::Config { request_id, .. }
+            | DeviceMessage::Calibration { request_id, .. } => Some(request_id),
             DeviceMessage::Telemetry(_) | DeviceMessage::Event(_) => None,
         }
     }
@@ -326,6 +348,9 @@ pub enum NackReason {
     /// `HeartbeatLost` stays latched: no valid host frame arrived between the silence and
     /// this `ClearFault` (the heartbeats have not resumed).
     HeartbeatNotResumed,
+    /// `Arm` refused: the device has no valid sensor calibration (none stored, a damaged
+    /// record or one of another version); write one with `WriteCalibration` first.
+    NotCalibrated,
 }
 
 /// "No reading" in a telemetry field of type `i16` (knee angle, knee velocity, cylinder
