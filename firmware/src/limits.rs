@@ -56,6 +56,21 @@ pub const FORCE_JUMP_N: f32 = 250.0;
 pub const STUCK_PRESSURE_WINDOW_US: u64 = 3_000_000;
 /// See [`STUCK_PRESSURE_WINDOW_US`]; 2 ADC counts ≈ 2.4 kPa.
 pub const STUCK_PRESSURE_RISE_COUNTS: u16 = 2;
+/// Air-leak rules: a fall of the manifold reading of more than this many counts below the
+/// window's first reading (≈ 14.6 kPa, 0.15 bar) while nothing may let air out: the pump
+/// feeding a closed manifold (air only enters), or the pump off with both legs holding
+/// their air (PAMs and manifold sealed by the check valve and valve 2). Derived from what a
+/// healthy sealed volume can show: the transducer's noise (σ ≈ 0.3 count) and quantisation
+/// (1 count), a 1-count drift over 2.4 s as the charged air settles, the 2-count dip when
+/// the pump starts right after an air return, and a noisy transducer of σ = 2 counts
+/// (the difference of two readings has σ ≈ 2.8 counts: 12 counts is 4.3 σ).
+pub const AIR_LEAK_FALL_COUNTS: u16 = 12;
+/// The sealed-decay rule's window, µs (3 s, as [`STUCK_PRESSURE_WINDOW_US`]): its first
+/// reading is renewed at each window's end, so that a slow fall (the charged air settling,
+/// a leak of less than 12 counts in 3 s, which the top-up keeps up with) never adds up, and
+/// a swing of the reading within a window (the knee moving the PAMs) counts only as far as
+/// it ends below the window's start.
+pub const SEALED_WINDOW_US: u64 = 3_000_000;
 /// Angle-stuck rule: in the damper (cylinder sealed on its own), a load-cell rise of more
 /// than this, N (≈ 2 bar on the piston), needs the piston, hence the knee, to move.
 pub const STUCK_ANGLE_FORCE_RISE_N: f32 = 100.0;

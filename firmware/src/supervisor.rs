@@ -12,14 +12,36 @@
 //! | encoder read failed ([`READ_FAILED`], counts > 4095) or angle outside 145°…−10° | `AngleSensor*` | while so |
 //! | ADC outside the electrical window (open / short / read failed) | `PressureSensor`, `ForceSensor*` | while so |
 //! | step between two samples faster than physics allows (jump) | the sensor's | — |
-//! | pump running into a closed manifold, pressure not rising for 3 s (stuck) | `PressureSensor` | — |
+//! | pump running into a closed manifold, pressure not rising for 3 s | `PumpNoRise` | — |
+//! | pump running into a closed manifold, pressure falling by more than [`AIR_LEAK_FALL_COUNTS`] | `AirLeak` | — |
+//! | pump off, both legs holding their air, pressure falling by more than [`AIR_LEAK_FALL_COUNTS`] within [`SEALED_WINDOW_US`] | `AirLeak` | — |
 //! | damper sealed, load cell up by 100 N, encoder unmoved (stuck) | `AngleSensor*` | — |
 //! | pump on longer than [`PUMP_TIMEOUT_US`] | `PumpTimeout` | while on |
 //! | no valid host frame for the heartbeat timeout | `HeartbeatLost` | until a frame arrived before the `ClearFault` frame |
 //!
-//! A dead pump also trips the pressure-stuck rule: the two are indistinguishable from the
-//! sensors, and either way the device must stop. The emergency stop and the ceilings on
-//! commands are enforced by the controller ([`crate::controller`]).
+//! **Attribution, and where the sensors cannot tell.** One transducer sees the manifold
+//! and both PAMs; nothing measures the pump's current or the pump line. So:
+//! - A flat reading while the pump feeds a closed manifold is `PumpNoRise`: a dead pump,
+//!   valve P stuck venting, a leak of the pump line, a PAM or manifold leak the pump only
+//!   balances, and a frozen transducer all look alike (a frozen transducer shows no noise,
+//!   but the live one's 0.3-count noise often shows none either, so that is no test).
+//! - A falling reading where air may only enter (pumping) or nowhere may leave (sealed hold)
+//!   is `AirLeak`: a dead pump or a frozen transducer cannot make it fall. Which chamber
+//!   leaks (left PAM, right PAM, manifold: one volume at the transducer) and a leg's valve 2
+//!   stuck joining its PAM to the vented cylinder cannot be told apart. A leak small enough
+//!   for the top-up to keep up with is not a fault (the cycle's pressures hold).
+//! - A cylinder leak shows on no rule: the cylinder is vented except in the damper, torque
+//!   and air return, where its force depends on the subject's movement.
+//! - A stuck encoder is seen only in the damper, where the cylinder is sealed on its own and
+//!   only the knee's movement can raise its force. In torque and the air return the cylinder
+//!   is joined to its PAM: its force rises as it fills, in tens of ms and without the knee
+//!   moving, so a rise there says nothing of the encoder. Seated or standing with the
+//!   cylinder vented, a stuck encoder reads what a still knee would; stuck in torque, the
+//!   leg stays in torque (standing is never detected) and the fault is found only if a
+//!   later damper comes.
+//!
+//! The emergency stop and the ceilings on commands are enforced by the controller
+//! ([`crate::controller`]).
 
 use kneexo_protocol::plant::SensorSample;
 use kneexo_protocol::sensor::{ADC_MAX, AS5600_COUNTS_PER_REV};
@@ -27,9 +49,10 @@ use kneexo_protocol::{Actuators, Fault, FaultFlags, Leg, LegValves, Valve};
 
 use crate::CONTROL_PERIOD_US;
 use crate::limits::{
-    ANGLE_PLAUSIBLE_MAX_RAD, ANGLE_PLAUSIBLE_MIN_RAD, CYLINDER_TRIP_FORCE_N, FORCE_JUMP_N,
-    KNEE_RATE_MAX_RAD_S, MANIFOLD_TRIP_PA, PRESSURE_JUMP_PA, PUMP_TIMEOUT_US, STUCK_ANGLE_COUNTS,
-    STUCK_ANGLE_FORCE_RISE_N, STUCK_PRESSURE_RISE_COUNTS, STUCK_PRESSURE_WINDOW_US,
+    AIR_LEAK_FALL_COUNTS, ANGLE_PLAUSIBLE_MAX_RAD, ANGLE_PLAUSIBLE_MIN_RAD, CYLINDER_TRIP_FORCE_N,
+    FORCE_JUMP_N, KNEE_RATE_MAX_RAD_S, MANIFOLD_TRIP_PA, PRESSURE_JUMP_PA, PUMP_TIMEOUT_US,
+    SEALED_WINDOW_US, STUCK_ANGLE_COUNTS, STUCK_ANGLE_FORCE_RISE_N, STUCK_PRESSURE_RISE_COUNTS,
+    STUCK_PRESSURE_WINDOW_US,
 };
 use crate::measure::{ANGLE_LSB_RAD, READ_FAILED, Scaling};
 
@@ -153,6 +176,7 @@ pub struct Supervisor {
     limits: Option<CountLimits>,
     previous: Previous,
     pressure_window: Option<(u64, u16)>,
+    sealed_window: Option<(u64, u16)>,
     damper_anchor: [Option<(u16, u16)>; 2],
     pump_on_since_us: Option<u64>,
     watchdog: Watchdog,
@@ -174,6 +198,7 @@ impl Supervisor {
                 force_ok: [false; 2],
             },
             pressure_window: None,
+            sealed_window: None,
             damper_anchor: [None; 2],
             pump_on_since_us: None,
             watchdog: Watchdog {
@@ -301,8 +326,8 @@ impl Supervisor {
         self.check_leg(Leg::Right, &mut legs);
         let (mut present, mut found) = (legs.present, legs.found);
 
-        // Pressure stuck: the pump runs into a closed manifold (valve P closed, no leg
-        // venting), so the reading must rise.
+        // No rise: the pump runs into a closed manifold (valve P closed, no leg venting), so
+        // the reading must rise; falling, the air leaves faster than the pump adds it.
         let closed_manifold = driven.pump()
             && driven.energised(Valve::Pump)
             && driven.leg(Leg::Left) != LegValves::RELEASE_ALL
@@ -312,13 +337,33 @@ impl Supervisor {
                 if pressure_adc > adc.saturating_add(STUCK_PRESSURE_RISE_COUNTS) {
                     Some((now_us, pressure_adc))
                 } else {
-                    if now_us.saturating_sub(since) >= STUCK_PRESSURE_WINDOW_US {
-                        found = found.with(Fault::PressureSensor);
+                    if pressure_adc.saturating_add(AIR_LEAK_FALL_COUNTS) < adc {
+                        found = found.with(Fault::AirLeak);
+                    } else if now_us.saturating_sub(since) >= STUCK_PRESSURE_WINDOW_US {
+                        found = found.with(Fault::PumpNoRise);
                     }
                     Some((since, adc))
                 }
             }
             None if closed_manifold && pressure_ok => Some((now_us, pressure_adc)),
+            _ => None,
+        };
+
+        // Sealed decay: pump off and both legs holding their air (PAM isolated from the
+        // vented cylinder), the manifold and PAMs are sealed; the reading must not fall.
+        let sealed = !driven.pump()
+            && driven.leg(Leg::Left) == LegValves::HOLD_AIR
+            && driven.leg(Leg::Right) == LegValves::HOLD_AIR;
+        self.sealed_window = match self.sealed_window {
+            Some((since, adc))
+                if sealed && pressure_ok && now_us.saturating_sub(since) < SEALED_WINDOW_US =>
+            {
+                if pressure_adc.saturating_add(AIR_LEAK_FALL_COUNTS) < adc {
+                    found = found.with(Fault::AirLeak);
+                }
+                Some((since, adc))
+            }
+            _ if sealed && pressure_ok => Some((now_us, pressure_adc)),
             _ => None,
         };
 
@@ -525,13 +570,13 @@ mod tests {
     fn a_flat_pressure_is_stuck_only_while_the_pump_feeds_a_closed_manifold() {
         let closed = closed_manifold();
         assert!(closed.pump() && closed.energised(Valve::Pump));
-        assert!(flat_pressure_while_pumping(closed).contains(Fault::PressureSensor));
+        assert!(flat_pressure_while_pumping(closed).contains(Fault::PumpNoRise));
         // Valve P open: the pump vents, the pressure need not rise.
         let vented = closed.with_valve(Valve::Pump, kneexo_protocol::ValvePosition::One);
-        assert!(!flat_pressure_while_pumping(vented).contains(Fault::PressureSensor));
+        assert!(!flat_pressure_while_pumping(vented).contains(Fault::PumpNoRise));
         // A leg releasing all: the manifold vents through it.
         let releasing = closed.with_leg(Leg::Right, LegValves::RELEASE_ALL);
-        assert!(!flat_pressure_while_pumping(releasing).contains(Fault::PressureSensor));
+        assert!(!flat_pressure_while_pumping(releasing).contains(Fault::PumpNoRise));
     }
 
     fn closed_manifold() -> Actuators {
@@ -568,7 +613,7 @@ mod tests {
             }
             found = FaultFlags(found.0 | sup.check(ms * 1_000, &sample, closed, &scaling).0);
         }
-        found.contains(Fault::PressureSensor)
+        found.contains(Fault::PumpNoRise)
     }
 
     #[test]
@@ -627,7 +672,7 @@ mod tests {
             let driven = if ms < first_closed_ms { vented } else { closed };
             let found = sup.check(ms * 1_000, &sample, driven, &scaling);
             let due = ms >= first_closed_ms + window_ms;
-            assert_eq!(found.contains(Fault::PressureSensor), due, "at {ms} ms");
+            assert_eq!(found.contains(Fault::PumpNoRise), due, "at {ms} ms");
         }
     }
 
@@ -748,6 +793,101 @@ mod tests {
         }
         // Sealed, but the force rose less than the rule's threshold.
         assert!(!force_rises_with_the_knee_unmoved(LegValves::DAMPER, 50.0));
+    }
+
+    /// The pump feeds a closed manifold; after 1 s the reading steps down by `fall_counts`
+    /// and stays there for 0.5 s. What the supervisor finds.
+    fn pumping_after_a_fall_of(fall_counts: u16) -> FaultFlags {
+        let (mut sup, scaling, mut sample) = setup();
+        let closed = closed_manifold();
+        let start = sample.pressure_adc;
+        let mut found = FaultFlags::NONE;
+        for ms in 2..1_502u64 {
+            if ms == 1_000 {
+                sample.pressure_adc = start - fall_counts;
+            }
+            found = FaultFlags(found.0 | sup.check(ms * 1_000, &sample, closed, &scaling).0);
+        }
+        found
+    }
+
+    #[test]
+    fn a_fall_of_more_than_the_leak_threshold_while_pumping_is_a_leak() {
+        assert_eq!(pumping_after_a_fall_of(0), FaultFlags::NONE);
+        assert_eq!(
+            pumping_after_a_fall_of(AIR_LEAK_FALL_COUNTS),
+            FaultFlags::NONE
+        );
+        assert_eq!(
+            pumping_after_a_fall_of(AIR_LEAK_FALL_COUNTS + 1),
+            FaultFlags::NONE.with(Fault::AirLeak)
+        );
+    }
+
+    fn holding() -> Actuators {
+        Actuators::SAFE
+            .with_leg(Leg::Left, LegValves::HOLD_AIR)
+            .with_leg(Leg::Right, LegValves::HOLD_AIR)
+    }
+
+    /// Pump off, with `driven` valves; the reading falls one count every `ms_per_count` ms
+    /// for 6 s, by at most `fall_counts` in all. Whether the supervisor finds a leak.
+    fn sealed_reading_falls(driven: Actuators, fall_counts: u16, ms_per_count: u64) -> bool {
+        let (mut sup, scaling, mut sample) = setup();
+        let start = sample.pressure_adc;
+        let mut leak = false;
+        for ms in 2..6_002u64 {
+            let fallen = ((ms - 2) / ms_per_count).min(fall_counts as u64) as u16;
+            sample.pressure_adc = start - fallen;
+            leak |= sup
+                .check(ms * 1_000, &sample, driven, &scaling)
+                .contains(Fault::AirLeak);
+        }
+        leak
+    }
+
+    #[test]
+    fn a_sealed_hold_leaks_when_the_reading_falls_by_more_than_the_threshold_in_a_window() {
+        let fast = 100;
+        assert!(!sealed_reading_falls(holding(), AIR_LEAK_FALL_COUNTS, fast));
+        assert!(sealed_reading_falls(
+            holding(),
+            AIR_LEAK_FALL_COUNTS + 1,
+            fast
+        ));
+        // The same fall spread over more than a window is renewed away (a slow settling).
+        let slow = SEALED_WINDOW_US / 1_000 / AIR_LEAK_FALL_COUNTS as u64 + 1;
+        assert!(!sealed_reading_falls(holding(), 60, slow));
+        // Not sealed: the pump running (the no-rise rule watches that), a leg in torque,
+        // damper or releasing (the knee moves the air between PAM and cylinder).
+        let fall = AIR_LEAK_FALL_COUNTS + 10;
+        assert!(!sealed_reading_falls(holding().with_pump(true), fall, fast));
+        for valves in [LegValves::TORQUE, LegValves::DAMPER, LegValves::RELEASE_ALL] {
+            let driven = holding().with_leg(Leg::Right, valves);
+            assert!(!sealed_reading_falls(driven, fall, fast), "{valves:?}");
+            let driven = holding().with_leg(Leg::Left, valves);
+            assert!(!sealed_reading_falls(driven, fall, fast), "{valves:?}");
+        }
+    }
+
+    #[test]
+    fn a_sealed_fall_counts_from_the_windows_first_reading_not_from_a_peak() {
+        // Up 20 counts at 0.5 s (the knee moving the PAMs), back by 1.5 s: no lower than
+        // the window's first reading, no leak; 13 counts below it is one.
+        for (end_below, leak) in [(0, false), (AIR_LEAK_FALL_COUNTS + 1, true)] {
+            let (mut sup, scaling, mut sample) = setup();
+            let start = sample.pressure_adc;
+            let mut found = FaultFlags::NONE;
+            for ms in 2..2_002u64 {
+                sample.pressure_adc = match ms {
+                    500..1_500 => start + 20,
+                    1_500.. => start - end_below,
+                    _ => start,
+                };
+                found = FaultFlags(found.0 | sup.check(ms * 1_000, &sample, holding(), &scaling).0);
+            }
+            assert_eq!(found.contains(Fault::AirLeak), leak, "{end_below} below");
+        }
     }
 
     #[test]

@@ -204,10 +204,11 @@ fn a_rise_closes_the_clutch_before_the_pam_feeds_the_cylinder() {
 fn holding_below_the_band_tops_up_and_the_next_repetition_starts_charged() {
     let mut rig = standing();
     ramp(&mut rig, 100.0, 1_500);
-    hold(&mut rig, 1_000);
-    assert_eq!(rig.phases(), BOTH(Phase::Holding));
+    rig.until(1_000, |r| r.phases() == BOTH(Phase::AirReturn));
+    // The air return ends below the band: the cylinders' air does not refill the PAMs to
+    // the setpoint. (A sealed hold whose reading falls that far is a leak.)
     ramp_pressure(&mut rig, 2.46, 200);
-    assert_eq!(rig.phases(), BOTH(Phase::Charging));
+    rig.until(1_000, |r| r.phases() == BOTH(Phase::Charging));
     assert_eq!(
         rig.phase_changes(Leg::Left).last(),
         Some(&(Phase::Holding, Phase::Charging, Cause::TopUp))

@@ -137,12 +137,21 @@ fn jumps_between_samples_fault_the_sensor() {
 }
 
 #[test]
-fn a_pressure_reading_that_does_not_rise_while_pumping_is_stuck() {
+fn a_pressure_reading_that_does_not_rise_while_pumping_is_no_rise() {
     let mut rig = charging();
     hold(&mut rig, 2_900);
     assert!(rig.ctl.faults().is_empty());
     hold(&mut rig, 200);
-    assert_tripped(&mut rig, Fault::PressureSensor, Cause::Fault);
+    assert_tripped(&mut rig, Fault::PumpNoRise, Cause::Fault);
+}
+
+#[test]
+fn a_pressure_reading_that_falls_while_pumping_is_a_leak() {
+    let mut rig = charging();
+    ramp_pressure(&mut rig, 1.0, 300);
+    // A fall of 0.2 bar (≈ 16 counts) over 0.5 s while the pump feeds the closed manifold.
+    ramp_pressure(&mut rig, 0.8, 500);
+    assert_tripped(&mut rig, Fault::AirLeak, Cause::Fault);
 }
 
 #[test]

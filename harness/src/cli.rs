@@ -22,6 +22,9 @@ pub enum Command {
     Run(RunArgs),
     /// Run every scenario (*.toml) of a folder; optionally write JUnit XML.
     Suite(SuiteArgs),
+    /// The fault campaign: every injectable fault at every phase of the cycle, on each leg,
+    /// in the simulator; prints the table (docs/FAULTS.md).
+    Campaign(CampaignArgs),
     /// Print the plant model's report: Table I and the calibrated sit-stand cycle.
     Model(ModelArgs),
     /// Look at traces.
@@ -193,6 +196,38 @@ pub struct SuiteArgs {
     /// Also export each scenario's trace beside it (see `kneexo run --export`).
     #[arg(long, value_enum)]
     pub export: Vec<ExportFormat>,
+    /// Scenarios run at once on an in-process target (`sim`, `avr`); a serial or TCP
+    /// target runs them one by one. Default: the machine's cores.
+    #[arg(long, short = 'j')]
+    pub jobs: Option<usize>,
+}
+
+/// Arguments of `kneexo campaign`.
+#[derive(Debug, Args)]
+pub struct CampaignArgs {
+    /// Scenarios at once (default: the machine's cores).
+    #[arg(long, short = 'j')]
+    pub jobs: Option<usize>,
+    /// Write the generated scenarios here (`PHASE/INJECTION.toml`) and keep them, to run
+    /// elsewhere with `kneexo run` or `kneexo suite`; without it they go to a temporary
+    /// folder that is removed.
+    #[arg(long, value_name = "DIR")]
+    pub emit: Option<PathBuf>,
+    /// Only write the scenarios (with `--emit`); run nothing.
+    #[arg(long, requires = "emit")]
+    pub emit_only: bool,
+    /// Keep the traces here (default: a temporary folder, removed).
+    #[arg(long, value_name = "DIR")]
+    pub traces: Option<PathBuf>,
+    /// Print the table as JSON instead of Markdown.
+    #[arg(long)]
+    pub json: bool,
+    /// Write JUnit XML here (one suite per case, one test case per expectation).
+    #[arg(long, value_name = "FILE")]
+    pub junit: Option<PathBuf>,
+    /// Run the deterministic subset the snapshot test holds instead of the whole matrix.
+    #[arg(long)]
+    pub subset: bool,
 }
 
 /// Arguments of `kneexo model`.

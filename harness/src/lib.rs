@@ -17,7 +17,8 @@
 //! - [`session`]: handshake, configuration, the timeline of cues and actions, heartbeats,
 //!   the safe ending. [`runner`]: a scenario file from start to verdict.
 //! - [`analysis`]: repetitions, key figures, expectations checked. [`report`]: the table and
-//!   verdict a run prints. [`suite`]: a folder of scenarios, JUnit XML.
+//!   verdict a run prints. [`suite`]: a folder of scenarios, JUnit XML. [`campaign`]: the
+//!   generated fault campaign and its table.
 //! - [`trace`]: the JSON Lines trace (written as the session goes); [`trace::tools`]:
 //!   summary and diff; [`trace::snapshot`]: the discrete outcome the snapshot tests hold.
 //! - [`serve`]: `kneexo sim serve`, the virtual exo on wall-clock time behind a pty or TCP
@@ -28,6 +29,7 @@
 #![warn(missing_docs)]
 
 pub mod analysis;
+pub mod campaign;
 pub mod cli;
 pub mod flash;
 pub mod ports;

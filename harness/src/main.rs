@@ -3,13 +3,14 @@
 //! 0 every expectation held, 1 an expectation failed (or traces differ), 2 the harness could
 //! not run (bad file, no device, version mismatch, interrupted).
 
+use std::path::Path;
 use std::process::ExitCode;
 
 use anyhow::Context;
 use clap::Parser;
 use kneexo_harness::cli::{
-    Cli, Command, ExportFormat, FlashArgs, ModelArgs, RunArgs, ServeArgs, SimSubcommand, SuiteArgs,
-    TraceCommand,
+    CampaignArgs, Cli, Command, ExportFormat, FlashArgs, ModelArgs, RunArgs, ServeArgs,
+    SimSubcommand, SuiteArgs, TraceCommand,
 };
 use kneexo_harness::runner::{RunOptions, run_scenario_with};
 use kneexo_harness::scenario::Scenario;
@@ -92,6 +93,7 @@ fn run(cli: Cli, interrupt: &Interrupt) -> anyhow::Result<u8> {
     match cli.command {
         Command::Run(args) => run_one(&args, interrupt),
         Command::Suite(args) => run_suite(&args, interrupt),
+        Command::Campaign(args) => campaign(&args, interrupt),
         Command::Model(args) => model(&args),
         Command::Trace(TraceCommand::Summary { trace }) => {
             let t = Trace::read(&trace)?;
@@ -304,6 +306,66 @@ fn run_one(args: &RunArgs, interrupt: &Interrupt) -> anyhow::Result<u8> {
     })
 }
 
+fn campaign(args: &CampaignArgs, interrupt: &Interrupt) -> anyhow::Result<u8> {
+    use kneexo_harness::campaign::{self, CampaignOptions};
+    let cases = if args.subset {
+        campaign::subset()
+    } else {
+        campaign::cases()
+    };
+    if args.emit_only {
+        let dir = args.emit.as_deref().unwrap_or(Path::new("."));
+        campaign::emit(&cases, dir)?;
+        outln!("{} scenarios written below {}", cases.len(), dir.display());
+        return Ok(EXIT_PASSED);
+    }
+    let scratch = std::env::temp_dir().join(format!("kneexo-campaign-{}", std::process::id()));
+    let options = CampaignOptions {
+        cases,
+        emit: args
+            .emit
+            .clone()
+            .unwrap_or_else(|| scratch.join("scenarios")),
+        traces: args
+            .traces
+            .clone()
+            .unwrap_or_else(|| scratch.join("traces")),
+        jobs: args.jobs.unwrap_or_else(cores),
+    };
+    let result = campaign::run(&options, interrupt);
+    if scratch.exists() {
+        std::fs::remove_dir_all(&scratch)?;
+    }
+    let (table, entries, elapsed) = result?;
+    if let Some(path) = &args.junit {
+        suite::write_junit(&entries, path)?;
+    }
+    if args.json {
+        outln!("{}", serde_json::to_string_pretty(&table)?);
+    } else {
+        out!("{}", table.markdown());
+        outln!(
+            "\n{} ({:.1} s, {} jobs)",
+            table.summary(),
+            elapsed.as_secs_f64(),
+            options.jobs
+        );
+    }
+    if interrupt.raised() {
+        anyhow::bail!("interrupted");
+    }
+    Ok(if table.as_expected() == table.rows.len() {
+        EXIT_PASSED
+    } else {
+        EXIT_FAILED
+    })
+}
+
+/// The machine's cores (1 when they cannot be told).
+fn cores() -> usize {
+    std::thread::available_parallelism().map_or(1, |n| n.get())
+}
+
 fn run_suite(args: &SuiteArgs, interrupt: &Interrupt) -> anyhow::Result<u8> {
     let target = TargetSpec::parse(&args.target)?;
     let sim_control = args
@@ -317,6 +379,7 @@ fn run_suite(args: &SuiteArgs, interrupt: &Interrupt) -> anyhow::Result<u8> {
         sim_control.as_ref(),
         &args.traces,
         interrupt,
+        args.jobs.unwrap_or_else(cores),
     )?;
     if let Some(path) = &args.junit {
         suite::write_junit(&entries, path)?;

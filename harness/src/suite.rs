@@ -3,6 +3,8 @@
 //! scenario that could not run is one errored case).
 
 use std::path::{Path, PathBuf};
+use std::sync::Mutex;
+use std::sync::atomic::{AtomicUsize, Ordering};
 use std::time::{Duration, Instant};
 
 use indicatif::{ProgressBar, ProgressStyle};
@@ -73,12 +75,18 @@ pub fn scenarios_in(dir: &Path) -> Result<Vec<PathBuf>, SuiteError> {
 
 /// Runs every scenario of `dir`; against a served virtual exo, `sim_control` is its control
 /// channel, and each scenario begins by power-cycling it into the scenario's plant.
+///
+/// `jobs` scenarios run at once, each on its own thread, when the target is in process
+/// (`sim`, `avr`): every run builds its own plant and device, so the runs share nothing and
+/// each stays deterministic. A serial or TCP target is one device: its scenarios run one
+/// after the other whatever `jobs` says. The entries come back in file order either way.
 pub fn run_suite(
     dir: &Path,
     target: &TargetSpec,
     sim_control: Option<&TargetSpec>,
     traces: &Path,
     interrupt: &Interrupt,
+    jobs: usize,
 ) -> Result<Vec<SuiteEntry>, SuiteError> {
     let files = scenarios_in(dir)?;
     let bar = ProgressBar::new(files.len() as u64);
@@ -86,39 +94,77 @@ pub fn run_suite(
         ProgressStyle::with_template("{bar:30} {pos}/{len} {msg}")
             .unwrap_or_else(|_| ProgressStyle::default_bar()),
     );
-    let mut out = Vec::new();
-    for path in files {
-        if interrupt.raised() {
-            break;
+    let in_process = matches!(target, TargetSpec::Sim | TargetSpec::Avr { .. });
+    let workers = if in_process {
+        jobs.clamp(1, files.len())
+    } else {
+        1
+    };
+    let next = AtomicUsize::new(0);
+    let slots: Vec<Mutex<Option<SuiteEntry>>> = files.iter().map(|_| Mutex::new(None)).collect();
+    let work = || {
+        loop {
+            if interrupt.raised() {
+                break;
+            }
+            let i = next.fetch_add(1, Ordering::Relaxed);
+            let Some(path) = files.get(i) else { break };
+            bar.set_message(relative(dir, path).display().to_string());
+            let entry = run_one(dir, path, target, sim_control, traces, interrupt);
+            if let Ok(mut slot) = slots[i].lock() {
+                *slot = Some(entry);
+            }
+            bar.inc(1);
         }
-        // The trace keeps the scenario's place below `dir`, so that `a/x.toml` and
-        // `b/x.toml` do not write the same file.
-        let relative = path.strip_prefix(dir).unwrap_or(&path).with_extension("");
-        bar.set_message(relative.display().to_string());
-        let started = Instant::now();
-        let ext = match target {
-            TargetSpec::Sim => "sim.jsonl",
-            _ => "jsonl",
-        };
-        let trace = traces.join(format!("{}.{ext}", relative.display()));
-        let result = run_scenario_with(
-            &path,
-            &RunOptions {
-                target: target.clone(),
-                trace: Some(trace),
-                interrupt: interrupt.clone(),
-            },
-            sim_control,
-        );
-        out.push(SuiteEntry {
-            path,
-            result,
-            elapsed: started.elapsed(),
-        });
-        bar.inc(1);
-    }
+    };
+    std::thread::scope(|s| {
+        for _ in 1..workers {
+            s.spawn(work);
+        }
+        work();
+    });
     bar.finish_and_clear();
-    Ok(out)
+    Ok(slots
+        .into_iter()
+        .filter_map(|slot| slot.into_inner().ok().flatten())
+        .collect())
+}
+
+/// A scenario's place below the suite's folder, without its extension.
+fn relative(dir: &Path, path: &Path) -> PathBuf {
+    path.strip_prefix(dir).unwrap_or(path).with_extension("")
+}
+
+/// One scenario of a suite, its trace kept at its place below `traces`, so that `a/x.toml`
+/// and `b/x.toml` do not write the same file.
+fn run_one(
+    dir: &Path,
+    path: &Path,
+    target: &TargetSpec,
+    sim_control: Option<&TargetSpec>,
+    traces: &Path,
+    interrupt: &Interrupt,
+) -> SuiteEntry {
+    let started = Instant::now();
+    let ext = match target {
+        TargetSpec::Sim => "sim.jsonl",
+        _ => "jsonl",
+    };
+    let trace = traces.join(format!("{}.{ext}", relative(dir, path).display()));
+    let result = run_scenario_with(
+        path,
+        &RunOptions {
+            target: target.clone(),
+            trace: Some(trace),
+            interrupt: interrupt.clone(),
+        },
+        sim_control,
+    );
+    SuiteEntry {
+        path: path.to_path_buf(),
+        result,
+        elapsed: started.elapsed(),
+    }
 }
 
 /// The JUnit XML of a suite run.

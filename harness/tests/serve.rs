@@ -400,6 +400,8 @@ min_rejected = 1
         Some(&TargetSpec::parse(&served.control).unwrap()),
         &dir.join("traces"),
         &Interrupt::new(),
+        // One served device: the scenarios run one by one whatever the jobs.
+        4,
     )
     .unwrap();
     served.stop();

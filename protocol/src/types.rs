@@ -371,11 +371,18 @@ pub enum Fault {
     EmergencyStop,
     /// The pump ran longer than its limit without reaching the setpoint (leak, weak pump).
     PumpTimeout,
+    /// The pump fed a closed manifold and the pressure reading did not rise: a dead pump,
+    /// valve P stuck venting, a leak the pump only balances, or a frozen transducer (the
+    /// sensors cannot tell these apart).
+    PumpNoRise,
+    /// The manifold pressure fell while nothing should let air out (the pump feeding a
+    /// closed manifold): a leak of a PAM, the manifold, or a leg valve stuck venting.
+    AirLeak,
 }
 
 impl Fault {
     /// Every fault, in bit order.
-    pub const ALL: [Fault; 10] = [
+    pub const ALL: [Fault; 12] = [
         Fault::ManifoldOverPressure,
         Fault::CylinderOverPressure,
         Fault::PressureSensor,
@@ -386,6 +393,8 @@ impl Fault {
         Fault::HeartbeatLost,
         Fault::EmergencyStop,
         Fault::PumpTimeout,
+        Fault::PumpNoRise,
+        Fault::AirLeak,
     ];
 
     /// Bit of this fault in [`FaultFlags`].

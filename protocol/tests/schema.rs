@@ -5,7 +5,7 @@
 use kneexo_protocol::{PROTOCOL_VERSION, SCHEMA_ID};
 
 /// The schema id of protocol version 3 as documented in WIRE.md.
-const PINNED_SCHEMA_ID: u32 = 0xdd37_e5c6;
+const PINNED_SCHEMA_ID: u32 = 0x3273_b242;
 
 #[test]
 fn schema_id_is_pinned_to_the_documented_layout() {

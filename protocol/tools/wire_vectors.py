@@ -208,7 +208,7 @@ CAUSE = {c: i for i, c in enumerate(
 FAULT = {f: i for i, f in enumerate(
     ["ManifoldOverPressure", "CylinderOverPressure", "PressureSensor", "AngleSensorLeft",
      "AngleSensorRight", "ForceSensorLeft", "ForceSensorRight", "HeartbeatLost", "EmergencyStop",
-     "PumpTimeout"])}
+     "PumpTimeout", "PumpNoRise", "AirLeak"])}
 NACK = {n: i for i, n in enumerate(
     ["NotConnected", "VersionMismatch", "WrongMode", "NotDisarmed", "NotArmed", "AboveCeiling",
      "InvalidValue", "FaultLatched", "FaultPersists", "HeartbeatNotResumed"])}

@@ -1270,6 +1270,8 @@ pub const FAULTS: &[(&str, Fault)] = &[
     ("heartbeat_lost", Fault::HeartbeatLost),
     ("emergency_stop", Fault::EmergencyStop),
     ("pump_timeout", Fault::PumpTimeout),
+    ("pump_no_rise", Fault::PumpNoRise),
+    ("air_leak", Fault::AirLeak),
 ];
 
 /// Nack reasons in scenario files and reports.
