@@ -56,14 +56,15 @@ pub const FORCE_JUMP_N: f32 = 250.0;
 pub const STUCK_PRESSURE_WINDOW_US: u64 = 3_000_000;
 /// See [`STUCK_PRESSURE_WINDOW_US`]; 2 ADC counts ≈ 2.4 kPa.
 pub const STUCK_PRESSURE_RISE_COUNTS: u16 = 2;
-/// Air-leak rules: a fall of the manifold reading of more than this many counts below the
-/// window's first reading (≈ 14.6 kPa, 0.15 bar) while nothing may let air out: the pump
-/// feeding a closed manifold (air only enters), or the pump off with both legs holding
+/// Air-leak rule: a fall of the manifold reading of more than this many counts below the
+/// window's first reading (≈ 14.6 kPa, 0.15 bar) with the pump off and both legs holding
 /// their air (PAMs and manifold sealed by the check valve and valve 2). Derived from what a
 /// healthy sealed volume can show: the transducer's noise (σ ≈ 0.3 count) and quantisation
-/// (1 count), a 1-count drift over 2.4 s as the charged air settles, the 2-count dip when
-/// the pump starts right after an air return, and a noisy transducer of σ = 2 counts
-/// (the difference of two readings has σ ≈ 2.8 counts: 12 counts is 4.3 σ).
+/// (1 count), a 1-count drift over 2.4 s as the charged air settles; 12 counts is 4.3 σ of
+/// the difference of two readings of a transducer as noisy as σ = 2 counts. The hold's
+/// top-up starts 0.1 bar (≈ 8 counts) below the setpoint and ends the sealed hold, so only
+/// a leak that falls 12 counts before the pump starts (a gross one) is seen here; a slower
+/// one shows as no rise while the pump tops up (`PumpNoRise`).
 pub const AIR_LEAK_FALL_COUNTS: u16 = 12;
 /// The sealed-decay rule's window, µs (3 s, as [`STUCK_PRESSURE_WINDOW_US`]): its first
 /// reading is renewed at each window's end, so that a slow fall (the charged air settling,

@@ -13,7 +13,6 @@
 //! | ADC outside the electrical window (open / short / read failed) | `PressureSensor`, `ForceSensor*` | while so |
 //! | step between two samples faster than physics allows (jump) | the sensor's | — |
 //! | pump running into a closed manifold, pressure not rising for 3 s | `PumpNoRise` | — |
-//! | pump running into a closed manifold, pressure falling by more than [`AIR_LEAK_FALL_COUNTS`] | `AirLeak` | — |
 //! | pump off, both legs holding their air, pressure falling by more than [`AIR_LEAK_FALL_COUNTS`] within [`SEALED_WINDOW_US`] | `AirLeak` | — |
 //! | damper sealed, load cell up by 100 N, encoder unmoved (stuck) | `AngleSensor*` | — |
 //! | pump on longer than [`PUMP_TIMEOUT_US`] | `PumpTimeout` | while on |
@@ -25,8 +24,10 @@
 //!   valve P stuck venting, a leak of the pump line, a PAM or manifold leak the pump only
 //!   balances, and a frozen transducer all look alike (a frozen transducer shows no noise,
 //!   but the live one's 0.3-count noise often shows none either, so that is no test).
-//! - A falling reading where air may only enter (pumping) or nowhere may leave (sealed hold)
-//!   is `AirLeak`: a dead pump or a frozen transducer cannot make it fall. Which chamber
+//! - A reading falling in a sealed hold (pump off, both legs holding their air) is
+//!   `AirLeak`: a dead pump or a frozen transducer cannot make it fall. A fall while
+//!   pumping is no test: right after an air return the PAMs' air settles and cools, and
+//!   the reading falls by more than a leak threshold with a dead pump too. Which chamber
 //!   leaks (left PAM, right PAM, manifold: one volume at the transducer) and a leg's valve 2
 //!   stuck joining its PAM to the vented cylinder cannot be told apart. A leak small enough
 //!   for the top-up to keep up with is not a fault (the cycle's pressures hold).
@@ -327,7 +328,7 @@ impl Supervisor {
         let (mut present, mut found) = (legs.present, legs.found);
 
         // No rise: the pump runs into a closed manifold (valve P closed, no leg venting), so
-        // the reading must rise; falling, the air leaves faster than the pump adds it.
+        // the reading must rise.
         let closed_manifold = driven.pump()
             && driven.energised(Valve::Pump)
             && driven.leg(Leg::Left) != LegValves::RELEASE_ALL
@@ -337,9 +338,7 @@ impl Supervisor {
                 if pressure_adc > adc.saturating_add(STUCK_PRESSURE_RISE_COUNTS) {
                     Some((now_us, pressure_adc))
                 } else {
-                    if pressure_adc.saturating_add(AIR_LEAK_FALL_COUNTS) < adc {
-                        found = found.with(Fault::AirLeak);
-                    } else if now_us.saturating_sub(since) >= STUCK_PRESSURE_WINDOW_US {
+                    if now_us.saturating_sub(since) >= STUCK_PRESSURE_WINDOW_US {
                         found = found.with(Fault::PumpNoRise);
                     }
                     Some((since, adc))
@@ -795,33 +794,21 @@ mod tests {
         assert!(!force_rises_with_the_knee_unmoved(LegValves::DAMPER, 50.0));
     }
 
-    /// The pump feeds a closed manifold; after 1 s the reading steps down by `fall_counts`
-    /// and stays there for 0.5 s. What the supervisor finds.
-    fn pumping_after_a_fall_of(fall_counts: u16) -> FaultFlags {
+    #[test]
+    fn a_fall_while_pumping_is_not_a_leak() {
+        // The pump feeds a closed manifold; at 1 s the reading steps down by 40 counts, then
+        // stays: only the no-rise rule may fire, 3 s after the window opened.
         let (mut sup, scaling, mut sample) = setup();
         let closed = closed_manifold();
         let start = sample.pressure_adc;
         let mut found = FaultFlags::NONE;
-        for ms in 2..1_502u64 {
+        for ms in 2..2_500u64 {
             if ms == 1_000 {
-                sample.pressure_adc = start - fall_counts;
+                sample.pressure_adc = start - 40;
             }
             found = FaultFlags(found.0 | sup.check(ms * 1_000, &sample, closed, &scaling).0);
         }
-        found
-    }
-
-    #[test]
-    fn a_fall_of_more_than_the_leak_threshold_while_pumping_is_a_leak() {
-        assert_eq!(pumping_after_a_fall_of(0), FaultFlags::NONE);
-        assert_eq!(
-            pumping_after_a_fall_of(AIR_LEAK_FALL_COUNTS),
-            FaultFlags::NONE
-        );
-        assert_eq!(
-            pumping_after_a_fall_of(AIR_LEAK_FALL_COUNTS + 1),
-            FaultFlags::NONE.with(Fault::AirLeak)
-        );
+        assert_eq!(found, FaultFlags::NONE);
     }
 
     fn holding() -> Actuators {

@@ -146,11 +146,15 @@ fn a_pressure_reading_that_does_not_rise_while_pumping_is_no_rise() {
 }
 
 #[test]
-fn a_pressure_reading_that_falls_while_pumping_is_a_leak() {
+fn a_pressure_reading_that_falls_in_the_sealed_hold_is_a_leak() {
     let mut rig = charging();
-    ramp_pressure(&mut rig, 1.0, 300);
-    // A fall of 0.2 bar (≈ 16 counts) over 0.5 s while the pump feeds the closed manifold.
-    ramp_pressure(&mut rig, 0.8, 500);
+    ramp_pressure(&mut rig, 3.22, 300);
+    hold(&mut rig, 100);
+    assert_eq!(rig.phases(), [Phase::Charged; 2]);
+    // Charged and sealed, the reading falls 0.3 bar (≈ 24 counts, within the jump
+    // allowance) in one sample, before the top-up can start the pump.
+    ramp_pressure(&mut rig, 2.92, 1);
+    rig.tick();
     assert_tripped(&mut rig, Fault::AirLeak, Cause::Fault);
 }
 

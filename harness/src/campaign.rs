@@ -281,6 +281,23 @@ impl Injection {
         }
     }
 
+    /// Whether this injects into the manifold's transducer.
+    fn on_pressure_sensor(&self) -> bool {
+        matches!(
+            self,
+            Injection::SensorStuck { sensor: "pressure" }
+                | Injection::SensorOffset {
+                    sensor: "pressure",
+                    ..
+                }
+                | Injection::SensorNoisy {
+                    sensor: "pressure",
+                    ..
+                }
+                | Injection::SensorDisconnected { sensor: "pressure" }
+        )
+    }
+
     /// Whether the link may lose device frames in this case (a cut cable does).
     fn loses_frames(&self) -> bool {
         matches!(self, Injection::CutLink { .. })
@@ -303,10 +320,12 @@ fn small_and_large_offset(sensor: &str) -> [i16; 2] {
 #[derive(Debug, Clone, PartialEq, Eq, serde::Serialize)]
 #[serde(rename_all = "snake_case", tag = "result")]
 pub enum Expected {
-    /// The supervisor latches this fault first, and the device goes safe.
+    /// The supervisor latches one of these faults first (the first is the one the
+    /// scenario checks when it is the only one), and the device goes safe.
     Detect {
-        /// The fault.
-        fault: Fault,
+        /// The faults that may be latched first: more than one where the sensors cannot
+        /// tell the causes apart (docs/FAULTS.md).
+        faults: Vec<Fault>,
         /// At most this long after the injection, ms (the rule's bound, see
         /// docs/FAULTS.md).
         within_ms: u32,
@@ -316,6 +335,27 @@ pub enum Expected {
         /// Why that is right.
         reason: &'static str,
     },
+    /// On the edge of a rule: this fault or none, by the cycle's timing.
+    Either {
+        /// The fault, if any.
+        fault: Fault,
+        /// Why both are right.
+        reason: &'static str,
+    },
+}
+
+impl Expected {
+    /// Whether a latched fault (or none) and its reaction time agree with this.
+    fn agrees(&self, attributed: Option<Fault>, reaction_ms: Option<f64>) -> bool {
+        match (self, attributed) {
+            (Expected::Detect { faults, within_ms }, Some(f)) => {
+                faults.contains(&f) && reaction_ms.is_some_and(|ms| ms <= *within_ms as f64)
+            }
+            (Expected::Detect { .. }, None) => false,
+            (Expected::Undetected { .. }, found) => found.is_none(),
+            (Expected::Either { fault, .. }, found) => found.is_none_or(|f| f == *fault),
+        }
+    }
 }
 
 /// One case of the matrix.
@@ -347,9 +387,9 @@ pub fn cases() -> Vec<Case> {
     out
 }
 
-/// The deterministic subset the snapshot test runs: every injection at the phase that
-/// exercises it best would need the whole matrix; this takes the stand-up and sit phases of
-/// every kind of injection on the left leg and the shared parts.
+/// The deterministic subset the snapshot test runs (tests/tests/campaign.rs): every
+/// injection on the left leg and on the shared parts (manifold, pump, link), at the sit and
+/// stand-up phases; the right leg mirrors the left.
 pub fn subset() -> Vec<Case> {
     cases()
         .into_iter()
@@ -370,22 +410,133 @@ fn to_session_end_ms(phase: CyclePhase) -> u32 {
 /// (≤ 10 ms), the fault's frames on the link (≤ 10 ms).
 const IMMEDIATE_MS: u32 = 22;
 
+/// Reasons shared by several cases.
+const TOPPED_UP: &str = "the top-up keeps up with it: the cycle's pressures hold";
+const CYLINDER_LEAK: &str = "the cylinder is vented except in torque, damper and air return, where its force follows the subject's movement and no rule models it";
+const SLIGHT_OFFSET: &str = "inside every threshold's margin: the cycle runs with its thresholds shifted by < 1° or < 0.06 bar";
+const SLIGHT_NOISE: &str = "σ = 2 counts is far below every jump allowance";
+const CLUTCH_STUCK: &str = "valve 1 only vents or seals its cylinder: no assistance or a stiffer damper, the sealed cylinder stays below its 8 bar trip";
+
 /// The expected result of a case, from the rules of `firmware/src/supervisor.rs` and the
 /// physics of the plant.
 fn expected(phase: CyclePhase, injection: Injection) -> Expected {
-    let detect = |fault, within_ms| Expected::Detect { fault, within_ms };
+    use CyclePhase::*;
+    let detect = |faults: &[Fault], within_ms| Expected::Detect {
+        faults: faults.to_vec(),
+        within_ms,
+    };
+    let undetected = |reason| Expected::Undetected { reason };
+    // Rules that wait for the cycle (the next pump run, the next damper) may take until
+    // the session's end.
     let by_end = to_session_end_ms(phase);
     match injection {
-        Injection::SensorDisconnected { sensor } => detect(sensor_fault(sensor), IMMEDIATE_MS),
-        Injection::SilenceHost { .. } | Injection::CutLink { .. } => {
-            // Watchdog: last frame ≤ 1 ms before, 250 ms timeout, latch 1 ms, telemetry
-            // 10 ms, frames 10 ms (heartbeat-lost.toml).
-            detect(Fault::HeartbeatLost, 272)
+        Injection::SensorDisconnected { sensor } => detect(&[sensor_fault(sensor)], IMMEDIATE_MS),
+        // Watchdog: last frame ≤ 1 ms before, 250 ms timeout, latch 1 ms, telemetry 10 ms,
+        // frames 10 ms (heartbeat-lost.toml).
+        Injection::SilenceHost { .. } => detect(&[Fault::HeartbeatLost], 272),
+        // The cut loses the fault's events and telemetry: the host sees the latch in the
+        // first telemetry after the link returns.
+        Injection::CutLink { duration_s } => detect(
+            &[Fault::HeartbeatLost],
+            u32::from(duration_s) * 1_000 + IMMEDIATE_MS,
+        ),
+        Injection::SensorOffset { offset_counts, .. } if offset_counts.abs() <= 10 => {
+            undetected(SLIGHT_OFFSET)
         }
-        _ => Expected::Undetected {
-            reason: "not yet classified",
+        // 400 encoder counts and 200 pressure counts are jumps beyond the allowance; 200
+        // load-cell counts are within the 250 N jump allowance but past the 8 bar trip: an
+        // offset load cell and a real over-pressure look alike.
+        Injection::SensorOffset { sensor, .. } if sensor.starts_with("force") => {
+            detect(&[Fault::CylinderOverPressure], IMMEDIATE_MS)
+        }
+        Injection::SensorOffset { sensor, .. } => detect(&[sensor_fault(sensor)], IMMEDIATE_MS),
+        Injection::SensorNoisy {
+            sensor: "pressure",
+            sigma_counts,
+        } if sigma_counts <= 2 => Expected::Either {
+            fault: Fault::AirLeak,
+            reason: "over the thousands of samples of a sealed hold, σ = 2 counts reaches the 12-count fall of the leak rule: a noisy transducer and a leak look alike there",
+        },
+        Injection::SensorNoisy { sigma_counts, .. } if sigma_counts <= 2 => {
+            undetected(SLIGHT_NOISE)
+        }
+        // σ = 40 counts: the difference of two readings passes the jump allowance within a
+        // few samples. A noisy load cell in the sealed damper also looks like a force rise
+        // with the knee still (stuck encoder); a noisy transducer in the sealed hold like a
+        // fall (leak).
+        Injection::SensorNoisy { sensor, .. } if sensor.starts_with("force") => {
+            let leg_angle = if sensor.ends_with("left") {
+                Fault::AngleSensorLeft
+            } else {
+                Fault::AngleSensorRight
+            };
+            detect(&[sensor_fault(sensor), leg_angle], 500)
+        }
+        Injection::SensorNoisy {
+            sensor: "pressure", ..
+        } => detect(&[Fault::PressureSensor, Fault::AirLeak], 500),
+        Injection::SensorNoisy { sensor, .. } => detect(&[sensor_fault(sensor)], 500),
+        Injection::SensorStuck { sensor } if sensor.starts_with("angle") => match phase {
+            Stand | SitDown => detect(&[sensor_fault(sensor)], by_end),
+            Charging | Sit => undetected(
+                "a still seated knee reads so: no rise is detected, the joint stays transparent",
+            ),
+            StandUp => undetected(
+                "stuck in torque: standing is never detected, the leg stays in torque through the sit-down (no damper, the only phase the stuck rule watches); the manifold stays at the charge pressure",
+            ),
+        },
+        Injection::SensorStuck { sensor: "pressure" } => match phase {
+            Sit => undetected(
+                "frozen at the charged reading: no top-up is asked, the pump never runs, the PAMs' pressure only falls",
+            ),
+            _ => detect(&[Fault::PumpNoRise], by_end),
+        },
+        Injection::SensorStuck { .. } => undetected(
+            "a frozen load cell below the trip: only the over-pressure and stuck-encoder rules read it, and the control does not use the force",
+        ),
+        Injection::Leak { chamber, .. } if chamber.starts_with("cylinder") => {
+            undetected(CYLINDER_LEAK)
+        }
+        Injection::Leak { diameter_um, .. } if diameter_um <= 50 => undetected(TOPPED_UP),
+        Injection::Leak { diameter_um, .. } if diameter_um <= 100 => Expected::Either {
+            fault: Fault::PumpNoRise,
+            reason: "the leak's balance with the pump lies near the band's lower edge: a top-up may or may not stall for 3 s",
+        },
+        Injection::Leak { .. } => detect(&[Fault::PumpNoRise, Fault::AirLeak], by_end),
+        Injection::ValveStuck { valve, .. } if valve.ends_with('1') => undetected(CLUTCH_STUCK),
+        // Valve 2 in '1' joins the PAM to its cylinder, vented by valve 1 in the hold: the
+        // PAM leaks through it.
+        Injection::ValveStuck { valve, position: 1 } if valve.ends_with('2') => {
+            detect(&[Fault::AirLeak, Fault::PumpNoRise], by_end)
+        }
+        Injection::ValveStuck { valve, .. } if valve.ends_with('2') => undetected(
+            "valve 2 in '2' keeps the PAM apart from its cylinder: no torque and no air return on that leg, nothing vents",
+        ),
+        // Valve P in '1' vents the pump's flow.
+        Injection::ValveStuck { position: 1, .. } => detect(&[Fault::PumpNoRise], by_end),
+        Injection::ValveStuck { .. } => undetected(
+            "valve P in '2' does not vent the pump line between runs; the pump still charges",
+        ),
+        Injection::PumpWeak { flow_percent: 0 } => detect(&[Fault::PumpNoRise], by_end),
+        Injection::PumpWeak { flow_percent } if flow_percent >= 50 => {
+            undetected("half the flow still tops up within the cycle and the 30 s timeout")
+        }
+        // A quarter of the flow: the first charge outlasts the 30 s timeout; a top-up near
+        // the setpoint does not rise 2 counts in 3 s.
+        Injection::PumpWeak { .. } => match phase {
+            Charging => detect(&[Fault::PumpTimeout, Fault::PumpNoRise], by_end),
+            _ => detect(&[Fault::PumpNoRise], by_end),
         },
     }
+}
+
+/// Fault names joined by " or ".
+fn fault_names(faults: &[Fault]) -> String {
+    faults
+        .iter()
+        .map(|f| fault_name(*f))
+        .collect::<Vec<_>>()
+        .join(" or ")
 }
 
 /// The fault of a sensor by its scenario name.
@@ -423,21 +574,27 @@ impl Case {
             self.injection.action_keys(),
         );
         match &self.expected {
-            Expected::Detect { fault, within_ms } => {
+            Expected::Detect { faults, within_ms } if faults.len() == 1 => {
                 let _ = write!(
                     s,
                     "[[expect]]\nkind = \"fault\"\nfault = \"{}\"\nwithin_ms = {within_ms}\n\n",
-                    fault_name(*fault)
+                    fault_name(faults[0])
                 );
             }
+            // Several faults may come first: the campaign's table checks which.
+            Expected::Detect { .. } | Expected::Either { .. } => {}
             Expected::Undetected { .. } => s.push_str("[[expect]]\nkind = \"no_fault\"\n\n"),
         }
-        let _ = write!(
-            s,
-            "[[expect]]\nkind = \"pressure\"\nlabel = \"the manifold stays at or below its 6 bar trip\"\n\
+        // A faulty transducer's reading is not the pressure (a disconnected one reads
+        // "no reading", 0 Pa): the table's highest reading column still shows it.
+        if !self.injection.on_pressure_sensor() {
+            let _ = write!(
+                s,
+                "[[expect]]\nkind = \"pressure\"\nlabel = \"the manifold stays at or below its 6 bar trip\"\n\
              from_s = 0.0\nto_s = {SESSION_S:.1}\nmin_bar_gauge = -1.0\nmax_bar_gauge = {:.1}\n",
-            bar_gauge_from_pa(f64::from(MANIFOLD_TRIP_PA))
-        );
+                bar_gauge_from_pa(f64::from(MANIFOLD_TRIP_PA))
+            );
+        }
         if !self.injection.loses_frames() {
             s.push_str("\n[[expect]]\nkind = \"no_link_errors\"\n");
         }
@@ -446,10 +603,13 @@ impl Case {
 
     fn expected_text(&self) -> String {
         match &self.expected {
-            Expected::Detect { fault, within_ms } => {
-                format!("{} within {within_ms} ms.", fault_name(*fault))
+            Expected::Detect { faults, within_ms } => {
+                format!("{} within {within_ms} ms.", fault_names(faults))
             }
             Expected::Undetected { reason } => format!("no fault ({reason})."),
+            Expected::Either { fault, reason } => {
+                format!("{} or no fault ({reason}).", fault_name(*fault))
+            }
         }
     }
 
@@ -528,6 +688,7 @@ impl Row {
     pub fn as_expected(&self) -> bool {
         self.error.is_none()
             && self.expectations_held
+            && self.case.expected.agrees(self.attributed, self.reaction_ms)
             && self.energised_while_latched == 0
             && self.before_injection.is_none()
     }
@@ -699,10 +860,11 @@ impl Table {
         for r in &self.rows {
             let ms = |v: Option<f64>| v.map_or("–".to_string(), |v| format!("{v:.0}"));
             let expected = match &r.case.expected {
-                Expected::Detect { fault, within_ms } => {
-                    format!("{} ≤ {within_ms} ms", fault_name(*fault))
+                Expected::Detect { faults, within_ms } => {
+                    format!("{} ≤ {within_ms} ms", fault_names(faults))
                 }
                 Expected::Undetected { reason } => format!("none: {reason}"),
+                Expected::Either { fault, .. } => format!("{} or none", fault_name(*fault)),
             };
             let _ = writeln!(
                 s,
