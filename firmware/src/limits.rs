@@ -75,6 +75,26 @@ pub const SEALED_WINDOW_US: u64 = 3_000_000;
 /// Angle-stuck rule: in the damper (cylinder sealed on its own), a load-cell rise of more
 /// than this, N (≈ 2 bar on the piston), needs the piston, hence the knee, to move.
 pub const STUCK_ANGLE_FORCE_RISE_N: f32 = 100.0;
+/// Angle-stuck rule in torque: the cylinder joined to its PAM and the pump off (the pump's
+/// interlock), the joined air's volume grows only as the knee extends. A fall of the
+/// manifold reading by more than this many counts (≈ 14.6 kPa, 0.15 bar) together with a
+/// fall of the leg's load cell by more than [`TORQUE_STUCK_FORCE_FALL_N`], within
+/// [`TORQUE_STUCK_WINDOW_US`] and with the encoder unmoved, needs the knee to move. Neither
+/// the fill of the leg's cylinder at the rise (its force rises) nor the air return (the
+/// manifold rises) looks like that. 12 counts: as [`AIR_LEAK_FALL_COUNTS`], beyond the
+/// transducer's noise. The stand-up extends the joined air from ≈ 3.2 to ≈ 1.9 bar gauge
+/// (the plant's calibrated cycle), about 100 counts, so a stuck encoder is found within
+/// the first ≈ 10 % of the movement left.
+pub const TORQUE_STUCK_PRESSURE_FALL_COUNTS: u16 = 12;
+/// See [`TORQUE_STUCK_PRESSURE_FALL_COUNTS`]: the load cell's fall, N. The joined
+/// cylinder's pressure is the manifold's, so its force falls by ≈ 0.15 bar × 490.9 mm²
+/// = 7.4 N with the 12 counts; 5 N leaves a third of that for seal friction, and is five
+/// times the load cell's noise (σ ≈ 1 N).
+pub const TORQUE_STUCK_FORCE_FALL_N: f32 = 5.0;
+/// See [`TORQUE_STUCK_PRESSURE_FALL_COUNTS`]: the falls count from a reference renewed this
+/// often, µs (1 s), so that the joined air's slow settling after the fill (heat exchange
+/// with the walls, seconds) does not add up while a knee rests in torque.
+pub const TORQUE_STUCK_WINDOW_US: u64 = 1_000_000;
 /// See [`STUCK_ANGLE_FORCE_RISE_N`]: the encoder counts as unmoved within this many counts.
 pub const STUCK_ANGLE_COUNTS: u16 = 2;
 

@@ -15,6 +15,7 @@
 //! | pump running into a closed manifold, pressure not rising for 3 s | `PumpNoRise` | — |
 //! | pump off, both legs holding their air, pressure falling by more than [`AIR_LEAK_FALL_COUNTS`] within [`SEALED_WINDOW_US`] | `AirLeak` | — |
 //! | damper sealed, load cell up by 100 N, encoder unmoved (stuck) | `AngleSensor*` | — |
+//! | torque, manifold down by 12 counts and load cell down by 5 N within 1 s, encoder unmoved (stuck) | `AngleSensor*` | — |
 //! | pump on longer than [`PUMP_TIMEOUT_US`] | `PumpTimeout` | while on |
 //! | no valid host frame for the heartbeat timeout | `HeartbeatLost` | until a frame arrived before the `ClearFault` frame |
 //!
@@ -33,13 +34,20 @@
 //!   for the top-up to keep up with is not a fault (the cycle's pressures hold).
 //! - A cylinder leak shows on no rule: the cylinder is vented except in the damper, torque
 //!   and air return, where its force depends on the subject's movement.
-//! - A stuck encoder is seen only in the damper, where the cylinder is sealed on its own and
-//!   only the knee's movement can raise its force. In torque and the air return the cylinder
-//!   is joined to its PAM: its force rises as it fills, in tens of ms and without the knee
-//!   moving, so a rise there says nothing of the encoder. Seated or standing with the
-//!   cylinder vented, a stuck encoder reads what a still knee would; stuck in torque, the
-//!   leg stays in torque (standing is never detected) and the fault is found only if a
-//!   later damper comes.
+//! - A stuck encoder is seen where the knee's movement must show in the force: in the
+//!   damper (cylinder sealed on its own: a force rise needs compression) and in torque
+//!   (cylinder joined to its PAM, pump off: the manifold and the load cell falling together
+//!   need the joined air to expand, i.e. the knee to extend; the cylinder's own fill raises
+//!   its force and the air return raises the manifold, so neither looks like it). A fill of
+//!   the other leg's cylinder lowers the shared manifold and this leg's joined force too: if
+//!   this knee rests in torque while the other leg rises late, the two look alike (the
+//!   legs rise within a fraction of a second of each other, with this knee moving). Nor can
+//!   a leak of the joined air: a valve 1 stuck venting a loaded cylinder at the air return
+//!   (the knee seated, the TORQUE word) lowers manifold and load cells together, and the
+//!   rule latches the encoder fault of a leg (the device stops; the label is wrong). Seated
+//!   or standing with the cylinder vented, a stuck encoder reads what a still knee would:
+//!   nothing can see it, and nothing is driven by it but the rise detector (no rise, no
+//!   assistance).
 //!
 //! The emergency stop and the ceilings on commands are enforced by the controller
 //! ([`crate::controller`]).
@@ -53,7 +61,8 @@ use crate::limits::{
     AIR_LEAK_FALL_COUNTS, ANGLE_PLAUSIBLE_MAX_RAD, ANGLE_PLAUSIBLE_MIN_RAD, CYLINDER_TRIP_FORCE_N,
     FORCE_JUMP_N, KNEE_RATE_MAX_RAD_S, MANIFOLD_TRIP_PA, PRESSURE_JUMP_PA, PUMP_TIMEOUT_US,
     SEALED_WINDOW_US, STUCK_ANGLE_COUNTS, STUCK_ANGLE_FORCE_RISE_N, STUCK_PRESSURE_RISE_COUNTS,
-    STUCK_PRESSURE_WINDOW_US,
+    STUCK_PRESSURE_WINDOW_US, TORQUE_STUCK_FORCE_FALL_N, TORQUE_STUCK_PRESSURE_FALL_COUNTS,
+    TORQUE_STUCK_WINDOW_US,
 };
 use crate::measure::{ANGLE_LSB_RAD, READ_FAILED, Scaling};
 
@@ -96,6 +105,8 @@ pub struct CountLimits {
     pub force_jump_adc: u16,
     /// [`STUCK_ANGLE_FORCE_RISE_N`] in counts, rounded up.
     pub stuck_force_rise_adc: u16,
+    /// [`TORQUE_STUCK_FORCE_FALL_N`] in counts, rounded up.
+    pub torque_force_fall_adc: u16,
 }
 
 impl CountLimits {
@@ -111,6 +122,7 @@ impl CountLimits {
             pressure_jump_adc: floor_count(PRESSURE_JUMP_PA / dp) + 1,
             force_jump_adc: floor_count(FORCE_JUMP_N / df) + 1,
             stuck_force_rise_adc: floor_count(STUCK_ANGLE_FORCE_RISE_N / df) + 1,
+            torque_force_fall_adc: floor_count(TORQUE_STUCK_FORCE_FALL_N / df) + 1,
         }
     }
 }
@@ -148,6 +160,15 @@ struct Previous {
     force_ok: [bool; 2],
 }
 
+/// Where a leg's torque window started: time, encoder, manifold and load-cell readings.
+#[derive(Debug, Clone, Copy)]
+struct TorqueAnchor {
+    since_us: u64,
+    counts: u16,
+    pressure_adc: u16,
+    force_adc: u16,
+}
+
 /// Whole control periods from `then_us` to `now_us`, at least one, saturated at
 /// `u16::MAX`: the jump allowances grow with it.
 fn periods_between(then_us: u64, now_us: u64) -> u16 {
@@ -179,6 +200,7 @@ pub struct Supervisor {
     pressure_window: Option<(u64, u16)>,
     sealed_window: Option<(u64, u16)>,
     damper_anchor: [Option<(u16, u16)>; 2],
+    torque_anchor: [Option<TorqueAnchor>; 2],
     pump_on_since_us: Option<u64>,
     watchdog: Watchdog,
     present: FaultFlags,
@@ -201,6 +223,7 @@ impl Supervisor {
             pressure_window: None,
             sealed_window: None,
             damper_anchor: [None; 2],
+            torque_anchor: [None; 2],
             pump_on_since_us: None,
             watchdog: Watchdog {
                 last_frame_us: None,
@@ -315,6 +338,8 @@ impl Supervisor {
 
         // Each leg's encoder and load cell.
         let mut legs = LegFindings {
+            now_us,
+            pressure_ok,
             present,
             found,
             sample,
@@ -437,11 +462,40 @@ impl Supervisor {
             _ if sealed => Some((counts, force)),
             _ => None,
         };
+
+        // Angle stuck in torque: the joined air expands (manifold and load cell falling
+        // together) only as the knee extends.
+        let torque =
+            f.driven.leg(leg) == LegValves::TORQUE && angle_ok && force_ok && f.pressure_ok;
+        let pressure_adc = f.sample.pressure_adc;
+        self.torque_anchor[i] = match self.torque_anchor[i] {
+            Some(a)
+                if torque
+                    && counts.abs_diff(a.counts) <= STUCK_ANGLE_COUNTS
+                    && f.now_us.saturating_sub(a.since_us) < TORQUE_STUCK_WINDOW_US =>
+            {
+                if pressure_adc.saturating_add(TORQUE_STUCK_PRESSURE_FALL_COUNTS) < a.pressure_adc
+                    && force.saturating_add(f.limits.torque_force_fall_adc) < a.force_adc
+                {
+                    f.found = f.found.with(angle_fault(leg));
+                }
+                Some(a)
+            }
+            _ if torque => Some(TorqueAnchor {
+                since_us: f.now_us,
+                counts,
+                pressure_adc,
+                force_adc: force,
+            }),
+            _ => None,
+        };
     }
 }
 
 /// What [`Supervisor::check_leg`] reads and adds to.
 struct LegFindings<'a> {
+    now_us: u64,
+    pressure_ok: bool,
     present: FaultFlags,
     found: FaultFlags,
     sample: &'a SensorSample,
@@ -875,6 +929,86 @@ mod tests {
             }
             assert_eq!(found.contains(Fault::AirLeak), leak, "{end_below} below");
         }
+    }
+
+    /// The left leg in `valves`; over 0.5 s the manifold falls steadily by `pressure_fall`
+    /// counts and the left load cell by `force_fall` counts, while the encoder moves by
+    /// `moved` counts at the end of each 100 ms. Whether the left encoder is found stuck.
+    fn torque_falls(valves: LegValves, pressure_fall: u16, force_fall: u16, moved: u16) -> bool {
+        let (mut sup, scaling, mut sample) = setup();
+        let cal = *scaling.calibration();
+        sample.force_adc[0] = cal.adc_from_force_n(150.0);
+        let (p0, f0, a0) = (
+            sample.pressure_adc,
+            sample.force_adc[0],
+            sample.angle_counts[0],
+        );
+        let driven = Actuators::SAFE.with_leg(Leg::Left, valves);
+        let mut stuck = false;
+        for ms in 2..503u64 {
+            let k = (ms - 2) as u16;
+            let share = |fall: u16| (u32::from(fall) * u32::from(k) / 500) as u16;
+            sample.pressure_adc = p0 - share(pressure_fall);
+            sample.force_adc[0] = f0 - share(force_fall);
+            sample.angle_counts[0] = a0 + moved * (k / 100);
+            stuck |= sup
+                .check(ms * 1_000, &sample, driven, &scaling)
+                .contains(Fault::AngleSensorLeft);
+        }
+        stuck
+    }
+
+    #[test]
+    fn in_torque_the_encoder_is_stuck_when_manifold_and_force_fall_together_with_it_unmoved() {
+        let scaling = Scaling::new(&SensorCalibration::DEFAULT);
+        let force_fall = CountLimits::new(&scaling).torque_force_fall_adc;
+        let (p, f) = (TORQUE_STUCK_PRESSURE_FALL_COUNTS, force_fall);
+        assert!(torque_falls(LegValves::TORQUE, p + 1, f + 1, 0));
+        // Exactly the thresholds, or only one of the two falling: not stuck.
+        assert!(!torque_falls(LegValves::TORQUE, p, f + 1, 0));
+        assert!(!torque_falls(LegValves::TORQUE, p + 1, f, 0));
+        assert!(!torque_falls(LegValves::TORQUE, 0, f + 20, 0));
+        assert!(!torque_falls(LegValves::TORQUE, p + 20, 0, 0));
+        // Within the unmoved band the encoder is still; beyond it the knee moved.
+        assert!(torque_falls(
+            LegValves::TORQUE,
+            p + 20,
+            f + 20,
+            STUCK_ANGLE_COUNTS
+        ));
+        assert!(!torque_falls(
+            LegValves::TORQUE,
+            p + 20,
+            f + 20,
+            STUCK_ANGLE_COUNTS + 1
+        ));
+        // Other valve words: the cylinder is not joined to the PAM.
+        for valves in [
+            LegValves::HOLD_AIR,
+            LegValves::DAMPER,
+            LegValves::RELEASE_ALL,
+        ] {
+            assert!(!torque_falls(valves, p + 20, f + 20, 0), "{valves:?}");
+        }
+    }
+
+    #[test]
+    fn the_torque_window_renews_its_reference_after_a_second() {
+        // The same falls spread over more than the window: manifold and force down one
+        // count every 100 ms, 15 counts in 1.5 s, never more than 11 within a window.
+        let (mut sup, scaling, mut sample) = setup();
+        let cal = *scaling.calibration();
+        sample.force_adc[0] = cal.adc_from_force_n(150.0);
+        let (p0, f0) = (sample.pressure_adc, sample.force_adc[0]);
+        let torque = Actuators::SAFE.with_leg(Leg::Left, LegValves::TORQUE);
+        let mut found = FaultFlags::NONE;
+        for ms in 2..1_502u64 {
+            let k = ((ms - 2) / 100) as u16;
+            sample.pressure_adc = p0 - k;
+            sample.force_adc[0] = f0 - k * 4;
+            found = FaultFlags(found.0 | sup.check(ms * 1_000, &sample, torque, &scaling).0);
+        }
+        assert!(!found.contains(Fault::AngleSensorLeft), "{found:?}");
     }
 
     #[test]

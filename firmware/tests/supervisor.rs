@@ -175,6 +175,27 @@ fn an_encoder_that_stays_put_while_the_sealed_damper_compresses_is_stuck() {
 }
 
 #[test]
+fn an_encoder_that_stays_put_while_the_torque_phase_expands_is_stuck() {
+    let mut rig = charging();
+    ramp_pressure(&mut rig, 3.22, 300);
+    // The rise: the knee extends fast enough for the rise detector, into torque.
+    ramp(&mut rig, 60.0, 300);
+    assert_eq!(rig.phases(), [Phase::Torque; 2]);
+    // The encoders freeze while the joined air expands: manifold and both load cells fall
+    // (0.3 bar on the piston is 14.7 N) over 0.2 s.
+    let mut si = rig.si;
+    for _ in 0..200 {
+        si.pressure_bar_gauge -= 0.3 / 200.0;
+        si.force_n[0] -= 14.7 / 200.0;
+        si.force_n[1] -= 14.7 / 200.0;
+        rig.set(si);
+        rig.tick();
+    }
+    assert_tripped(&mut rig, Fault::AngleSensorLeft, Cause::Fault);
+    assert!(rig.ctl.faults().contains(Fault::AngleSensorRight));
+}
+
+#[test]
 fn the_pump_running_past_its_time_limit_faults() {
     let mut rig = Rig::armed(Mode::Bench);
     // Pump on with valve P venting: no closed manifold, so only the run time is watched.

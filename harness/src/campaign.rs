@@ -415,7 +415,7 @@ const TOPPED_UP: &str = "the top-up keeps up with it: the cycle's pressures hold
 const CYLINDER_LEAK: &str = "the cylinder is vented except in torque, damper and air return, where its force follows the subject's movement and no rule models it";
 const SLIGHT_OFFSET: &str = "inside every threshold's margin: the cycle runs with its thresholds shifted by < 1° or < 0.06 bar";
 const SLIGHT_NOISE: &str = "σ = 2 counts is far below every jump allowance";
-const CLUTCH_STUCK: &str = "valve 1 only vents or seals its cylinder: no assistance or a stiffer damper, the sealed cylinder stays below its 8 bar trip";
+const CLUTCH_STUCK: &str = "valve 1 only vents or seals its cylinder: no assistance or a stiffer damper, the sealed cylinder stays below its 8 bar trip; stuck venting, the cylinder is unloaded by the air return";
 
 /// The expected result of a case, from the rules of `firmware/src/supervisor.rs` and the
 /// physics of the plant.
@@ -476,13 +476,12 @@ fn expected(phase: CyclePhase, injection: Injection) -> Expected {
             sensor: "pressure", ..
         } => detect(&[Fault::PressureSensor, Fault::AirLeak], 500),
         Injection::SensorNoisy { sensor, .. } => detect(&[sensor_fault(sensor)], 500),
+        // Found where the knee's movement must show in the force: the rest of the rise in
+        // torque, the next sit-down in the damper.
         Injection::SensorStuck { sensor } if sensor.starts_with("angle") => match phase {
-            Stand | SitDown => detect(&[sensor_fault(sensor)], by_end),
+            StandUp | Stand | SitDown => detect(&[sensor_fault(sensor)], by_end),
             Charging | Sit => undetected(
                 "a still seated knee reads so: no rise is detected, the joint stays transparent",
-            ),
-            StandUp => undetected(
-                "stuck in torque: standing is never detected, the leg stays in torque through the sit-down (no damper, the only phase the stuck rule watches); the manifold stays at the charge pressure",
             ),
         },
         Injection::SensorStuck { sensor: "pressure" } => match phase {
@@ -503,6 +502,16 @@ fn expected(phase: CyclePhase, injection: Injection) -> Expected {
             reason: "the leak's balance with the pump lies near the band's lower edge: a top-up may or may not stall for 3 s",
         },
         Injection::Leak { .. } => detect(&[Fault::PumpNoRise, Fault::AirLeak], by_end),
+        // Valve 1 stuck venting while its cylinder is loaded (standing, sitting down in the
+        // damper): at the air return the joined PAM and cylinder vent with the knee seated,
+        // manifold and load cells falling together, which the torque rule reads as a knee
+        // extending under a stuck encoder. The device stops; the attribution is wrong
+        // (docs/FAULTS.md). Loaded or not, the other leg's joined air falls too.
+        Injection::ValveStuck { position: 1, valve }
+            if valve.ends_with('1') && matches!(phase, Stand | SitDown) =>
+        {
+            detect(&[Fault::AngleSensorLeft, Fault::AngleSensorRight], by_end)
+        }
         Injection::ValveStuck { valve, .. } if valve.ends_with('1') => undetected(CLUTCH_STUCK),
         // Valve 2 in '1' joins the PAM to its cylinder, vented by valve 1 in the hold: the
         // PAM leaks through it.
