@@ -992,6 +992,73 @@ mod tests {
         }
     }
 
+    /// Pump off, legs holding from 2 ms; the reading steady at the start, then down by
+    /// 13 counts (one more than the leak threshold) from `drop_ms` on. What is found.
+    fn sealed_then_drop_at(drop_ms: u64, before: Actuators) -> FaultFlags {
+        let (mut sup, scaling, mut sample) = setup();
+        let start = sample.pressure_adc;
+        let mut found = FaultFlags::NONE;
+        for ms in 2..drop_ms + 3 {
+            // `before` until 100 ms, then the sealed hold.
+            let driven = if ms < 100 { before } else { holding() };
+            sample.pressure_adc = if ms >= drop_ms {
+                start - AIR_LEAK_FALL_COUNTS - 1
+            } else {
+                start
+            };
+            found = FaultFlags(found.0 | sup.check(ms * 1_000, &sample, driven, &scaling).0);
+        }
+        found
+    }
+
+    #[test]
+    fn the_sealed_window_opens_on_the_first_sealed_tick_and_renews_exactly_after_the_window() {
+        // The hold starts at 100 ms: a reading already 13 counts down then is the window's
+        // first, not a fall from the tick before (the pump was still running).
+        let pumping = closed_manifold();
+        assert_eq!(sealed_then_drop_at(100, pumping), FaultFlags::NONE);
+        assert_eq!(sealed_then_drop_at(100, Actuators::SAFE), FaultFlags::NONE);
+        // A tick later it is a fall within the window.
+        assert_eq!(
+            sealed_then_drop_at(101, pumping),
+            FaultFlags::NONE.with(Fault::AirLeak)
+        );
+        // The window opened at 100 ms: one tick before its end the fall counts, at its end
+        // the reference is renewed first.
+        let end_ms = 100 + SEALED_WINDOW_US / 1_000;
+        assert_eq!(
+            sealed_then_drop_at(end_ms - 1, pumping),
+            FaultFlags::NONE.with(Fault::AirLeak)
+        );
+        assert_eq!(sealed_then_drop_at(end_ms, pumping), FaultFlags::NONE);
+    }
+
+    #[test]
+    fn the_torque_reference_is_renewed_exactly_at_the_end_of_its_window() {
+        // In torque from 2 ms, steady; at `at_ms` manifold and load cell step down past
+        // both thresholds with the encoder unmoved.
+        let fall_at = |at_ms: u64| {
+            let (mut sup, scaling, mut sample) = setup();
+            let limits = CountLimits::new(&scaling);
+            let cal = *scaling.calibration();
+            sample.force_adc[0] = cal.adc_from_force_n(150.0);
+            let (p0, f0) = (sample.pressure_adc, sample.force_adc[0]);
+            let torque = Actuators::SAFE.with_leg(Leg::Left, LegValves::TORQUE);
+            let mut found = FaultFlags::NONE;
+            for ms in 2..at_ms + 2 {
+                if ms >= at_ms {
+                    sample.pressure_adc = p0 - TORQUE_STUCK_PRESSURE_FALL_COUNTS - 1;
+                    sample.force_adc[0] = f0 - limits.torque_force_fall_adc - 1;
+                }
+                found = FaultFlags(found.0 | sup.check(ms * 1_000, &sample, torque, &scaling).0);
+            }
+            found.contains(Fault::AngleSensorLeft)
+        };
+        let end_ms = 2 + TORQUE_STUCK_WINDOW_US / 1_000;
+        assert!(fall_at(end_ms - 1));
+        assert!(!fall_at(end_ms));
+    }
+
     #[test]
     fn the_torque_window_renews_its_reference_after_a_second() {
         // The same falls spread over more than the window: manifold and force down one

@@ -674,8 +674,8 @@ pub struct Row {
     pub attributed: Option<Fault>,
     /// Injection → that fault latched, device time, ms.
     pub reaction_ms: Option<f64>,
-    /// Injection → the first telemetry the host received showing the safe word with a
-    /// fault latched, host time, ms.
+    /// Injection → the first telemetry the host received showing the safe word with the
+    /// attributed fault latched, host time, ms.
     pub safe_ms: Option<f64>,
     /// Telemetry frames with a fault latched and a valve or the pump energised.
     pub energised_while_latched: usize,
@@ -734,16 +734,16 @@ fn measure(case: Case, entry: &SuiteEntry) -> Row {
     let first = r.analysis.faults.iter().find(|(t, _)| *t >= injected_t);
     let attributed = first.map(|&(_, f)| f);
     let reaction_ms = first.and_then(|&(t, fault)| reaction_ms(r, injected_t, t, fault));
-    let safe_ms = rec
-        .telemetry
-        .iter()
-        .find(|s| {
-            s.t >= injected_t
-                && s.value.actuators == Actuators::SAFE
-                && s.value.faults.0 != 0
-                && attributed.is_some()
-        })
-        .map(|s| (s.t - injected_t) * 1e3);
+    let safe_ms = attributed.and_then(|fault| {
+        rec.telemetry
+            .iter()
+            .find(|s| {
+                s.t >= injected_t
+                    && s.value.actuators == Actuators::SAFE
+                    && s.value.faults.contains(fault)
+            })
+            .map(|s| (s.t - injected_t) * 1e3)
+    });
     let energised_while_latched = rec
         .telemetry
         .iter()

@@ -375,8 +375,9 @@ pub enum Fault {
     /// valve P stuck venting, a leak the pump only balances, or a frozen transducer (the
     /// sensors cannot tell these apart).
     PumpNoRise,
-    /// The manifold pressure fell while nothing should let air out (the pump feeding a
-    /// closed manifold): a leak of a PAM, the manifold, or a leg valve stuck venting.
+    /// The manifold pressure fell while nothing should let air out (pump off, both legs
+    /// holding their air): a leak of a PAM or the manifold, or a leg's valve 2 stuck
+    /// joining its PAM to the vented cylinder.
     AirLeak,
 }
 
