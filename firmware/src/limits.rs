@@ -56,9 +56,45 @@ pub const FORCE_JUMP_N: f32 = 250.0;
 pub const STUCK_PRESSURE_WINDOW_US: u64 = 3_000_000;
 /// See [`STUCK_PRESSURE_WINDOW_US`]; 2 ADC counts ≈ 2.4 kPa.
 pub const STUCK_PRESSURE_RISE_COUNTS: u16 = 2;
+/// Air-leak rule: a fall of the manifold reading of more than this many counts below the
+/// window's first reading (≈ 14.6 kPa, 0.15 bar) with the pump off and both legs holding
+/// their air (PAMs and manifold sealed by the check valve and valve 2). Derived from what a
+/// healthy sealed volume can show: the transducer's noise (σ ≈ 0.3 count) and quantisation
+/// (1 count), a 1-count drift over 2.4 s as the charged air settles; 12 counts is 4.3 σ of
+/// the difference of two readings of a transducer as noisy as σ = 2 counts. The hold's
+/// top-up starts 0.1 bar (≈ 8 counts) below the setpoint and ends the sealed hold, so only
+/// a leak that falls 12 counts before the pump starts (a gross one) is seen here; a slower
+/// one shows as no rise while the pump tops up (`PumpNoRise`).
+pub const AIR_LEAK_FALL_COUNTS: u16 = 12;
+/// The sealed-decay rule's window, µs (3 s, as [`STUCK_PRESSURE_WINDOW_US`]): its first
+/// reading is renewed at each window's end, so that a slow fall (the charged air settling,
+/// a leak of less than 12 counts in 3 s, which the top-up keeps up with) never adds up, and
+/// a swing of the reading within a window (the knee moving the PAMs) counts only as far as
+/// it ends below the window's start.
+pub const SEALED_WINDOW_US: u64 = 3_000_000;
 /// Angle-stuck rule: in the damper (cylinder sealed on its own), a load-cell rise of more
 /// than this, N (≈ 2 bar on the piston), needs the piston, hence the knee, to move.
 pub const STUCK_ANGLE_FORCE_RISE_N: f32 = 100.0;
+/// Angle-stuck rule in torque: the cylinder joined to its PAM and the pump off (the pump's
+/// interlock), the joined air's volume grows only as the knee extends. A fall of the
+/// manifold reading by more than this many counts (≈ 14.6 kPa, 0.15 bar) together with a
+/// fall of the leg's load cell by more than [`TORQUE_STUCK_FORCE_FALL_N`], within
+/// [`TORQUE_STUCK_WINDOW_US`] and with the encoder unmoved, needs the knee to move. Neither
+/// the fill of the leg's cylinder at the rise (its force rises) nor the air return (the
+/// manifold rises) looks like that. 12 counts: as [`AIR_LEAK_FALL_COUNTS`], beyond the
+/// transducer's noise. The stand-up extends the joined air from ≈ 3.2 to ≈ 1.9 bar gauge
+/// (the plant's calibrated cycle), about 100 counts, so a stuck encoder is found within
+/// the first ≈ 10 % of the movement left.
+pub const TORQUE_STUCK_PRESSURE_FALL_COUNTS: u16 = 12;
+/// See [`TORQUE_STUCK_PRESSURE_FALL_COUNTS`]: the load cell's fall, N. The joined
+/// cylinder's pressure is the manifold's, so its force falls by ≈ 0.15 bar × 490.9 mm²
+/// = 7.4 N with the 12 counts; 5 N leaves a third of that for seal friction, and is five
+/// times the load cell's noise (σ ≈ 1 N).
+pub const TORQUE_STUCK_FORCE_FALL_N: f32 = 5.0;
+/// See [`TORQUE_STUCK_PRESSURE_FALL_COUNTS`]: the falls count from a reference renewed this
+/// often, µs (1 s), so that the joined air's slow settling after the fill (heat exchange
+/// with the walls, seconds) does not add up while a knee rests in torque.
+pub const TORQUE_STUCK_WINDOW_US: u64 = 1_000_000;
 /// See [`STUCK_ANGLE_FORCE_RISE_N`]: the encoder counts as unmoved within this many counts.
 pub const STUCK_ANGLE_COUNTS: u16 = 2;
 

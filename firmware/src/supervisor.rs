@@ -12,14 +12,45 @@
 //! | encoder read failed ([`READ_FAILED`], counts > 4095) or angle outside 145°…−10° | `AngleSensor*` | while so |
 //! | ADC outside the electrical window (open / short / read failed) | `PressureSensor`, `ForceSensor*` | while so |
 //! | step between two samples faster than physics allows (jump) | the sensor's | — |
-//! | pump running into a closed manifold, pressure not rising for 3 s (stuck) | `PressureSensor` | — |
+//! | pump running into a closed manifold, pressure not rising for 3 s | `PumpNoRise` | — |
+//! | pump off, both legs holding their air, pressure falling by more than [`AIR_LEAK_FALL_COUNTS`] within [`SEALED_WINDOW_US`] | `AirLeak` | — |
 //! | damper sealed, load cell up by 100 N, encoder unmoved (stuck) | `AngleSensor*` | — |
+//! | torque, manifold down by 12 counts and load cell down by 5 N within 1 s, encoder unmoved (stuck) | `AngleSensor*` | — |
 //! | pump on longer than [`PUMP_TIMEOUT_US`] | `PumpTimeout` | while on |
 //! | no valid host frame for the heartbeat timeout | `HeartbeatLost` | until a frame arrived before the `ClearFault` frame |
 //!
-//! A dead pump also trips the pressure-stuck rule: the two are indistinguishable from the
-//! sensors, and either way the device must stop. The emergency stop and the ceilings on
-//! commands are enforced by the controller ([`crate::controller`]).
+//! **Attribution, and where the sensors cannot tell.** One transducer sees the manifold
+//! and both PAMs; nothing measures the pump's current or the pump line. So:
+//! - A flat reading while the pump feeds a closed manifold is `PumpNoRise`: a dead pump,
+//!   valve P stuck venting, a leak of the pump line, a PAM or manifold leak the pump only
+//!   balances, and a frozen transducer all look alike (a frozen transducer shows no noise,
+//!   but the live one's 0.3-count noise often shows none either, so that is no test).
+//! - A reading falling in a sealed hold (pump off, both legs holding their air) is
+//!   `AirLeak`: a dead pump or a frozen transducer cannot make it fall. A fall while
+//!   pumping is no test: right after an air return the PAMs' air settles and cools, and
+//!   the reading falls by more than a leak threshold with a dead pump too. Which chamber
+//!   leaks (left PAM, right PAM, manifold: one volume at the transducer) and a leg's valve 2
+//!   stuck joining its PAM to the vented cylinder cannot be told apart. A leak small enough
+//!   for the top-up to keep up with is not a fault (the cycle's pressures hold).
+//! - A cylinder leak shows on no rule: the cylinder is vented except in the damper, torque
+//!   and air return, where its force depends on the subject's movement.
+//! - A stuck encoder is seen where the knee's movement must show in the force: in the
+//!   damper (cylinder sealed on its own: a force rise needs compression) and in torque
+//!   (cylinder joined to its PAM, pump off: the manifold and the load cell falling together
+//!   need the joined air to expand, i.e. the knee to extend; the cylinder's own fill raises
+//!   its force and the air return raises the manifold, so neither looks like it). A fill of
+//!   the other leg's cylinder lowers the shared manifold and this leg's joined force too: if
+//!   this knee rests in torque while the other leg rises late, the two look alike (the
+//!   legs rise within a fraction of a second of each other, with this knee moving). Nor can
+//!   a leak of the joined air: a valve 1 stuck venting a loaded cylinder at the air return
+//!   (the knee seated, the TORQUE word) lowers manifold and load cells together, and the
+//!   rule latches the encoder fault of a leg (the device stops; the label is wrong). Seated
+//!   or standing with the cylinder vented, a stuck encoder reads what a still knee would:
+//!   nothing can see it, and nothing is driven by it but the rise detector (no rise, no
+//!   assistance).
+//!
+//! The emergency stop and the ceilings on commands are enforced by the controller
+//! ([`crate::controller`]).
 
 use kneexo_protocol::plant::SensorSample;
 use kneexo_protocol::sensor::{ADC_MAX, AS5600_COUNTS_PER_REV};
@@ -27,9 +58,11 @@ use kneexo_protocol::{Actuators, Fault, FaultFlags, Leg, LegValves, Valve};
 
 use crate::CONTROL_PERIOD_US;
 use crate::limits::{
-    ANGLE_PLAUSIBLE_MAX_RAD, ANGLE_PLAUSIBLE_MIN_RAD, CYLINDER_TRIP_FORCE_N, FORCE_JUMP_N,
-    KNEE_RATE_MAX_RAD_S, MANIFOLD_TRIP_PA, PRESSURE_JUMP_PA, PUMP_TIMEOUT_US, STUCK_ANGLE_COUNTS,
-    STUCK_ANGLE_FORCE_RISE_N, STUCK_PRESSURE_RISE_COUNTS, STUCK_PRESSURE_WINDOW_US,
+    AIR_LEAK_FALL_COUNTS, ANGLE_PLAUSIBLE_MAX_RAD, ANGLE_PLAUSIBLE_MIN_RAD, CYLINDER_TRIP_FORCE_N,
+    FORCE_JUMP_N, KNEE_RATE_MAX_RAD_S, MANIFOLD_TRIP_PA, PRESSURE_JUMP_PA, PUMP_TIMEOUT_US,
+    SEALED_WINDOW_US, STUCK_ANGLE_COUNTS, STUCK_ANGLE_FORCE_RISE_N, STUCK_PRESSURE_RISE_COUNTS,
+    STUCK_PRESSURE_WINDOW_US, TORQUE_STUCK_FORCE_FALL_N, TORQUE_STUCK_PRESSURE_FALL_COUNTS,
+    TORQUE_STUCK_WINDOW_US,
 };
 use crate::measure::{ANGLE_LSB_RAD, READ_FAILED, Scaling};
 
@@ -72,6 +105,8 @@ pub struct CountLimits {
     pub force_jump_adc: u16,
     /// [`STUCK_ANGLE_FORCE_RISE_N`] in counts, rounded up.
     pub stuck_force_rise_adc: u16,
+    /// [`TORQUE_STUCK_FORCE_FALL_N`] in counts, rounded up.
+    pub torque_force_fall_adc: u16,
 }
 
 impl CountLimits {
@@ -87,6 +122,7 @@ impl CountLimits {
             pressure_jump_adc: floor_count(PRESSURE_JUMP_PA / dp) + 1,
             force_jump_adc: floor_count(FORCE_JUMP_N / df) + 1,
             stuck_force_rise_adc: floor_count(STUCK_ANGLE_FORCE_RISE_N / df) + 1,
+            torque_force_fall_adc: floor_count(TORQUE_STUCK_FORCE_FALL_N / df) + 1,
         }
     }
 }
@@ -124,6 +160,15 @@ struct Previous {
     force_ok: [bool; 2],
 }
 
+/// Where a leg's torque window started: time, encoder, manifold and load-cell readings.
+#[derive(Debug, Clone, Copy)]
+struct TorqueAnchor {
+    since_us: u64,
+    counts: u16,
+    pressure_adc: u16,
+    force_adc: u16,
+}
+
 /// Whole control periods from `then_us` to `now_us`, at least one, saturated at
 /// `u16::MAX`: the jump allowances grow with it.
 fn periods_between(then_us: u64, now_us: u64) -> u16 {
@@ -153,7 +198,9 @@ pub struct Supervisor {
     limits: Option<CountLimits>,
     previous: Previous,
     pressure_window: Option<(u64, u16)>,
+    sealed_window: Option<(u64, u16)>,
     damper_anchor: [Option<(u16, u16)>; 2],
+    torque_anchor: [Option<TorqueAnchor>; 2],
     pump_on_since_us: Option<u64>,
     watchdog: Watchdog,
     present: FaultFlags,
@@ -174,7 +221,9 @@ impl Supervisor {
                 force_ok: [false; 2],
             },
             pressure_window: None,
+            sealed_window: None,
             damper_anchor: [None; 2],
+            torque_anchor: [None; 2],
             pump_on_since_us: None,
             watchdog: Watchdog {
                 last_frame_us: None,
@@ -301,6 +350,8 @@ impl Supervisor {
 
         // Each leg's encoder and load cell.
         let mut legs = LegFindings {
+            now_us,
+            pressure_ok,
             present,
             found,
             sample,
@@ -313,8 +364,8 @@ impl Supervisor {
         self.check_leg(Leg::Right, &mut legs);
         let (mut present, mut found) = (legs.present, legs.found);
 
-        // Pressure stuck: the pump runs into a closed manifold (valve P closed, no leg
-        // venting), so the reading must rise.
+        // No rise: the pump runs into a closed manifold (valve P closed, no leg venting), so
+        // the reading must rise.
         let closed_manifold = driven.pump()
             && driven.energised(Valve::Pump)
             && driven.leg(Leg::Left) != LegValves::RELEASE_ALL
@@ -325,12 +376,30 @@ impl Supervisor {
                     Some((now_us, pressure_adc))
                 } else {
                     if now_us.saturating_sub(since) >= STUCK_PRESSURE_WINDOW_US {
-                        found = found.with(Fault::PressureSensor);
+                        found = found.with(Fault::PumpNoRise);
                     }
                     Some((since, adc))
                 }
             }
             None if closed_manifold && pressure_ok => Some((now_us, pressure_adc)),
+            _ => None,
+        };
+
+        // Sealed decay: pump off and both legs holding their air (PAM isolated from the
+        // vented cylinder), the manifold and PAMs are sealed; the reading must not fall.
+        let sealed = !driven.pump()
+            && driven.leg(Leg::Left) == LegValves::HOLD_AIR
+            && driven.leg(Leg::Right) == LegValves::HOLD_AIR;
+        self.sealed_window = match self.sealed_window {
+            Some((since, adc))
+                if sealed && pressure_ok && now_us.saturating_sub(since) < SEALED_WINDOW_US =>
+            {
+                if pressure_adc.saturating_add(AIR_LEAK_FALL_COUNTS) < adc {
+                    found = found.with(Fault::AirLeak);
+                }
+                Some((since, adc))
+            }
+            _ if sealed && pressure_ok => Some((now_us, pressure_adc)),
             _ => None,
         };
 
@@ -405,11 +474,40 @@ impl Supervisor {
             _ if sealed => Some((counts, force)),
             _ => None,
         };
+
+        // Angle stuck in torque: the joined air expands (manifold and load cell falling
+        // together) only as the knee extends.
+        let torque =
+            f.driven.leg(leg) == LegValves::TORQUE && angle_ok && force_ok && f.pressure_ok;
+        let pressure_adc = f.sample.pressure_adc;
+        self.torque_anchor[i] = match self.torque_anchor[i] {
+            Some(a)
+                if torque
+                    && counts.abs_diff(a.counts) <= STUCK_ANGLE_COUNTS
+                    && f.now_us.saturating_sub(a.since_us) < TORQUE_STUCK_WINDOW_US =>
+            {
+                if pressure_adc.saturating_add(TORQUE_STUCK_PRESSURE_FALL_COUNTS) < a.pressure_adc
+                    && force.saturating_add(f.limits.torque_force_fall_adc) < a.force_adc
+                {
+                    f.found = f.found.with(angle_fault(leg));
+                }
+                Some(a)
+            }
+            _ if torque => Some(TorqueAnchor {
+                since_us: f.now_us,
+                counts,
+                pressure_adc,
+                force_adc: force,
+            }),
+            _ => None,
+        };
     }
 }
 
 /// What [`Supervisor::check_leg`] reads and adds to.
 struct LegFindings<'a> {
+    now_us: u64,
+    pressure_ok: bool,
     present: FaultFlags,
     found: FaultFlags,
     sample: &'a SensorSample,
@@ -537,13 +635,13 @@ mod tests {
     fn a_flat_pressure_is_stuck_only_while_the_pump_feeds_a_closed_manifold() {
         let closed = closed_manifold();
         assert!(closed.pump() && closed.energised(Valve::Pump));
-        assert!(flat_pressure_while_pumping(closed).contains(Fault::PressureSensor));
+        assert!(flat_pressure_while_pumping(closed).contains(Fault::PumpNoRise));
         // Valve P open: the pump vents, the pressure need not rise.
         let vented = closed.with_valve(Valve::Pump, kneexo_protocol::ValvePosition::One);
-        assert!(!flat_pressure_while_pumping(vented).contains(Fault::PressureSensor));
+        assert!(!flat_pressure_while_pumping(vented).contains(Fault::PumpNoRise));
         // A leg releasing all: the manifold vents through it.
         let releasing = closed.with_leg(Leg::Right, LegValves::RELEASE_ALL);
-        assert!(!flat_pressure_while_pumping(releasing).contains(Fault::PressureSensor));
+        assert!(!flat_pressure_while_pumping(releasing).contains(Fault::PumpNoRise));
     }
 
     fn closed_manifold() -> Actuators {
@@ -580,7 +678,7 @@ mod tests {
             }
             found = FaultFlags(found.0 | sup.check(ms * 1_000, &sample, closed, &scaling).0);
         }
-        found.contains(Fault::PressureSensor)
+        found.contains(Fault::PumpNoRise)
     }
 
     #[test]
@@ -639,7 +737,7 @@ mod tests {
             let driven = if ms < first_closed_ms { vented } else { closed };
             let found = sup.check(ms * 1_000, &sample, driven, &scaling);
             let due = ms >= first_closed_ms + window_ms;
-            assert_eq!(found.contains(Fault::PressureSensor), due, "at {ms} ms");
+            assert_eq!(found.contains(Fault::PumpNoRise), due, "at {ms} ms");
         }
     }
 
@@ -760,6 +858,236 @@ mod tests {
         }
         // Sealed, but the force rose less than the rule's threshold.
         assert!(!force_rises_with_the_knee_unmoved(LegValves::DAMPER, 50.0));
+    }
+
+    #[test]
+    fn a_fall_while_pumping_is_not_a_leak() {
+        // The pump feeds a closed manifold; at 1 s the reading steps down by 40 counts, then
+        // stays: only the no-rise rule may fire, 3 s after the window opened.
+        let (mut sup, scaling, mut sample) = setup();
+        let closed = closed_manifold();
+        let start = sample.pressure_adc;
+        let mut found = FaultFlags::NONE;
+        for ms in 2..2_500u64 {
+            if ms == 1_000 {
+                sample.pressure_adc = start - 40;
+            }
+            found = FaultFlags(found.0 | sup.check(ms * 1_000, &sample, closed, &scaling).0);
+        }
+        assert_eq!(found, FaultFlags::NONE);
+    }
+
+    fn holding() -> Actuators {
+        Actuators::SAFE
+            .with_leg(Leg::Left, LegValves::HOLD_AIR)
+            .with_leg(Leg::Right, LegValves::HOLD_AIR)
+    }
+
+    /// Pump off, with `driven` valves; the reading falls one count every `ms_per_count` ms
+    /// for 6 s, by at most `fall_counts` in all. Whether the supervisor finds a leak.
+    fn sealed_reading_falls(driven: Actuators, fall_counts: u16, ms_per_count: u64) -> bool {
+        let (mut sup, scaling, mut sample) = setup();
+        let start = sample.pressure_adc;
+        let mut leak = false;
+        for ms in 2..6_002u64 {
+            let fallen = ((ms - 2) / ms_per_count).min(fall_counts as u64) as u16;
+            sample.pressure_adc = start - fallen;
+            leak |= sup
+                .check(ms * 1_000, &sample, driven, &scaling)
+                .contains(Fault::AirLeak);
+        }
+        leak
+    }
+
+    #[test]
+    fn a_sealed_hold_leaks_when_the_reading_falls_by_more_than_the_threshold_in_a_window() {
+        let fast = 100;
+        assert!(!sealed_reading_falls(holding(), AIR_LEAK_FALL_COUNTS, fast));
+        assert!(sealed_reading_falls(
+            holding(),
+            AIR_LEAK_FALL_COUNTS + 1,
+            fast
+        ));
+        // The same fall spread over more than a window is renewed away (a slow settling).
+        let slow = SEALED_WINDOW_US / 1_000 / AIR_LEAK_FALL_COUNTS as u64 + 1;
+        assert!(!sealed_reading_falls(holding(), 60, slow));
+        // Not sealed: the pump running (the no-rise rule watches that), a leg in torque,
+        // damper or releasing (the knee moves the air between PAM and cylinder).
+        let fall = AIR_LEAK_FALL_COUNTS + 10;
+        assert!(!sealed_reading_falls(holding().with_pump(true), fall, fast));
+        for valves in [LegValves::TORQUE, LegValves::DAMPER, LegValves::RELEASE_ALL] {
+            let driven = holding().with_leg(Leg::Right, valves);
+            assert!(!sealed_reading_falls(driven, fall, fast), "{valves:?}");
+            let driven = holding().with_leg(Leg::Left, valves);
+            assert!(!sealed_reading_falls(driven, fall, fast), "{valves:?}");
+        }
+    }
+
+    #[test]
+    fn a_sealed_fall_counts_from_the_windows_first_reading_not_from_a_peak() {
+        // Up 20 counts at 0.5 s (the knee moving the PAMs), back by 1.5 s: no lower than
+        // the window's first reading, no leak; 13 counts below it is one.
+        for (end_below, leak) in [(0, false), (AIR_LEAK_FALL_COUNTS + 1, true)] {
+            let (mut sup, scaling, mut sample) = setup();
+            let start = sample.pressure_adc;
+            let mut found = FaultFlags::NONE;
+            for ms in 2..2_002u64 {
+                sample.pressure_adc = match ms {
+                    500..1_500 => start + 20,
+                    1_500.. => start - end_below,
+                    _ => start,
+                };
+                found = FaultFlags(found.0 | sup.check(ms * 1_000, &sample, holding(), &scaling).0);
+            }
+            assert_eq!(found.contains(Fault::AirLeak), leak, "{end_below} below");
+        }
+    }
+
+    /// The left leg in `valves`; over 0.5 s the manifold falls steadily by `pressure_fall`
+    /// counts and the left load cell by `force_fall` counts, while the encoder moves by
+    /// `moved` counts at the end of each 100 ms. Whether the left encoder is found stuck.
+    fn torque_falls(valves: LegValves, pressure_fall: u16, force_fall: u16, moved: u16) -> bool {
+        let (mut sup, scaling, mut sample) = setup();
+        let cal = *scaling.calibration();
+        sample.force_adc[0] = cal.adc_from_force_n(150.0);
+        let (p0, f0, a0) = (
+            sample.pressure_adc,
+            sample.force_adc[0],
+            sample.angle_counts[0],
+        );
+        let driven = Actuators::SAFE.with_leg(Leg::Left, valves);
+        let mut stuck = false;
+        for ms in 2..503u64 {
+            let k = (ms - 2) as u16;
+            let share = |fall: u16| (u32::from(fall) * u32::from(k) / 500) as u16;
+            sample.pressure_adc = p0 - share(pressure_fall);
+            sample.force_adc[0] = f0 - share(force_fall);
+            sample.angle_counts[0] = a0 + moved * (k / 100);
+            stuck |= sup
+                .check(ms * 1_000, &sample, driven, &scaling)
+                .contains(Fault::AngleSensorLeft);
+        }
+        stuck
+    }
+
+    #[test]
+    fn in_torque_the_encoder_is_stuck_when_manifold_and_force_fall_together_with_it_unmoved() {
+        let scaling = Scaling::new(&SensorCalibration::DEFAULT);
+        let force_fall = CountLimits::new(&scaling).torque_force_fall_adc;
+        let (p, f) = (TORQUE_STUCK_PRESSURE_FALL_COUNTS, force_fall);
+        assert!(torque_falls(LegValves::TORQUE, p + 1, f + 1, 0));
+        // Exactly the thresholds, or only one of the two falling: not stuck.
+        assert!(!torque_falls(LegValves::TORQUE, p, f + 1, 0));
+        assert!(!torque_falls(LegValves::TORQUE, p + 1, f, 0));
+        assert!(!torque_falls(LegValves::TORQUE, 0, f + 20, 0));
+        assert!(!torque_falls(LegValves::TORQUE, p + 20, 0, 0));
+        // Within the unmoved band the encoder is still; beyond it the knee moved.
+        assert!(torque_falls(
+            LegValves::TORQUE,
+            p + 20,
+            f + 20,
+            STUCK_ANGLE_COUNTS
+        ));
+        assert!(!torque_falls(
+            LegValves::TORQUE,
+            p + 20,
+            f + 20,
+            STUCK_ANGLE_COUNTS + 1
+        ));
+        // Other valve words: the cylinder is not joined to the PAM.
+        for valves in [
+            LegValves::HOLD_AIR,
+            LegValves::DAMPER,
+            LegValves::RELEASE_ALL,
+        ] {
+            assert!(!torque_falls(valves, p + 20, f + 20, 0), "{valves:?}");
+        }
+    }
+
+    /// Pump off, legs holding from 2 ms; the reading steady at the start, then down by
+    /// 13 counts (one more than the leak threshold) from `drop_ms` on. What is found.
+    fn sealed_then_drop_at(drop_ms: u64, before: Actuators) -> FaultFlags {
+        let (mut sup, scaling, mut sample) = setup();
+        let start = sample.pressure_adc;
+        let mut found = FaultFlags::NONE;
+        for ms in 2..drop_ms + 3 {
+            // `before` until 100 ms, then the sealed hold.
+            let driven = if ms < 100 { before } else { holding() };
+            sample.pressure_adc = if ms >= drop_ms {
+                start - AIR_LEAK_FALL_COUNTS - 1
+            } else {
+                start
+            };
+            found = FaultFlags(found.0 | sup.check(ms * 1_000, &sample, driven, &scaling).0);
+        }
+        found
+    }
+
+    #[test]
+    fn the_sealed_window_opens_on_the_first_sealed_tick_and_renews_exactly_after_the_window() {
+        // The hold starts at 100 ms: a reading already 13 counts down then is the window's
+        // first, not a fall from the tick before (the pump was still running).
+        let pumping = closed_manifold();
+        assert_eq!(sealed_then_drop_at(100, pumping), FaultFlags::NONE);
+        assert_eq!(sealed_then_drop_at(100, Actuators::SAFE), FaultFlags::NONE);
+        // A tick later it is a fall within the window.
+        assert_eq!(
+            sealed_then_drop_at(101, pumping),
+            FaultFlags::NONE.with(Fault::AirLeak)
+        );
+        // The window opened at 100 ms: one tick before its end the fall counts, at its end
+        // the reference is renewed first.
+        let end_ms = 100 + SEALED_WINDOW_US / 1_000;
+        assert_eq!(
+            sealed_then_drop_at(end_ms - 1, pumping),
+            FaultFlags::NONE.with(Fault::AirLeak)
+        );
+        assert_eq!(sealed_then_drop_at(end_ms, pumping), FaultFlags::NONE);
+    }
+
+    #[test]
+    fn the_torque_reference_is_renewed_exactly_at_the_end_of_its_window() {
+        // In torque from 2 ms, steady; at `at_ms` manifold and load cell step down past
+        // both thresholds with the encoder unmoved.
+        let fall_at = |at_ms: u64| {
+            let (mut sup, scaling, mut sample) = setup();
+            let limits = CountLimits::new(&scaling);
+            let cal = *scaling.calibration();
+            sample.force_adc[0] = cal.adc_from_force_n(150.0);
+            let (p0, f0) = (sample.pressure_adc, sample.force_adc[0]);
+            let torque = Actuators::SAFE.with_leg(Leg::Left, LegValves::TORQUE);
+            let mut found = FaultFlags::NONE;
+            for ms in 2..at_ms + 2 {
+                if ms >= at_ms {
+                    sample.pressure_adc = p0 - TORQUE_STUCK_PRESSURE_FALL_COUNTS - 1;
+                    sample.force_adc[0] = f0 - limits.torque_force_fall_adc - 1;
+                }
+                found = FaultFlags(found.0 | sup.check(ms * 1_000, &sample, torque, &scaling).0);
+            }
+            found.contains(Fault::AngleSensorLeft)
+        };
+        let end_ms = 2 + TORQUE_STUCK_WINDOW_US / 1_000;
+        assert!(fall_at(end_ms - 1));
+        assert!(!fall_at(end_ms));
+    }
+
+    #[test]
+    fn the_torque_window_renews_its_reference_after_a_second() {
+        // The same falls spread over more than the window: manifold and force down one
+        // count every 100 ms, 15 counts in 1.5 s, never more than 11 within a window.
+        let (mut sup, scaling, mut sample) = setup();
+        let cal = *scaling.calibration();
+        sample.force_adc[0] = cal.adc_from_force_n(150.0);
+        let (p0, f0) = (sample.pressure_adc, sample.force_adc[0]);
+        let torque = Actuators::SAFE.with_leg(Leg::Left, LegValves::TORQUE);
+        let mut found = FaultFlags::NONE;
+        for ms in 2..1_502u64 {
+            let k = ((ms - 2) / 100) as u16;
+            sample.pressure_adc = p0 - k;
+            sample.force_adc[0] = f0 - k * 4;
+            found = FaultFlags(found.0 | sup.check(ms * 1_000, &sample, torque, &scaling).0);
+        }
+        assert!(!found.contains(Fault::AngleSensorLeft), "{found:?}");
     }
 
     #[test]

@@ -137,12 +137,25 @@ fn jumps_between_samples_fault_the_sensor() {
 }
 
 #[test]
-fn a_pressure_reading_that_does_not_rise_while_pumping_is_stuck() {
+fn a_pressure_reading_that_does_not_rise_while_pumping_is_no_rise() {
     let mut rig = charging();
     hold(&mut rig, 2_900);
     assert!(rig.ctl.faults().is_empty());
     hold(&mut rig, 200);
-    assert_tripped(&mut rig, Fault::PressureSensor, Cause::Fault);
+    assert_tripped(&mut rig, Fault::PumpNoRise, Cause::Fault);
+}
+
+#[test]
+fn a_pressure_reading_that_falls_in_the_sealed_hold_is_a_leak() {
+    let mut rig = charging();
+    ramp_pressure(&mut rig, 3.22, 300);
+    hold(&mut rig, 100);
+    assert_eq!(rig.phases(), [Phase::Charged; 2]);
+    // Charged and sealed, the reading falls 0.3 bar (≈ 24 counts, within the jump
+    // allowance) in one sample, before the top-up can start the pump.
+    ramp_pressure(&mut rig, 2.92, 1);
+    rig.tick();
+    assert_tripped(&mut rig, Fault::AirLeak, Cause::Fault);
 }
 
 #[test]
@@ -159,6 +172,27 @@ fn an_encoder_that_stays_put_while_the_sealed_damper_compresses_is_stuck() {
         rig.tick();
     }
     assert_tripped(&mut rig, Fault::AngleSensorLeft, Cause::Fault);
+}
+
+#[test]
+fn an_encoder_that_stays_put_while_the_torque_phase_expands_is_stuck() {
+    let mut rig = charging();
+    ramp_pressure(&mut rig, 3.22, 300);
+    // The rise: the knee extends fast enough for the rise detector, into torque.
+    ramp(&mut rig, 60.0, 300);
+    assert_eq!(rig.phases(), [Phase::Torque; 2]);
+    // The encoders freeze while the joined air expands: manifold and both load cells fall
+    // (0.3 bar on the piston is 14.7 N) over 0.2 s.
+    let mut si = rig.si;
+    for _ in 0..200 {
+        si.pressure_bar_gauge -= 0.3 / 200.0;
+        si.force_n[0] -= 14.7 / 200.0;
+        si.force_n[1] -= 14.7 / 200.0;
+        rig.set(si);
+        rig.tick();
+    }
+    assert_tripped(&mut rig, Fault::AngleSensorLeft, Cause::Fault);
+    assert!(rig.ctl.faults().contains(Fault::AngleSensorRight));
 }
 
 #[test]

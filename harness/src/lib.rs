@@ -23,7 +23,8 @@
 //! - [`identify`]: `kneexo identify pump`, the paper's pump characterisation (Eq. 1 fitted
 //!   to a bench-mode fill).
 //! - [`analysis`]: repetitions, key figures, expectations checked. [`report`]: the table and
-//!   verdict a run prints. [`suite`]: a folder of scenarios, JUnit XML.
+//!   verdict a run prints. [`suite`]: a folder of scenarios, JUnit XML. [`campaign`]: the
+//!   generated fault campaign and its table.
 //! - [`trace`]: the JSON Lines trace (written as the session goes); [`trace::tools`]:
 //!   summary and diff; [`trace::snapshot`]: the discrete outcome the snapshot tests hold.
 //! - [`serve`]: `kneexo sim serve`, the virtual exo on wall-clock time behind a pty or TCP
@@ -35,6 +36,7 @@
 
 pub mod analysis;
 pub mod calibrate;
+pub mod campaign;
 pub mod cli;
 pub mod flash;
 pub mod identify;

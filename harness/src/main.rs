@@ -5,13 +5,14 @@
 //! file, no device, version mismatch, not confirmed) or was interrupted (Ctrl-C, the stop
 //! key: the partial report is printed first).
 
+use std::path::Path;
 use std::process::ExitCode;
 
 use anyhow::Context;
 use clap::Parser;
 use kneexo_harness::cli::{
-    CalibrateArgs, Cli, Command, ExportFormat, FlashArgs, IdentifyCommand, IdentifyPumpArgs,
-    ModelArgs, RunArgs, ServeArgs, SimSubcommand, SuiteArgs, TraceCommand,
+    CalibrateArgs, CampaignArgs, Cli, Command, ExportFormat, FlashArgs, IdentifyCommand,
+    IdentifyPumpArgs, ModelArgs, RunArgs, ServeArgs, SimSubcommand, SuiteArgs, TraceCommand,
 };
 use kneexo_harness::live::{AboveStatus, Live, LiveOptions};
 use kneexo_harness::operator::{Operator, Terminal};
@@ -96,6 +97,7 @@ fn run(cli: Cli, interrupt: &Interrupt) -> anyhow::Result<u8> {
     match cli.command {
         Command::Run(args) => run_one(&args, interrupt),
         Command::Suite(args) => run_suite(&args, interrupt),
+        Command::Campaign(args) => campaign(&args, interrupt),
         Command::Model(args) => model(&args),
         Command::Trace(TraceCommand::Summary { trace }) => {
             let t = Trace::read(&trace)?;
@@ -463,6 +465,66 @@ fn minutes_seconds(d: std::time::Duration) -> String {
     } else {
         format!("{}:{:02} min", (s / 60.0) as u64, (s % 60.0) as u64)
     }
+}
+
+fn campaign(args: &CampaignArgs, interrupt: &Interrupt) -> anyhow::Result<u8> {
+    use kneexo_harness::campaign::{self, CampaignOptions};
+    let cases = if args.subset {
+        campaign::subset()
+    } else {
+        campaign::cases()
+    };
+    if args.emit_only {
+        let dir = args.emit.as_deref().unwrap_or(Path::new("."));
+        campaign::emit(&cases, dir)?;
+        outln!("{} scenarios written below {}", cases.len(), dir.display());
+        return Ok(EXIT_PASSED);
+    }
+    let scratch = std::env::temp_dir().join(format!("kneexo-campaign-{}", std::process::id()));
+    let options = CampaignOptions {
+        cases,
+        emit: args
+            .emit
+            .clone()
+            .unwrap_or_else(|| scratch.join("scenarios")),
+        traces: args
+            .traces
+            .clone()
+            .unwrap_or_else(|| scratch.join("traces")),
+        jobs: args.jobs.unwrap_or_else(cores),
+    };
+    let result = campaign::run(&options, interrupt);
+    if scratch.exists() {
+        std::fs::remove_dir_all(&scratch)?;
+    }
+    let (table, entries, elapsed) = result?;
+    if let Some(path) = &args.junit {
+        suite::write_junit(&entries, elapsed, path)?;
+    }
+    if args.json {
+        outln!("{}", serde_json::to_string_pretty(&table)?);
+    } else {
+        out!("{}", table.markdown());
+        outln!(
+            "\n{} ({:.1} s, {} jobs)",
+            table.summary(),
+            elapsed.as_secs_f64(),
+            options.jobs
+        );
+    }
+    if interrupt.raised() {
+        anyhow::bail!("interrupted");
+    }
+    Ok(if table.as_expected() == table.rows.len() {
+        EXIT_PASSED
+    } else {
+        EXIT_FAILED
+    })
+}
+
+/// The machine's cores (1 when they cannot be told).
+fn cores() -> usize {
+    std::thread::available_parallelism().map_or(1, |n| n.get())
 }
 
 fn run_suite(args: &SuiteArgs, interrupt: &Interrupt) -> anyhow::Result<u8> {

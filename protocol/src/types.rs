@@ -371,11 +371,19 @@ pub enum Fault {
     EmergencyStop,
     /// The pump ran longer than its limit without reaching the setpoint (leak, weak pump).
     PumpTimeout,
+    /// The pump fed a closed manifold and the pressure reading did not rise: a dead pump,
+    /// valve P stuck venting, a leak the pump only balances, or a frozen transducer (the
+    /// sensors cannot tell these apart).
+    PumpNoRise,
+    /// The manifold pressure fell while nothing should let air out (pump off, both legs
+    /// holding their air): a leak of a PAM or the manifold, or a leg's valve 2 stuck
+    /// joining its PAM to the vented cylinder.
+    AirLeak,
 }
 
 impl Fault {
     /// Every fault, in bit order.
-    pub const ALL: [Fault; 10] = [
+    pub const ALL: [Fault; 12] = [
         Fault::ManifoldOverPressure,
         Fault::CylinderOverPressure,
         Fault::PressureSensor,
@@ -386,6 +394,8 @@ impl Fault {
         Fault::HeartbeatLost,
         Fault::EmergencyStop,
         Fault::PumpTimeout,
+        Fault::PumpNoRise,
+        Fault::AirLeak,
     ];
 
     /// Bit of this fault in [`FaultFlags`].
