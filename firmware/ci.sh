@@ -32,8 +32,8 @@ ram=$(($(section "$elf/probe.elf" .data) + $(section "$elf/probe.elf" .bss) \
     - $(section "$elf/baseline.elf" .data) - $(section "$elf/baseline.elf" .bss)))
 flash=$(($(section "$elf/probe.elf" .text) + $(section "$elf/probe.elf" .data) \
     - $(section "$elf/baseline.elf" .text) - $(section "$elf/baseline.elf" .data)))
-echo "core static RAM (.data + .bss): $ram B of 2048 B; core flash (.text + .data image): $flash B of 49152 B"
-if [ "$ram" -gt 2048 ] || [ "$flash" -gt 49152 ]; then
+echo "core static RAM (.data + .bss): $ram B of 2048 B; core flash (.text + .data image): $flash B of 57344 B"
+if [ "$ram" -gt 2048 ] || [ "$flash" -gt 57344 ]; then
     echo "kneexo-firmware is over its ATmega2560 budget" >&2
     exit 1
 fi

@@ -450,6 +450,9 @@ fn a_hung_board_is_reset_by_its_watchdog(nonce: u32) {
     }
     assert_eq!(host.hello().reset_cause, ResetCause::PowerOn);
     host.calibrate();
+    // At once, while the EEPROM-ready interrupt still writes the record (15 bytes, 3.4 ms
+    // each): every request is answered. (Before framing went a piece at a time, an `Arm`
+    // here left the board silent after its events: the framing starved between ticks.)
     host.ack(Command::ClearFault);
     host.ack(Command::SetMode(Mode::Bench));
     host.ack(Command::Arm);
@@ -559,17 +562,9 @@ fn the_static_ram_and_the_deepest_stack_fit_six_of_the_eight_kilobytes() {
     }
     host.hello();
     host.calibrate();
-    // Past the EEPROM writes of the record (15 bytes, 3.4 ms each). Open: an `Arm` during
-    // them leaves the emulated board silent after the arm's events — likely the idle-time
-    // framing starving once an interrupt lengthened a framing (the same silence as this
-    // base's failing paper-session and answer-path tests), not proven; after them every
-    // path answers.
-    for i in 0..100 {
-        if i % 50 == 0 {
-            host.send(Command::Heartbeat);
-        }
-        host.tick();
-    }
+    // At once, while the EEPROM-ready interrupt still writes the record (15 bytes, 3.4 ms
+    // each): every request is answered. (Before framing went a piece at a time, an `Arm`
+    // here left the board silent after its events: the framing starved between ticks.)
     host.ack(Command::ClearFault);
     host.ack(Command::SetMode(Mode::Assisted));
     host.ack(Command::Arm);

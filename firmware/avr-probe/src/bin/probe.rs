@@ -8,7 +8,11 @@ use kneexo_avr_probe::ProbeBoard;
 use kneexo_firmware::{Board, Controller};
 use kneexo_protocol::sensor::SensorCalibration;
 
-static mut CONTROLLER: Controller = Controller::new(ProbeBoard::KIND, SensorCalibration::DEFAULT, kneexo_protocol::StoredCalibration::Valid(kneexo_protocol::CalibrationRecord::NOMINAL));
+static mut CONTROLLER: Controller = Controller::new(
+    ProbeBoard::KIND,
+    SensorCalibration::DEFAULT,
+    kneexo_protocol::StoredCalibration::Valid(kneexo_protocol::CalibrationRecord::NOMINAL),
+);
 
 #[unsafe(no_mangle)]
 extern "C" fn main() -> ! {

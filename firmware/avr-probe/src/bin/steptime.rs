@@ -25,8 +25,11 @@ use kneexo_protocol::plant::SensorSample;
 use kneexo_protocol::sensor::SensorCalibration;
 use kneexo_protocol::{Actuators, Board as BoardKind, Command, HostToDevice, Mode, frame};
 
-static mut CONTROLLER: Controller =
-    Controller::new(BoardKind::Mega2560, SensorCalibration::DEFAULT, kneexo_protocol::StoredCalibration::Valid(kneexo_protocol::CalibrationRecord::NOMINAL));
+static mut CONTROLLER: Controller = Controller::new(
+    BoardKind::Mega2560,
+    SensorCalibration::DEFAULT,
+    kneexo_protocol::StoredCalibration::Valid(kneexo_protocol::CalibrationRecord::NOMINAL),
+);
 
 const TCCR1B: *mut u8 = 0x81 as *mut u8;
 const TCNT1L: *mut u8 = 0x84 as *mut u8;
