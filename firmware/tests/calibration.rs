@@ -144,6 +144,27 @@ fn the_record_in_force_corrects_every_reading() {
     );
 }
 
+#[test]
+fn a_record_found_at_boot_corrects_the_readings_from_the_first_tick() {
+    let r = offset_record();
+    let mut rig = booted_with(StoredCalibration::Valid(r));
+    assert_eq!(read(&mut rig), StoredCalibration::Valid(r));
+    // The sensors read exactly the record's zeros: straight knees, vented, unloaded.
+    rig.set_raw(kneexo_protocol::plant::SensorSample {
+        angle_counts: r.angle_zero_counts,
+        pressure_adc: r.pressure_zero_adc,
+        force_adc: r.force_zero_adc,
+    });
+    rig.ticks(20);
+    let t = rig.last_telemetry();
+    for leg in t.legs {
+        assert_eq!(leg.knee_angle_mrad, 0, "{leg:?}");
+        assert!(leg.cylinder_force_dn.abs() <= 12, "{leg:?}");
+    }
+    // (Uncorrected, or with the nominal zeros, the left knee would read 77 mrad there.)
+    assert!(t.manifold_pressure_pa.abs_diff(101_325) < 600, "{t:?}");
+}
+
 static STORED: AtomicU32 = AtomicU32::new(0);
 
 fn store(record: &CalibrationRecord) {
