@@ -329,3 +329,25 @@ fn unassisted_releases_all_and_bench_drives_what_the_host_asks() {
     rig.ok(Command::Bench { actuators: word });
     assert_eq!(rig.tick(), word);
 }
+
+#[test]
+fn charging_stops_at_a_configured_setpoint() {
+    // 2.5 bar (gauge), well below the default 3.2: the band in force follows a Configure.
+    let mut config = kneexo_firmware::DEFAULT_CONFIG;
+    config.pressure_setpoint_pa = kneexo_protocol::units::wire_pa_from_bar_gauge(2.5);
+    let mut rig = Rig::connected();
+    rig.ok(Command::Configure(config));
+    rig.ok(Command::SetMode(Mode::Assisted));
+    rig.ok(Command::Arm);
+    rig.until(1_200, |r| r.phases() == BOTH(Phase::Charging));
+    ramp_pressure(&mut rig, 2.48, 300);
+    assert_eq!(rig.phases(), BOTH(Phase::Charging), "below the setpoint");
+    rig.set_pressure(2.52);
+    let out = rig.tick();
+    assert_eq!(rig.phases(), BOTH(Phase::Charged));
+    assert_eq!(
+        rig.phase_changes(Leg::Left).last(),
+        Some(&(Phase::Charging, Phase::Charged, Cause::SetpointReached))
+    );
+    assert!(!out.pump());
+}

@@ -11,7 +11,8 @@ use kneexo_firmware::{
 use kneexo_protocol::handshake::Identity;
 use kneexo_protocol::plant::SensorSample;
 use kneexo_protocol::{
-    Actuators, Board as BoardKind, Command, DeviceMessage, EventKind, Mode, NackReason, Phase,
+    Actuators, Board as BoardKind, Cause, Command, DeviceMessage, EventKind, Leg, Mode, NackReason,
+    Phase,
 };
 
 fn hello(version_offset: u16) -> Command {
@@ -256,4 +257,33 @@ fn telemetry_reports_the_worst_step_and_overruns() {
     hold(&mut rig, 20);
     let t = rig.last_telemetry();
     assert_eq!((t.worst_step_us, t.overruns), (1_500, 1));
+}
+
+#[test]
+fn ending_the_session_disarms_closes_the_link_and_stops_the_watchdog() {
+    let mut rig = Rig::armed(Mode::Assisted);
+    rig.keepalive = false;
+    rig.inbox.clear();
+    let now = rig.now_us();
+    rig.ctl.end_session(now);
+    assert!(!rig.ctl.armed());
+    assert_ne!(rig.ctl.session(), kneexo_firmware::endpoint::Session::Open);
+    hold(&mut rig, 1);
+    // The disarm's events are the old session's last: the arm and both legs to Safe.
+    assert_eq!(rig.events()[0], EventKind::ArmChanged { armed: false });
+    for leg in Leg::BOTH {
+        assert_eq!(
+            rig.phase_changes(leg)
+                .last()
+                .map(|&(_, to, cause)| (to, cause)),
+            Some((Phase::Safe, Cause::Command))
+        );
+    }
+    rig.inbox.clear();
+    // Silent for four heartbeat timeouts: with the session ended nothing streams and the
+    // watchdog, stopped, raises no fault.
+    hold(&mut rig, 4 * u32::from(DEFAULT_CONFIG.heartbeat_timeout_ms));
+    assert!(rig.inbox.is_empty(), "{:?}", rig.inbox);
+    assert_eq!(rig.ctl.faults(), kneexo_protocol::FaultFlags::NONE);
+    rig.refused(Command::Arm, NackReason::NotConnected);
 }
