@@ -377,6 +377,20 @@ mod tests {
     }
 
     #[test]
+    fn of_two_valves_both_going_to_two_the_clutch_moves_first() {
+        assert_eq!(
+            next_valves(
+                LegValves::RELEASE_ALL,
+                0,
+                LegValves::DAMPER,
+                VALVE_SWITCH_US
+            ),
+            LegValves::TORQUE,
+            "(1,1) → (2,2): valve 1 seals the cylinder first"
+        );
+    }
+
+    #[test]
     fn a_valve_waits_until_the_last_change_is_a_switching_time_old() {
         let from = LegValves::DAMPER;
         let to = LegValves::TORQUE;

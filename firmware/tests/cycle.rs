@@ -351,3 +351,15 @@ fn charging_stops_at_a_configured_setpoint() {
     );
     assert!(!out.pump());
 }
+
+#[test]
+fn re_armed_after_a_disarm_in_the_damper_every_valve_vents_at_once() {
+    // The safe state forgets the damper's (2,2): arming again starts from the released
+    // valves, so "release all" is driven in the first tick, not one valve at a time.
+    let mut rig = standing();
+    rig.ok(Command::Disarm);
+    rig.ok(Command::Arm);
+    let out = rig.tick();
+    assert_eq!(rig.phases(), BOTH(Phase::ReleaseAll));
+    assert_eq!(legs(out), [LegValves::RELEASE_ALL; 2]);
+}

@@ -264,6 +264,19 @@ fn ending_the_session_disarms_closes_the_link_and_stops_the_watchdog() {
     let mut rig = Rig::armed(Mode::Assisted);
     rig.keepalive = false;
     rig.inbox.clear();
+    // Half a frame received before the session ends is dropped with it: it does not
+    // swallow the next session's first request.
+    let mut half = [0u8; kneexo_protocol::frame::MAX_FRAME_LEN];
+    let n = kneexo_protocol::frame::encode(
+        &kneexo_protocol::HostToDevice {
+            request_id: 900,
+            command: Command::Ping { nonce: 7 },
+        },
+        &mut half,
+    )
+    .unwrap();
+    rig.push_bytes(&half[..n / 2]);
+    hold(&mut rig, 1);
     let now = rig.now_us();
     rig.ctl.end_session(now);
     assert!(!rig.ctl.armed());
