@@ -95,15 +95,15 @@ impl DecoderStats {
 }
 
 /// Postcard output that only compares each byte with `expected`: serializing a decoded
-/// message through it tells whether the payload was that message's one encoding.
+/// message through it fails at the first byte that differs from the payload, or past its
+/// end.
 struct SameBytes<'a> {
     expected: &'a [u8],
     at: usize,
 }
 
 impl postcard::ser_flavors::Flavor for SameBytes<'_> {
-    /// Whether every expected byte was produced.
-    type Output = bool;
+    type Output = ();
 
     fn try_push(&mut self, byte: u8) -> postcard::Result<()> {
         match self.expected.get(self.at) {
@@ -115,14 +115,17 @@ impl postcard::ser_flavors::Flavor for SameBytes<'_> {
         }
     }
 
-    fn finalize(self) -> postcard::Result<bool> {
-        Ok(self.at == self.expected.len())
+    fn finalize(self) -> postcard::Result<()> {
+        Ok(())
     }
 }
 
-/// Whether `payload` is exactly the encoding of `message`: postcard's decoder also takes
-/// varints that are not in their shortest form (`88 00` for 8), which WIRE.md §3 makes
-/// invalid, so that every message has one encoding.
+/// Whether `payload`, which decoded to `message` with no byte left over, is exactly its
+/// encoding: postcard's decoder also takes varints that are not in their shortest form
+/// (`88 00` for 8), which WIRE.md §3 makes invalid, so that every message has one encoding.
+/// An encoding that matches the payload byte for byte as far as it goes is all of it:
+/// postcard reads a message's bytes in order and no further than it needs, so it would
+/// have stopped decoding at the encoding's end, and nothing followed the message.
 fn canonical<T: Serialize>(message: &T, payload: &[u8]) -> bool {
     postcard::serialize_with_flavor(
         message,
@@ -131,7 +134,7 @@ fn canonical<T: Serialize>(message: &T, payload: &[u8]) -> bool {
             at: 0,
         },
     )
-    .unwrap_or(false)
+    .is_ok()
 }
 
 /// Whether no byte of `payload` at or above 0x80 is followed by 0x00: for a type whose

@@ -622,20 +622,22 @@ fn a_frame_with_a_corrupted_crc_is_rejected_and_the_next_one_still_decodes() {
     assert_eq!(decoder.stats().frames, 1);
 }
 
+/// A frame of `payload` on the link `link`, built by hand.
+fn frame_of(link: u8, payload: &[u8]) -> Vec<u8> {
+    let mut body = payload.to_vec();
+    body.extend_from_slice(&frame::frame_check(link, payload).to_le_bytes());
+    let mut out = vec![0u8; cobs::max_encoding_length(body.len())];
+    let n = cobs::encode(&body, &mut out);
+    out.truncate(n);
+    out.push(0);
+    out
+}
+
 /// WIRE.md §3: a varint must be in its shortest form. `88 00` is 8 in two bytes; postcard's
 /// own decoder takes it, the receiver refuses the frame as an invalid payload. The same
 /// message in its one encoding decodes.
 #[test]
 fn a_varint_not_in_its_shortest_form_is_an_invalid_payload() {
-    fn frame_of(link: u8, payload: &[u8]) -> Vec<u8> {
-        let mut body = payload.to_vec();
-        body.extend_from_slice(&frame::frame_check(link, payload).to_le_bytes());
-        let mut out = vec![0u8; cobs::max_encoding_length(body.len())];
-        let n = cobs::encode(&body, &mut out);
-        out.truncate(n);
-        out.push(0);
-        out
-    }
     // request id 8 as `88 00`, then Heartbeat; and request id 1, then Ping with its nonce 5
     // as `85 80 00`.
     for long in [&[0x88, 0x00, 0x01][..], &[0x01, 0x08, 0x85, 0x80, 0x00]] {
@@ -659,6 +661,52 @@ fn a_varint_not_in_its_shortest_form_is_an_invalid_payload() {
         let wire = frame_of(HostToDevice::LINK_BYTE, short);
         assert!(
             matches!(decoder.feed(&wire), Feed::Message { .. }),
+            "{short:02x?}"
+        );
+    }
+}
+
+/// The same rule on the device's link, whose decoder checks a payload by serializing its
+/// message again: `seq` 8 as `88 00` before an ack of request 1, and a pong whose nonce 5
+/// is `85 80 00` at the payload's end, are invalid payloads; their shortest forms decode.
+#[test]
+fn a_device_message_with_a_varint_not_in_its_shortest_form_is_an_invalid_payload() {
+    let ack = DeviceToHost {
+        seq: 8,
+        message: DeviceMessage::Ack { request_id: 1 },
+    };
+    let pong = DeviceToHost {
+        seq: 1,
+        message: DeviceMessage::Pong {
+            request_id: 1,
+            nonce: 5,
+        },
+    };
+    for (long, short, message) in [
+        (&[0x88, 0x00, 0x01, 0x01][..], &[0x08, 0x01, 0x01][..], ack),
+        (
+            &[0x01, 0x05, 0x01, 0x85, 0x80, 0x00],
+            &[0x01, 0x05, 0x01, 0x05],
+            pong,
+        ),
+    ] {
+        assert_eq!(postcard::to_allocvec(&message).unwrap(), short);
+        let mut decoder = Decoder::<DeviceToHost>::new();
+        let wire = frame_of(DeviceToHost::LINK_BYTE, long);
+        assert!(
+            matches!(
+                decoder.feed(&wire),
+                Feed::Error {
+                    error: DecodeError::Payload,
+                    ..
+                }
+            ),
+            "{long:02x?} was taken"
+        );
+        assert_eq!(decoder.stats().payload_errors, 1);
+        let wire = frame_of(DeviceToHost::LINK_BYTE, short);
+        assert!(
+            matches!(decoder.feed(&wire), Feed::Message { message: m, .. } if m == message),
             "{short:02x?}"
         );
     }
