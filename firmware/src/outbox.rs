@@ -1245,6 +1245,45 @@ mod tests {
         }
     }
 
+    #[test]
+    fn config_len_is_the_encoded_length_whatever_the_thresholds() {
+        let values = [
+            i16::MIN,
+            -8_193,
+            -8_192,
+            -65,
+            -64,
+            -1,
+            0,
+            1,
+            63,
+            64,
+            8_191,
+            8_192,
+            i16::MAX,
+        ];
+        for n in values {
+            for field in 0..3 {
+                let mut config = DEFAULT_CONFIG;
+                let t = &mut config.thresholds;
+                *[
+                    &mut t.seated_angle_mrad,
+                    &mut t.standing_angle_mrad,
+                    &mut t.rise_velocity_mrad_s,
+                ][field] = n;
+                let answer = Answer::Config {
+                    request_id: 1,
+                    len: config_len(&config) as u8,
+                };
+                assert_eq!(
+                    answer.frame_len(0),
+                    encoded_len(0, answer.message(&config)),
+                    "{n} in threshold {field}"
+                );
+            }
+        }
+    }
+
     fn encoded_len(seq: u16, message: DeviceMessage) -> usize {
         let mut bytes = [0u8; MAX_FRAME_LEN];
         frame::encode(&DeviceToHost { seq, message }, &mut bytes).unwrap()

@@ -520,6 +520,31 @@ mod tests {
         );
     }
 
+    #[test]
+    fn a_part_that_does_not_fit_is_too_long_in_the_longest_room_else_the_room_is_too_small() {
+        let ack = DeviceToHost {
+            seq: 0,
+            message: DeviceMessage::Ack { request_id: 0 },
+        };
+        let frame_len = reference_frame(&ack).len();
+        let mut ring = [0u8; RING_LEN];
+        let mut frame = RingFrame::begin(10, frame_len - 1, DeviceToHost::LINK_BYTE);
+        assert_eq!(
+            frame.append(&mut ring, &ack),
+            Err(EncodeError::BufferTooSmall)
+        );
+        // In the longest room 80 one-byte parts fit, the payload's longest; an 81st does not.
+        let mut frame = RingFrame::begin(10, RING_LEN, DeviceToHost::LINK_BYTE);
+        for _ in 0..MAX_PAYLOAD_LEN {
+            assert_eq!(frame.append(&mut ring, &7u8), Ok(()));
+        }
+        assert_eq!(frame.payload_len(), MAX_PAYLOAD_LEN);
+        assert_eq!(
+            frame.append(&mut ring, &7u8),
+            Err(EncodeError::PayloadTooLong)
+        );
+    }
+
     /// The table strategies agree, so a frame is the same whichever one a build selects
     /// (`crc-table` or not, AVR or not).
     #[test]
