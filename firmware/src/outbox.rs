@@ -521,18 +521,14 @@ impl Outbox {
         }
         let head = self.queue_head;
         if self.building.is_none() {
-            // Its room was reserved at its frame's length, so it fits; were it ever not to,
-            // it would be counted as dropped and its `seq` would show the gap.
+            // It is built in the room reserved for it, at its frame's length, so it fits
+            // and touches nothing else; were it ever not to, it would be counted as dropped
+            // and its `seq` would show the gap. The ring's `u8` indices wrap by themselves.
             let entry = &self.queue[head];
-            let own = self.used() - entry.reserved as usize;
-            let Some(room) = TX_BUFFER_LEN.checked_sub(own) else {
-                self.framed(None);
-                return true;
-            };
-            let tail = ((self.head + self.len) % TX_BUFFER_LEN) as u8;
+            let tail = (self.head + self.len) as u8;
             self.telemetry.seq = entry.seq;
             self.building = Some(Building {
-                frame: RingFrame::begin(tail, room, DeviceToHost::LINK_BYTE),
+                frame: RingFrame::begin(tail, entry.reserved as usize, DeviceToHost::LINK_BYTE),
                 piece: 0,
                 pieces: 0,
             });
@@ -858,7 +854,7 @@ impl Outbox {
     /// to spare besides the reserved room; `None` when nothing is left.
     fn room(&self, reserve: usize) -> Option<(u8, usize)> {
         let room = TX_BUFFER_LEN.checked_sub(self.used() + reserve)?;
-        Some((((self.head + self.len) % TX_BUFFER_LEN) as u8, room))
+        Some(((self.head + self.len) as u8, room))
     }
 }
 
