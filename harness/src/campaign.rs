@@ -25,8 +25,8 @@ use crate::runner::RunResult;
 use crate::scenario::fault_name;
 use crate::session::Interrupt;
 use crate::suite::{self, SuiteEntry, SuiteError};
-use std::io::IsTerminal;
 use crate::targets::transport::TargetSpec;
+use std::io::IsTerminal;
 
 /// The plant's seed of every case (the campaign's subject).
 pub const SEED: u64 = 11_000;

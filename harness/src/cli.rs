@@ -52,6 +52,44 @@ pub enum IdentifyCommand {
     /// The paper's pump characterisation: vent, fill in bench mode, fit
     /// p(t) = p_max (1 − e^(−t/k)); prints p_max, k and R².
     Pump(IdentifyPumpArgs),
+    /// The cylinder's dead volume: charge the PAMs, hold the knee (standing, then seated),
+    /// share the air into each cylinder in turn, solve Boyle's law with the plant's
+    /// geometry; prints the least-squares dead volume, its residual and its quantisation
+    /// bound.
+    Volume(IdentifyVolumeArgs),
+}
+
+/// Arguments of `kneexo identify volume`.
+#[derive(Debug, Args)]
+pub struct IdentifyVolumeArgs {
+    /// Where (see `kneexo run --target`; the plant by default).
+    #[arg(long, default_value = "sim", conflicts_with = "port")]
+    pub target: String,
+    /// The exo's serial port: the same as `--target serial:PORT`.
+    #[arg(long)]
+    pub port: Option<String>,
+    /// A served virtual exo's control channel (see `kneexo run --sim-control`).
+    #[arg(long)]
+    pub sim_control: Option<String>,
+    /// Charge the PAMs to this pressure before each share, bar gauge.
+    #[arg(long, default_value_t = crate::identify::volume::DEFAULT_CHARGE_BAR)]
+    pub charge_bar: f64,
+    /// Take each pose without confirming with Enter: 5 s each, announced on the terminal.
+    #[arg(long)]
+    pub yes: bool,
+    /// The simulated plant's dead volume, cm³ (default: the plant's fitted one).
+    #[arg(long)]
+    pub sim_dead_volume_cm3: Option<f64>,
+    /// The trace (default: kneexo-traces/identify-volume.sim.jsonl on the simulator,
+    /// identify-volume.UNIXTIME.jsonl otherwise).
+    #[arg(long)]
+    pub trace: Option<PathBuf>,
+    /// Write the result here (TOML) for a scenario's `[sim] identified`.
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Print `{"dead_volume_cm3", "residual_cm3", "quantisation_cm3", "shares"}` as JSON.
+    #[arg(long)]
+    pub json: bool,
 }
 
 /// Arguments of `kneexo identify pump`.
@@ -72,14 +110,17 @@ pub struct IdentifyPumpArgs {
     /// The simulated plant's pump: `BD-04A-20L` (the device's) or `BD-07A-35L`.
     #[arg(long, default_value = "BD-04A-20L")]
     pub pump: String,
-    /// The simulated plant with both PAMs on the manifold, as the exo is built (default:
-    /// one, as in the paper's pump figure).
+    /// Both PAMs on the manifold, as the exo is built (default: one, as in the paper's pump
+    /// figure): the simulated plant's, and on the rig what the result file records.
     #[arg(long)]
     pub both_pams: bool,
     /// The trace (default: kneexo-traces/identify-pump.sim.jsonl on the simulator,
     /// identify-pump.UNIXTIME.jsonl otherwise).
     #[arg(long)]
     pub trace: Option<PathBuf>,
+    /// Write the result here (TOML) for a scenario's `[sim] identified`.
+    #[arg(long)]
+    pub out: Option<PathBuf>,
     /// Print `{"p_max_bar", "k_s", "r2", …}` as JSON.
     #[arg(long)]
     pub json: bool,

@@ -12,7 +12,8 @@ use anyhow::Context;
 use clap::Parser;
 use kneexo_harness::cli::{
     CalibrateArgs, CampaignArgs, Cli, Command, ExportFormat, FlashArgs, IdentifyCommand,
-    IdentifyPumpArgs, ModelArgs, RunArgs, ServeArgs, SimSubcommand, SuiteArgs, TraceCommand,
+    IdentifyPumpArgs, IdentifyVolumeArgs, ModelArgs, RunArgs, ServeArgs, SimSubcommand, SuiteArgs,
+    TraceCommand,
 };
 use kneexo_harness::live::{AboveStatus, Live, LiveOptions};
 use kneexo_harness::operator::{Operator, Terminal};
@@ -175,6 +176,9 @@ fn run(cli: Cli, interrupt: &Interrupt) -> anyhow::Result<u8> {
         Command::Flash(args) => flash(&args, interrupt.clone()),
         Command::Calibrate(args) => calibrate(&args, interrupt.clone()),
         Command::Identify(IdentifyCommand::Pump(args)) => identify_pump(&args, interrupt.clone()),
+        Command::Identify(IdentifyCommand::Volume(args)) => {
+            identify_volume(&args, interrupt.clone())
+        }
         Command::Ports => {
             let list = ports::list().context("cannot list serial ports")?;
             if list.is_empty() {
@@ -297,7 +301,7 @@ fn identify_pump(args: &IdentifyPumpArgs, interrupt: Interrupt) -> anyhow::Resul
         .trace
         .clone()
         .unwrap_or_else(|| bench_trace("identify-pump", &target));
-    let fit = run_pump(&PumpOptions {
+    let measured = run_pump(&PumpOptions {
         target,
         sim_control,
         trace: trace.clone(),
@@ -306,6 +310,15 @@ fn identify_pump(args: &IdentifyPumpArgs, interrupt: Interrupt) -> anyhow::Resul
         one_pam: !args.both_pams,
         interrupt,
     })?;
+    let fit = measured.fit;
+    if let Some(out) = &args.out {
+        kneexo_harness::identify::result::write_pump(
+            out,
+            &fit,
+            if args.both_pams { 2 } else { 1 },
+            &measured.provenance,
+        )?;
+    }
     if args.json {
         outln!("{}", serde_json::to_string_pretty(&fit)?);
         return Ok(EXIT_PASSED);
@@ -324,6 +337,83 @@ fn identify_pump(args: &IdentifyPumpArgs, interrupt: Interrupt) -> anyhow::Resul
             "the pump stopped before the fill time: the firmware cuts a bench pump at 5.5 bar gauge, so p_max is extrapolated from the curve below it"
         );
     }
+    outln!("trace: {}", trace.display());
+    Ok(EXIT_PASSED)
+}
+
+fn identify_volume(args: &IdentifyVolumeArgs, interrupt: Interrupt) -> anyhow::Result<u8> {
+    use kneexo_harness::identify::{VolumeOptions, run_volume};
+    let target = match &args.port {
+        Some(port) => TargetSpec::parse(&format!("serial:{port}"))?,
+        None => TargetSpec::parse(&args.target)?,
+    };
+    let sim_control = args
+        .sim_control
+        .as_deref()
+        .map(TargetSpec::parse)
+        .transpose()?;
+    if !(args.charge_bar > 0.2 && args.charge_bar < 5.5) {
+        anyhow::bail!(
+            "--charge-bar {}: expected above 0.2 and below the firmware's 5.5 bar gauge ceiling",
+            args.charge_bar
+        );
+    }
+    let mut plant = Params::default();
+    if let Some(cm3) = args.sim_dead_volume_cm3 {
+        if !(cm3 > 0.0 && cm3 < 200.0) {
+            anyhow::bail!("--sim-dead-volume-cm3 {cm3}: expected in (0, 200)");
+        }
+        plant.cylinder.dead_volume_m3 = cm3 * 1e-6;
+    }
+    let trace = args
+        .trace
+        .clone()
+        .unwrap_or_else(|| bench_trace("identify-volume", &target));
+    let measured = run_volume(&VolumeOptions {
+        target,
+        sim_control,
+        trace: trace.clone(),
+        charge_bar: args.charge_bar,
+        plant,
+        yes: args.yes,
+        interrupt,
+    })?;
+    let fit = &measured.fit;
+    if let Some(out) = &args.out {
+        kneexo_harness::identify::result::write_volume(out, fit, &measured.provenance)?;
+    }
+    if args.json {
+        outln!(
+            "{}",
+            serde_json::to_string_pretty(&serde_json::json!({
+                "dead_volume_cm3": fit.dead_volume_m3 * 1e6,
+                "residual_cm3": fit.residual_m3 * 1e6,
+                "quantisation_cm3": fit.quantisation_m3 * 1e6,
+                "shares": fit.shares,
+            }))?
+        );
+        return Ok(EXIT_PASSED);
+    }
+    for s in &fit.shares {
+        outln!(
+            "{:?} cylinder at {:.1}° ({:.1}°): {:.3} -> {:.3} bar gauge, swept {:.2} cm³, dead volume {:.2} ± {:.2} cm³",
+            s.share.leg,
+            s.share.knee_rad[s.share.leg.index()].to_degrees(),
+            s.share.knee_rad[1 - s.share.leg.index()].to_degrees(),
+            (s.share.charged_pa - kneexo_protocol::units::ATMOSPHERE_PA) / 1e5,
+            (s.share.shared_pa - kneexo_protocol::units::ATMOSPHERE_PA) / 1e5,
+            s.swept_m3 * 1e6,
+            s.dead_volume_m3 * 1e6,
+            s.bound_m3 * 1e6
+        );
+    }
+    outln!(
+        "dead volume {:.2} cm³ (least squares over {} shares; residual {:.3} cm³; quantisation bound ± {:.2} cm³)",
+        fit.dead_volume_m3 * 1e6,
+        fit.shares.len(),
+        fit.residual_m3 * 1e6,
+        fit.quantisation_m3 * 1e6
+    );
     outln!("trace: {}", trace.display());
     Ok(EXIT_PASSED)
 }

@@ -22,6 +22,7 @@ fn identify(pump: PumpModel, one_pam: bool, name: &str) -> PumpFit {
         interrupt: Interrupt::new(),
     })
     .unwrap()
+    .fit
 }
 
 #[test]

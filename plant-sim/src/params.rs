@@ -2,8 +2,10 @@
 //! its unit and provenance tag — **paper** (printed in the JSI-KneExo paper), **datasheet**
 //! (manufacturer figure), **derived** (computed from the former), **fitted** (found by the
 //! re-runnable fit in [`crate::fit`], `cargo run -p kneexo-plant-sim --example fit --release`),
-//! **assumed** (a plausible choice, stated as such). `Params::default()` is the calibrated
-//! paper device; the crate's README gives the sources and the derivations.
+//! **assumed** (a plausible choice, stated as such), **measured** (identified on a rig by
+//! `kneexo identify` and named by the parameter set's [`Params::measured`]).
+//! `Params::default()` is the calibrated paper device; the crate's README gives the sources
+//! and the derivations.
 //!
 //! Units are SI unless a field name says otherwise; pressures are absolute Pa unless the name
 //! ends in `_gauge`.
@@ -27,6 +29,8 @@ pub enum Provenance {
     Fitted,
     /// A plausible choice, stated as such.
     Assumed,
+    /// Identified on a rig (`kneexo identify pump|volume`), overriding the row's own tag.
+    Measured,
 }
 
 /// Gas and its thermodynamics.
@@ -211,6 +215,10 @@ pub struct Params {
     pub sensors: SensorParams,
     /// Integration.
     pub integration: IntegrationParams,
+    /// Rows of [`Params::table`] whose values were measured on a rig (their names, e.g.
+    /// `cylinder.dead_volume`): the table tags them [`Provenance::Measured`]. Empty by
+    /// default.
+    pub measured: Vec<&'static str>,
 }
 
 /// One line of the provenance table of [`Params::table`].
@@ -295,6 +303,7 @@ impl Default for Params {
                 force_noise_n: 1.0,
             },
             integration: IntegrationParams { max_step_s: 0.001 },
+            measured: Vec::new(),
         }
     }
 }
@@ -345,6 +354,13 @@ impl Params {
         Params {
             pump,
             ..Params::default()
+        }
+    }
+
+    /// Tags a row of [`Params::table`] as measured (once).
+    pub fn mark_measured(&mut self, name: &'static str) {
+        if !self.measured.contains(&name) {
+            self.measured.push(name);
         }
     }
 
@@ -552,12 +568,17 @@ impl Params {
     /// Every numeric parameter with unit and provenance, for reports.
     pub fn table(&self) -> Vec<ParamRow> {
         use Provenance::*;
-        let row = |name, value, unit, provenance| ParamRow {
-            name,
-            value,
-            unit,
-            provenance,
-        };
+        let row =
+            |name: &'static str, value: f64, unit: &'static str, provenance: Provenance| ParamRow {
+                name,
+                value,
+                unit,
+                provenance: if self.measured.contains(&name) {
+                    Measured
+                } else {
+                    provenance
+                },
+            };
         let c = self.pam.contraction_coefficients;
         vec![
             row("gas.temperature_k", self.gas.temperature_k, "K", Assumed),
@@ -823,6 +844,24 @@ mod tests {
     #[test]
     fn default_parameters_validate() {
         Params::default().validate().unwrap();
+    }
+
+    #[test]
+    fn a_measured_row_is_tagged_measured_and_the_others_keep_their_own() {
+        let mut p = Params::default();
+        let tag = |p: &Params, name| p.table().into_iter().find(|r| r.name == name).unwrap();
+        assert_eq!(
+            tag(&p, "cylinder.dead_volume").provenance,
+            Provenance::Fitted
+        );
+        p.mark_measured("cylinder.dead_volume");
+        p.mark_measured("cylinder.dead_volume");
+        assert_eq!(p.measured, ["cylinder.dead_volume"]);
+        assert_eq!(
+            tag(&p, "cylinder.dead_volume").provenance,
+            Provenance::Measured
+        );
+        assert_eq!(tag(&p, "pump.max_pressure").provenance, Provenance::Paper);
     }
 
     #[test]

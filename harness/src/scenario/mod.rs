@@ -28,6 +28,22 @@ pub struct Location {
     pub col: usize,
 }
 
+impl Location {
+    /// The line and column of byte `offset` of `text`, the contents of `file`.
+    pub fn in_text(text: &str, file: &str, offset: usize) -> Location {
+        let offset = offset.min(text.len());
+        let before = &text[..offset];
+        let line = before.matches('\n').count() + 1;
+        let line_start = before.rfind('\n').map(|i| i + 1).unwrap_or(0);
+        let col = text[line_start..offset].chars().count() + 1;
+        Location {
+            file: file.to_string(),
+            line,
+            col,
+        }
+    }
+}
+
 impl fmt::Display for Location {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         write!(f, "{}:{}:{}", self.file, self.line, self.col)
@@ -482,16 +498,7 @@ const MAX_SESSION_S: f64 = 86_400.0;
 
 impl Resolver<'_> {
     fn location(&self, offset: usize) -> Location {
-        let offset = offset.min(self.text.len());
-        let before = &self.text[..offset];
-        let line = before.matches('\n').count() + 1;
-        let line_start = before.rfind('\n').map(|i| i + 1).unwrap_or(0);
-        let col = self.text[line_start..offset].chars().count() + 1;
-        Location {
-            file: self.file.to_string(),
-            line,
-            col,
-        }
+        Location::in_text(self.text, self.file, offset)
     }
 
     fn error(&self, span: Range<usize>, message: impl Into<String>) -> ScenarioError {

@@ -15,6 +15,12 @@
 //! p_max = Σ y f / Σ f² with f = 1 − e^(−t/k), so the sum of squares is a function of k alone,
 //! minimised over log k by a golden-section search on 0.05 … 200 s (one minimum for data of
 //! this shape). R² = 1 − SS_res / SS_tot.
+//!
+//! [`volume`] owns `kneexo identify volume`, [`result`] the result files (`--out`) and how a
+//! scenario's plant takes them.
+
+pub mod result;
+pub mod volume;
 
 use kneexo_protocol::units::ATMOSPHERE_PA;
 use kneexo_protocol::{
@@ -64,6 +70,40 @@ pub enum IdentifyError {
     /// The pressure sensor gave no reading during the fill.
     #[error("the pressure sensor gave no reading during the fill")]
     NoReading,
+    /// An encoder gave no reading during a share.
+    #[error("a knee encoder gave no reading during the share: the angle must be known")]
+    NoAngle,
+    /// The charge did not reach its pressure.
+    #[error(
+        "the charge did not reach {charge_bar:.2} bar gauge within {timeout_s:.0} s (a weak pump, a leak, or a latched fault that stopped the pump?)"
+    )]
+    ChargeTimeout {
+        /// The charge pressure, bar gauge.
+        charge_bar: f64,
+        /// How long it had, s.
+        timeout_s: f64,
+    },
+    /// A share did not lower the pressure as air sharing into a cylinder must.
+    #[error(
+        "sharing into the {leg:?} cylinder went from {charged_bar:.3} to {shared_bar:.3} bar gauge: no drop to fit (is valve 2 or its cylinder disconnected?)"
+    )]
+    NoShareDrop {
+        /// The leg.
+        leg: Leg,
+        /// Before, bar gauge.
+        charged_bar: f64,
+        /// After, bar gauge.
+        shared_bar: f64,
+    },
+    /// No share to fit.
+    #[error("no pressure share to fit (no leg attached)")]
+    NoShare,
+    /// The plant model could not be built.
+    #[error("the plant model: {0}")]
+    Model(kneexo_plant_sim::PlantError),
+    /// The subject could not take a pose.
+    #[error(transparent)]
+    Pose(Box<crate::calibrate::CalibrateError>),
 }
 
 /// The paper's pump figure: Eq. 1 fitted to one fill.
@@ -153,7 +193,7 @@ pub fn fill_word() -> Actuators {
         .with_pump(true)
 }
 
-fn ok(
+pub(crate) fn ok(
     session: &mut Session<'_>,
     command: Command,
     what: &'static str,
@@ -164,7 +204,7 @@ fn ok(
     }
 }
 
-fn run_for(session: &mut Session<'_>, s: f64) -> Result<(), SessionError> {
+pub(crate) fn run_for(session: &mut Session<'_>, s: f64) -> Result<(), SessionError> {
     let end = session.now_s() + s;
     while session.now_s() < end {
         let now = session.now_s();
@@ -275,27 +315,50 @@ pub enum RunError {
     Identify(#[from] IdentifyError),
 }
 
-/// Opens the target (a simulated one with the options' pump and PAMs), runs the hello, the
-/// calibration check and [`pump`], traces everything.
-pub fn run_pump(options: &PumpOptions) -> Result<PumpFit, RunError> {
-    let mut plant = Params::with_pump(options.pump);
-    if options.one_pam {
-        plant.legs = Legs::Left;
-    }
-    let (mut transport, mut trace) = crate::calibrate::open_bench(
-        &options.target,
-        options.sim_control.as_ref(),
-        plant,
-        &options.trace,
-        "identify-pump",
-    )?;
+/// A result with where and when it was measured.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Measured<T> {
+    /// The result.
+    pub fit: T,
+    /// The target, the date, the firmware.
+    pub provenance: result::Provenance,
+}
+
+/// Opens the target (a simulated one against `plant`), runs the hello, the calibration
+/// check and `body`, traces everything.
+fn run_bench<T>(
+    target: &TargetSpec,
+    sim_control: Option<&TargetSpec>,
+    plant: Params,
+    trace_path: &std::path::Path,
+    name: &str,
+    interrupt: &Interrupt,
+    body: impl FnOnce(&mut Session<'_>) -> Result<T, IdentifyError>,
+) -> Result<Measured<T>, RunError> {
+    let (mut transport, mut trace) =
+        crate::calibrate::open_bench(target, sim_control, plant, trace_path, name)?;
+    let emulated = transport.firmware().map(|f| f.sha256);
+    let mut firmware = None;
     let result = {
-        let mut session = Session::new(transport.as_mut(), &mut trace, options.interrupt.clone());
+        let mut session = Session::new(transport.as_mut(), &mut trace, interrupt.clone());
         session
             .handshake()
-            .and_then(|_| crate::calibrate::ensure_calibrated(&mut session))
+            .map(|hello| {
+                let v = hello.firmware_version;
+                firmware = Some(match &emulated {
+                    Some(sha) => format!(
+                        "{:?} firmware {}.{}.{} (sha256 {sha})",
+                        hello.board, v.major, v.minor, v.patch
+                    ),
+                    None => format!(
+                        "{:?} firmware {}.{}.{}",
+                        hello.board, v.major, v.minor, v.patch
+                    ),
+                });
+            })
+            .and_then(|()| crate::calibrate::ensure_calibrated(&mut session))
             .map_err(IdentifyError::from)
-            .and_then(|()| pump(&mut session, options.fill_s))
+            .and_then(|()| body(&mut session))
     };
     let reason = match &result {
         Ok(_) => "completed".to_string(),
@@ -307,7 +370,77 @@ pub fn run_pump(options: &PumpOptions) -> Result<PumpFit, RunError> {
         reason,
     })?;
     trace.flush()?;
-    Ok(result?)
+    let fit = result?;
+    Ok(Measured {
+        fit,
+        provenance: result::Provenance::now(
+            target.to_string(),
+            firmware.filter(|_| !matches!(target, TargetSpec::Sim)),
+        ),
+    })
+}
+
+/// Opens the target (a simulated one with the options' pump and PAMs), runs the hello, the
+/// calibration check and [`pump`], traces everything.
+pub fn run_pump(options: &PumpOptions) -> Result<Measured<PumpFit>, RunError> {
+    let mut plant = Params::with_pump(options.pump);
+    if options.one_pam {
+        plant.legs = Legs::Left;
+    }
+    let fill_s = options.fill_s;
+    run_bench(
+        &options.target,
+        options.sim_control.as_ref(),
+        plant,
+        &options.trace,
+        "identify-pump",
+        &options.interrupt,
+        |session| pump(session, fill_s),
+    )
+}
+
+/// How `kneexo identify volume` runs.
+pub struct VolumeOptions {
+    /// Where (`sim` by default: the plant).
+    pub target: TargetSpec,
+    /// A served virtual exo's control channel.
+    pub sim_control: Option<TargetSpec>,
+    /// The trace.
+    pub trace: PathBuf,
+    /// Charge pressure, bar gauge.
+    pub charge_bar: f64,
+    /// The plant: a simulated target's, and on every target the model the shares are
+    /// fitted with (its dead volume only the reference of the linear fit).
+    pub plant: Params,
+    /// Take the poses without confirming (hardware).
+    pub yes: bool,
+    /// Ctrl-C.
+    pub interrupt: Interrupt,
+}
+
+/// Opens the target, runs the hello, the calibration check and [`volume::volume`] (the
+/// simulated subject on the plant, the operator on hardware), traces everything.
+pub fn run_volume(options: &VolumeOptions) -> Result<Measured<volume::VolumeFit>, RunError> {
+    let model = options.plant.clone();
+    let (charge_bar, yes) = (options.charge_bar, options.yes);
+    run_bench(
+        &options.target,
+        options.sim_control.as_ref(),
+        options.plant.clone(),
+        &options.trace,
+        "identify-volume",
+        &options.interrupt,
+        |session| {
+            let mut subject: Box<dyn crate::calibrate::Subject> = if session.simulated() {
+                Box::new(crate::calibrate::SimulatedSubject)
+            } else if yes {
+                Box::new(crate::calibrate::Operator::unattended())
+            } else {
+                Box::new(crate::calibrate::Operator::stdin())
+            };
+            volume::volume(session, subject.as_mut(), &model, charge_bar)
+        },
+    )
 }
 
 #[cfg(test)]
