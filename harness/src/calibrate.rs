@@ -594,6 +594,7 @@ pub fn default_sim() -> SimSettings {
         right_leg_delay_s: 0.0,
         right_seated_offset_rad: 0.0,
         tremor_rad: 0.0,
+        identified: Vec::new(),
     }
 }
 
@@ -646,6 +647,7 @@ pub fn open_bench(
         }),
         firmware_sha256: firmware.as_ref().map(|f| f.sha256.clone()),
         emulator: firmware.as_ref().map(|f| f.emulator.clone()),
+        identified: Vec::new(),
     };
     let writer = TraceWriter::create(trace, header)?;
     Ok((transport, writer))

@@ -391,6 +391,10 @@ pub struct ModelArgs {
     /// Print JSON (pressures bar gauge, times s, frequencies per minute, torques N·m).
     #[arg(long)]
     pub json: bool,
+    /// An identification result (`kneexo identify pump|volume --out`) whose values the
+    /// model takes, shown as measured; repeatable, one of each kind.
+    #[arg(long, value_name = "FILE")]
+    pub identified: Vec<PathBuf>,
 }
 
 /// `kneexo trace …`.

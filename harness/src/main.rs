@@ -24,7 +24,7 @@ use kneexo_harness::session::Interrupt;
 use kneexo_harness::targets::emulated_board;
 use kneexo_harness::targets::line::Impairments;
 use kneexo_harness::targets::sim::Exo;
-use kneexo_harness::targets::sim::{plant_params, plant_setup};
+use kneexo_harness::targets::sim::scenario_plant;
 use kneexo_harness::targets::transport::TargetSpec;
 use kneexo_harness::trace::Trace;
 use kneexo_harness::trace::tools::{self as trace_tools, Tolerances};
@@ -713,7 +713,7 @@ fn serve(args: &ServeArgs, interrupt: &Interrupt) -> anyhow::Result<u8> {
     let (params, scenario_seed) = match &args.scenario {
         Some(path) => {
             let s = Scenario::load(path, kneexo_firmware::DEFAULT_CONFIG)?;
-            (plant_params(&plant_setup(&s.sim, s.seed)), Some(s.seed))
+            (scenario_plant(&s.sim, s.seed), Some(s.seed))
         }
         None => (Params::default(), None),
     };
@@ -816,8 +816,20 @@ fn run_server<E: Exo>(
 }
 
 fn model(args: &ModelArgs) -> anyhow::Result<u8> {
-    let report =
-        ModelReport::compute(&Params::default()).context("could not compute the model report")?;
+    let mut params = Params::default();
+    let mut kinds = Vec::new();
+    for path in &args.identified {
+        let shown = path.display().to_string();
+        let identified = kneexo_harness::identify::result::Identified::load(path, &shown)
+            .map_err(|e| anyhow::anyhow!("{e}"))?;
+        let kind = identified.values.kind();
+        if kinds.contains(&kind) {
+            anyhow::bail!("--identified {shown}: a second {kind} result");
+        }
+        kinds.push(kind);
+        identified.apply(&mut params);
+    }
+    let report = ModelReport::compute(&params).context("could not compute the model report")?;
     if args.json {
         outln!(
             "{}",

@@ -16,7 +16,7 @@ use crate::operator::{Confirmation, Operator, Terminal};
 use crate::scenario::{CueDriver, LoadError, Scenario};
 use crate::session::{Interrupt, Recording, Session, SessionError};
 use crate::targets::remote::{RemoteSimulator, TcpTransport, WithSimulator};
-use crate::targets::sim::{PlantModel, SimTarget, plant_params, plant_setup};
+use crate::targets::sim::{PlantModel, SimTarget, scenario_plant};
 use crate::targets::transport::{
     EmulatedFirmware, SerialTransport, TargetSpec, Transport, TransportError,
 };
@@ -297,7 +297,7 @@ pub fn run_scenario_operated(
         TargetSpec::Sim => Box::new(SimTarget::new(&scenario.sim, scenario.seed)?),
         TargetSpec::Avr { elf } => Box::new(SimTarget::with_exo(emulated_board(
             elf.as_deref(),
-            plant_params(&plant_setup(&scenario.sim, scenario.seed)),
+            scenario_plant(&scenario.sim, scenario.seed),
             scenario.seed,
         )?)),
         TargetSpec::Serial { path, baud } => Box::new(SerialTransport::open(path, *baud)?),
@@ -331,6 +331,7 @@ pub fn run_scenario_operated(
         started_unix_s: (!simulated).then(unix_now),
         firmware_sha256: firmware.as_ref().map(|f| f.sha256.clone()),
         emulator: firmware.as_ref().map(|f| f.emulator.clone()),
+        identified: scenario.sim.identified.clone(),
     };
     if let Some(tap) = live {
         tap.send(LiveItem::Begin(Box::new(header.clone())));
@@ -368,7 +369,7 @@ pub fn run_scenario_operated(
             });
         }
     };
-    let model = PlantModel::new(plant_params(&plant_setup(&scenario.sim, scenario.seed)))?;
+    let model = PlantModel::new(scenario_plant(&scenario.sim, scenario.seed))?;
     let analysis = Analysis::of(&recording, &model);
     let (outcomes, check_durations): (Vec<Outcome>, Vec<_>) = match &ending {
         Ending::Completed => analysis

@@ -1092,6 +1092,7 @@ stand_up_s = 2.0
             started_unix_s: None,
             firmware_sha256: None,
             emulator: None,
+            identified: Vec::new(),
         };
         let mut trace = TraceWriter::create(&path, header).unwrap();
         let result = Session::new(&mut transport, &mut trace, flag).run(&scenario);

@@ -481,6 +481,7 @@ impl Client {
             started_unix_s: None,
             firmware_sha256: None,
             emulator: None,
+            identified: Vec::new(),
         };
         let trace = TraceWriter::create(&scratch(&format!("{name}.jsonl")), header).unwrap();
         let opened = Instant::now();

@@ -364,6 +364,29 @@ impl Params {
         }
     }
 
+    /// Gives `into` this set's measured values (the rows [`Params::measured`] names that a
+    /// rig identifies: the pump's p_max and k, the cylinder's dead volume), tagged measured
+    /// there too: what a power cycle of a simulated rig keeps.
+    pub fn carry_measured(&self, into: &mut Params) {
+        for &name in &self.measured {
+            match name {
+                "pump.max_pressure" => {
+                    into.pump.name = self.pump.name;
+                    into.pump.max_pressure_bar_gauge = self.pump.max_pressure_bar_gauge;
+                }
+                "pump.time_constant" => {
+                    into.pump.name = self.pump.name;
+                    into.pump.time_constant_s = self.pump.time_constant_s;
+                }
+                "cylinder.dead_volume" => {
+                    into.cylinder.dead_volume_m3 = self.cylinder.dead_volume_m3;
+                }
+                _ => continue,
+            }
+            into.mark_measured(name);
+        }
+    }
+
     /// Cross-sectional area of the tubes, m² (derived).
     pub fn tube_area_m2(&self) -> f64 {
         core::f64::consts::PI * self.network.tube_inner_diameter_m.powi(2) / 4.0
@@ -862,6 +885,20 @@ mod tests {
             Provenance::Measured
         );
         assert_eq!(tag(&p, "pump.max_pressure").provenance, Provenance::Paper);
+    }
+
+    #[test]
+    fn measured_values_carry_over_and_nothing_else() {
+        let mut rig = Params::default();
+        rig.cylinder.dead_volume_m3 = 25e-6;
+        rig.mark_measured("cylinder.dead_volume");
+        rig.human.seated_angle_rad = 1.5;
+        let mut fresh = Params::default();
+        rig.carry_measured(&mut fresh);
+        assert_eq!(fresh.cylinder.dead_volume_m3, 25e-6);
+        assert_eq!(fresh.measured, ["cylinder.dead_volume"]);
+        assert_eq!(fresh.human.seated_angle_rad, FITTED.seated_angle_rad);
+        assert_eq!(fresh.pump, BD_04A_20L);
     }
 
     #[test]

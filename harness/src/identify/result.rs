@@ -21,7 +21,7 @@ use super::volume::VolumeFit;
 use crate::scenario::{Location, ScenarioError};
 
 /// Who produced a result.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Provenance {
     /// The target as `--target` named it.
     pub target: String,
@@ -183,7 +183,7 @@ pub fn write_volume(path: &Path, fit: &VolumeFit, who: &Provenance) -> Result<()
 }
 
 /// The values a result gives the plant.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(tag = "kind", rename_all = "snake_case")]
 pub enum Values {
     /// Eq. 1 of a fill of `pams` PAMs.
@@ -204,8 +204,18 @@ pub enum Values {
     },
 }
 
+impl Values {
+    /// `pump` or `volume`, as the file's `kind` says it.
+    pub fn kind(&self) -> &'static str {
+        match self {
+            Values::Pump { .. } => "pump",
+            Values::Volume { .. } => "volume",
+        }
+    }
+}
+
 /// A result file a scenario names, read.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Identified {
     /// The file as the scenario names it.
     pub file: String,
@@ -222,12 +232,9 @@ const MAX_DEAD_VOLUME_M3: f64 = 200e-6;
 const K_RANGE_S: (f64, f64) = (0.05, 200.0);
 
 impl Identified {
-    /// Reads `path`; errors name `shown` (the path as the user sees it) with line and column.
+    /// Reads `path`; errors name `shown` (the path as the user sees it), with line and
+    /// column where the file is at fault.
     pub fn load(path: &Path, shown: &str) -> Result<Identified, ScenarioError> {
-        let at = |text: &str, offset: usize, message: String| ScenarioError {
-            location: Location::in_text(text, shown, offset),
-            message,
-        };
         let text = std::fs::read_to_string(path).map_err(|e| ScenarioError {
             location: Location {
                 file: shown.to_string(),
@@ -236,6 +243,16 @@ impl Identified {
             },
             message: format!("cannot read the identification result: {e}"),
         })?;
+        Identified::parse(&text, shown)
+    }
+
+    /// Parses a result file's text; errors name `shown` with line and column.
+    pub fn parse(text: &str, shown: &str) -> Result<Identified, ScenarioError> {
+        let at = |text: &str, offset: usize, message: String| ScenarioError {
+            location: Location::in_text(text, shown, offset),
+            message,
+        };
+        let text = text.to_string();
         let raw: FileBody<Spanned<String>> = toml::from_str(&text).map_err(|e| {
             at(
                 &text,

@@ -12,6 +12,7 @@ use std::fmt;
 use std::ops::Range;
 use std::path::Path;
 
+use crate::identify::result::Identified;
 use kneexo_protocol::sim::{Chamber, LinkSetup, Motion, PlantFault, SimPump};
 use kneexo_protocol::types::{Fault, Mode, Phase, Sensor, Valve, ValvePosition};
 use kneexo_protocol::{Config, NackReason, units};
@@ -126,6 +127,10 @@ pub struct SimSettings {
     pub right_seated_offset_rad: f64,
     /// Standard deviation of the subject's knee-angle tremor, rad.
     pub tremor_rad: f64,
+    /// Identification results (`[sim] identified`, read when the scenario is): their values
+    /// replace the plant's, with provenance "Measured", for the simulated plant and for the
+    /// model the checks use on every target.
+    pub identified: Vec<Identified>,
 }
 
 /// A scenario's `[link]` section: the virtual serial link's impairments.
@@ -443,7 +448,36 @@ impl Scenario {
 
     /// Resolves scenario text; `file` names it in errors.
     pub fn parse(text: &str, file: &str, defaults: Config) -> Result<Scenario, ScenarioErrors> {
-        let r = Resolver { text, file };
+        Scenario::parse_in(
+            Resolver {
+                text,
+                file,
+                recorded: None,
+            },
+            defaults,
+        )
+    }
+
+    /// Resolves a trace's scenario text with the identification results the trace recorded
+    /// (the files its `[sim] identified` names may be gone or changed since).
+    pub fn parse_recorded(
+        text: &str,
+        file: &str,
+        defaults: Config,
+        identified: &[Identified],
+    ) -> Result<Scenario, ScenarioErrors> {
+        Scenario::parse_in(
+            Resolver {
+                text,
+                file,
+                recorded: Some(identified),
+            },
+            defaults,
+        )
+    }
+
+    fn parse_in(r: Resolver<'_>, defaults: Config) -> Result<Scenario, ScenarioErrors> {
+        let text = r.text;
         let raw: raw::File = toml::from_str(text).map_err(|e| {
             let span = e.span().unwrap_or(0..0);
             ScenarioErrors::from(r.error(span, e.message().trim_end().to_string()))
@@ -487,6 +521,8 @@ fn keep<T>(problems: &mut Vec<ScenarioError>, r: Result<T, ScenarioError>) -> Op
 struct Resolver<'a> {
     text: &'a str,
     file: &'a str,
+    /// The identification results a trace recorded, taken instead of reading the files.
+    recorded: Option<&'a [Identified]>,
 }
 
 use crate::targets::line::{MAX_BAUD, MAX_DELAY_MS, MAX_LINK_RATE, MIN_BAUD};
@@ -714,6 +750,46 @@ impl Resolver<'_> {
         Ok((mode, c))
     }
 
+    /// `[sim] identified`: each file read relative to the scenario's folder, at most one of
+    /// each kind.
+    fn identified(&self, s: &raw::Sim) -> Result<Vec<Identified>, ScenarioError> {
+        if let Some(recorded) = self.recorded {
+            return Ok(recorded.to_vec());
+        }
+        let mut out: Vec<Identified> = Vec::new();
+        let folder = Path::new(self.file).parent().unwrap_or(Path::new(""));
+        for entry in s.identified.iter().flatten() {
+            let path = folder.join(entry.get_ref());
+            let shown = path.display().to_string();
+            let text = std::fs::read_to_string(&path).map_err(|e| {
+                self.error(
+                    entry.span(),
+                    format!(
+                        "sim.identified `{}`: cannot read {shown}: {e}",
+                        entry.get_ref()
+                    ),
+                )
+            })?;
+            let identified = Identified::parse(&text, &shown)?;
+            if let Some(before) = out
+                .iter()
+                .find(|o| o.values.kind() == identified.values.kind())
+            {
+                return Err(self.error(
+                    entry.span(),
+                    format!(
+                        "sim.identified `{}`: a second {} result (the first is {})",
+                        entry.get_ref(),
+                        identified.values.kind(),
+                        before.file
+                    ),
+                ));
+            }
+            out.push(identified);
+        }
+        Ok(out)
+    }
+
     fn sim(&self, s: &raw::Sim) -> Result<SimSettings, ScenarioError> {
         let pump = match &s.pump {
             None => SimPump::Bd04a20l,
@@ -758,6 +834,7 @@ impl Resolver<'_> {
             right_leg_delay_s: delay,
             right_seated_offset_rad: units::rad_from_deg(offset),
             tremor_rad: units::rad_from_deg(tremor),
+            identified: self.identified(s)?,
         })
     }
 

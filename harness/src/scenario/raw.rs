@@ -69,6 +69,8 @@ pub struct Sim {
     pub right_seated_offset_deg: Option<Spanned<f64>>,
     /// Standard deviation of the knee-angle tremor the subject adds, degrees.
     pub tremor_deg: Option<Spanned<f64>>,
+    /// Identification result files, relative to the scenario file.
+    pub identified: Option<Vec<Spanned<String>>>,
 }
 
 /// The virtual serial link's impairments (simulator only).

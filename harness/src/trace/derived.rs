@@ -13,7 +13,7 @@ use kneexo_protocol::{Leg, Phase, Telemetry, Valve};
 
 use crate::analysis::Model;
 use crate::scenario::{Scenario, fault_name, phase_name};
-use crate::targets::sim::{PlantModel, plant_params, plant_setup};
+use crate::targets::sim::{PlantModel, scenario_plant};
 use crate::trace::Header;
 
 /// The paper's state number (Mišković et al., the pressure and torque figures) of a
@@ -112,15 +112,16 @@ impl Deriver {
     /// (a trace of `kneexo flash`, or of a scenario this harness no longer reads). The joint
     /// geometry, and so the torque, is the calibrated one either way.
     pub fn for_header(header: &Header) -> Result<Deriver, DeriveError> {
-        let scenario = Scenario::parse(
+        let scenario = Scenario::parse_recorded(
             &header.scenario_source,
             &header.scenario_file,
             kneexo_firmware::DEFAULT_CONFIG,
+            &header.identified,
         )
         .ok();
         let params = scenario
             .as_ref()
-            .map(|s| plant_params(&plant_setup(&s.sim, s.seed)))
+            .map(|s| scenario_plant(&s.sim, s.seed))
             .unwrap_or_default();
         Ok(Deriver {
             model: PlantModel::new(params.clone())?,

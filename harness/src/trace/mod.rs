@@ -84,6 +84,10 @@ pub struct Header {
     /// The emulator and the chip it emulates, on such a target.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub emulator: Option<String>,
+    /// The identification results the scenario's `[sim] identified` named, as they were
+    /// read: the plant's and the model's measured values.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub identified: Vec<crate::identify::result::Identified>,
 }
 
 /// One line of a trace.

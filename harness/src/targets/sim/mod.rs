@@ -154,6 +154,22 @@ pub fn plant_params(setup: &PlantSetup) -> Params {
     p
 }
 
+/// The plant of a scenario's simulator settings and seed: [`plant_params`] of its setup
+/// with the values of the identification results its `[sim] identified` names, tagged
+/// measured. The simulators keep those across a [`SimCommand::Reset`] (a power cycle keeps
+/// the rig's own measured values); every other setting comes from the setup.
+pub fn scenario_plant(sim: &SimSettings, seed: u64) -> Params {
+    scenario_plant_of(sim, &plant_setup(sim, seed))
+}
+
+fn scenario_plant_of(sim: &SimSettings, setup: &PlantSetup) -> Params {
+    let mut p = plant_params(setup);
+    for identified in &sim.identified {
+        identified.apply(&mut p);
+    }
+    p
+}
+
 /// The firmware and the plant, one control tick at a time.
 pub struct VirtualExo {
     plant: Plant,
@@ -432,7 +448,9 @@ impl<E: Exo> Rig<E> {
         let ok = SimReply::Ack { request_id };
         match request.command {
             SimCommand::Reset(setup) => {
-                match self.exo.power_cycle(plant_params(&setup), setup.seed) {
+                let mut params = plant_params(&setup);
+                self.exo.plant().params().carry_measured(&mut params);
+                match self.exo.power_cycle(params, setup.seed) {
                     Ok(()) => {
                         self.line = Line::new(self.base_link);
                         self.exo.pace_tx(self.line.paced());
@@ -512,7 +530,7 @@ impl SimTarget {
     pub fn new(sim: &SimSettings, seed: u64) -> Result<SimTarget, PlantError> {
         let setup = plant_setup(sim, seed);
         Ok(SimTarget {
-            rig: Rig::new(plant_params(&setup), seed, IDEAL_LINK)?,
+            rig: Rig::new(scenario_plant_of(sim, &setup), seed, IDEAL_LINK)?,
             next_sim_id: 1,
         })
     }
