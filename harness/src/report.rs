@@ -148,6 +148,16 @@ fn measured(
     if !scenario.description.is_empty() {
         let _ = writeln!(out, "  {}", scenario.description);
     }
+    for i in &scenario.sim.identified {
+        let _ = writeln!(
+            out,
+            "model with measured {} from {} ({} on {})",
+            measured_values(&i.values),
+            i.file,
+            i.provenance.date,
+            i.provenance.target
+        );
+    }
     let _ = writeln!(
         out,
         "first charge {} s, pump on {:.2} s in all, faults raised: {}",
@@ -290,7 +300,7 @@ pub fn run_json(result: &RunResult) -> serde_json::Value {
         .iter()
         .map(|(t, f)| json!({"t_s": t - start, "fault": fault_name(*f)}))
         .collect();
-    json!({
+    let mut report = json!({
         "scenario": result.scenario.name,
         "target": result.target,
         "firmware": result.firmware.as_ref().map(|f| json!({
@@ -310,5 +320,27 @@ pub fn run_json(result: &RunResult) -> serde_json::Value {
         "repetitions": {"left": leg(Leg::Left), "right": leg(Leg::Right)},
         "faults": faults,
         "outcomes": result.outcomes,
-    })
+    });
+    if !result.scenario.sim.identified.is_empty() {
+        report["identified"] = json!(result.scenario.sim.identified);
+    }
+    report
+}
+
+/// An identification result's values as the run report names them.
+fn measured_values(v: &crate::identify::result::Values) -> String {
+    match *v {
+        crate::identify::result::Values::Pump {
+            pams,
+            p_max_bar_gauge,
+            k_s,
+            ..
+        } => format!(
+            "pump p_max {p_max_bar_gauge:.3} bar, k {k_s:.4} s (fill of {pams} PAM{})",
+            if pams == 1 { "" } else { "s" }
+        ),
+        crate::identify::result::Values::Volume { dead_volume_m3 } => {
+            format!("dead volume {:.2} cm³", dead_volume_m3 * 1e6)
+        }
+    }
 }

@@ -827,6 +827,77 @@ fn identify_pump_json_gives_the_papers_three_figures() {
 }
 
 #[test]
+fn identify_volume_writes_a_result_that_a_scenario_and_the_model_take_as_measured() {
+    let d = TempDir::new("identify-volume");
+    let out = d.path("rig-volume.toml");
+    let o = kneexo(
+        &d.0,
+        args![
+            "identify",
+            "volume",
+            "--sim-dead-volume-cm3",
+            "25",
+            "--json",
+            "--out",
+            out
+        ],
+    );
+    assert_eq!(code(&o), 0, "{}", said(&o));
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).expect("JSON on stdout");
+    for key in ["dead_volume_cm3", "residual_cm3", "quantisation_cm3"] {
+        assert_number(&v[key], key);
+    }
+    let (cm3, bound) = (
+        v["dead_volume_cm3"].as_f64().unwrap(),
+        v["quantisation_cm3"].as_f64().unwrap(),
+    );
+    assert!((cm3 - 25.0).abs() <= bound, "{}", said(&o));
+    assert_eq!(
+        v["shares"].as_array().map(Vec::len),
+        Some(4),
+        "{}",
+        said(&o)
+    );
+    let file = std::fs::read_to_string(&out).unwrap();
+    assert!(
+        file.contains("kind = \"volume\"") && file.contains("target = \"sim\""),
+        "{file}"
+    );
+    let scenario = d.write(
+        "rig.toml",
+        &format!("{QUIET}\n[sim]\nidentified = [\"rig-volume.toml\"]\n"),
+    );
+    let trace = d.path("rig.jsonl");
+    let o = kneexo(&d.0, args!["run", scenario, "--trace", trace]);
+    assert_eq!(code(&o), 0, "{}", said(&o));
+    assert!(
+        text(&o.stdout).contains(&format!(
+            "model with measured dead volume {cm3:.2} cm³ from"
+        )),
+        "{}",
+        said(&o)
+    );
+    let header = std::fs::read_to_string(&trace).unwrap();
+    let header: serde_json::Value = serde_json::from_str(header.lines().next().unwrap()).unwrap();
+    let recorded = &header["data"]["identified"][0];
+    assert_eq!(recorded["kind"], "volume", "{header}");
+    assert!((recorded["dead_volume_m3"].as_f64().unwrap() * 1e6 - cm3).abs() < 1e-9);
+    let o = kneexo(&d.0, args!["model", "--identified", out]);
+    assert_eq!(code(&o), 0, "{}", said(&o));
+    let line = text(&o.stdout)
+        .lines()
+        .find(|l| l.contains("cylinder.dead_volume"))
+        .map(str::to_string)
+        .unwrap_or_default();
+    assert!(
+        line.contains(&format!("{cm3:.6}")) && line.contains("Measured"),
+        "{line}"
+    );
+    let o = kneexo(&d.0, args!["identify", "volume", "--charge-bar", "9"]);
+    assert_eq!(code(&o), 2, "{}", said(&o));
+}
+
+#[test]
 fn calibrate_refuses_bad_offsets_and_offsets_on_hardware_before_opening_it() {
     let d = TempDir::new("calibrate-bad");
     let o = kneexo(&d.0, args!["calibrate", "--sim-offset", "knee=3"]);
