@@ -1362,7 +1362,13 @@ mod tests {
                 };
                 assert_eq!(
                     answer.frame_len(0),
-                    encoded_len(0, answer.message(&config)),
+                    encoded_len(
+                        0,
+                        answer.message(&Carried {
+                            config,
+                            calibration: StoredCalibration::Missing,
+                        })
+                    ),
                     "{n} in threshold {field}"
                 );
             }
