@@ -4,6 +4,7 @@
 use std::net::SocketAddr;
 use std::path::PathBuf;
 
+use crate::targets::transport::{TargetSpec, TransportError};
 use clap::{Args, Parser, Subcommand};
 
 /// `kneexo`: hardware-in-the-loop test harness of the JSI-KneExo knee exoskeleton.
@@ -59,10 +60,10 @@ pub enum IdentifyCommand {
     Volume(IdentifyVolumeArgs),
 }
 
-/// Arguments of `kneexo identify volume`.
+/// Where a rig command (`calibrate`, `identify`) runs.
 #[derive(Debug, Args)]
-pub struct IdentifyVolumeArgs {
-    /// Where (see `kneexo run --target`; the plant by default).
+pub struct RigTarget {
+    /// Where (see `kneexo run --target`; the simulated plant by default).
     #[arg(long, default_value = "sim", conflicts_with = "port")]
     pub target: String,
     /// The exo's serial port: the same as `--target serial:PORT`.
@@ -71,6 +72,31 @@ pub struct IdentifyVolumeArgs {
     /// A served virtual exo's control channel (see `kneexo run --sim-control`).
     #[arg(long)]
     pub sim_control: Option<String>,
+}
+
+impl RigTarget {
+    /// The target (`--port P` is `serial:P`, else `--target`) and the simulator channel,
+    /// if one is given.
+    pub fn parse(&self) -> Result<(TargetSpec, Option<TargetSpec>), TransportError> {
+        let target = match &self.port {
+            Some(port) => TargetSpec::parse(&format!("serial:{port}"))?,
+            None => TargetSpec::parse(&self.target)?,
+        };
+        let sim_control = self
+            .sim_control
+            .as_deref()
+            .map(TargetSpec::parse)
+            .transpose()?;
+        Ok((target, sim_control))
+    }
+}
+
+/// Arguments of `kneexo identify volume`.
+#[derive(Debug, Args)]
+pub struct IdentifyVolumeArgs {
+    /// Where it runs.
+    #[command(flatten)]
+    pub rig: RigTarget,
     /// Charge the PAMs to this pressure before each share, bar gauge.
     #[arg(long, default_value_t = crate::identify::volume::DEFAULT_CHARGE_BAR)]
     pub charge_bar: f64,
@@ -95,15 +121,9 @@ pub struct IdentifyVolumeArgs {
 /// Arguments of `kneexo identify pump`.
 #[derive(Debug, Args)]
 pub struct IdentifyPumpArgs {
-    /// Where (see `kneexo run --target`; the plant by default).
-    #[arg(long, default_value = "sim", conflicts_with = "port")]
-    pub target: String,
-    /// The exo's serial port: the same as `--target serial:PORT`.
-    #[arg(long)]
-    pub port: Option<String>,
-    /// A served virtual exo's control channel (see `kneexo run --sim-control`).
-    #[arg(long)]
-    pub sim_control: Option<String>,
+    /// Where it runs.
+    #[command(flatten)]
+    pub rig: RigTarget,
     /// How long the pump fills, s (the firmware cuts a pump after 30 s).
     #[arg(long, default_value_t = crate::identify::DEFAULT_FILL_S)]
     pub fill_s: f64,
@@ -129,15 +149,9 @@ pub struct IdentifyPumpArgs {
 /// Arguments of `kneexo calibrate`.
 #[derive(Debug, Args)]
 pub struct CalibrateArgs {
-    /// Where (see `kneexo run --target`; the simulated plant by default).
-    #[arg(long, default_value = "sim", conflicts_with = "port")]
-    pub target: String,
-    /// The exo's serial port: the same as `--target serial:PORT`.
-    #[arg(long)]
-    pub port: Option<String>,
-    /// A served virtual exo's control channel (see `kneexo run --sim-control`).
-    #[arg(long)]
-    pub sim_control: Option<String>,
+    /// Where it runs.
+    #[command(flatten)]
+    pub rig: RigTarget,
     /// Take each pose without confirming with Enter: 5 s each, announced on the terminal.
     #[arg(long)]
     pub yes: bool,

@@ -279,15 +279,7 @@ fn bench_trace(name: &str, target: &TargetSpec) -> std::path::PathBuf {
 
 fn identify_pump(args: &IdentifyPumpArgs, interrupt: Interrupt) -> anyhow::Result<u8> {
     use kneexo_harness::identify::{PumpOptions, run_pump};
-    let target = match &args.port {
-        Some(port) => TargetSpec::parse(&format!("serial:{port}"))?,
-        None => TargetSpec::parse(&args.target)?,
-    };
-    let sim_control = args
-        .sim_control
-        .as_deref()
-        .map(TargetSpec::parse)
-        .transpose()?;
+    let (target, sim_control) = args.rig.parse()?;
     let pump = [kneexo_plant_sim::BD_04A_20L, kneexo_plant_sim::BD_07A_35L]
         .into_iter()
         .find(|p| p.name == args.pump)
@@ -343,15 +335,7 @@ fn identify_pump(args: &IdentifyPumpArgs, interrupt: Interrupt) -> anyhow::Resul
 
 fn identify_volume(args: &IdentifyVolumeArgs, interrupt: Interrupt) -> anyhow::Result<u8> {
     use kneexo_harness::identify::{VolumeOptions, run_volume};
-    let target = match &args.port {
-        Some(port) => TargetSpec::parse(&format!("serial:{port}"))?,
-        None => TargetSpec::parse(&args.target)?,
-    };
-    let sim_control = args
-        .sim_control
-        .as_deref()
-        .map(TargetSpec::parse)
-        .transpose()?;
+    let (target, sim_control) = args.rig.parse()?;
     if !(args.charge_bar > 0.2 && args.charge_bar < 5.5) {
         anyhow::bail!(
             "--charge-bar {}: expected above 0.2 and below the firmware's 5.5 bar gauge ceiling",
@@ -420,15 +404,7 @@ fn identify_volume(args: &IdentifyVolumeArgs, interrupt: Interrupt) -> anyhow::R
 
 fn calibrate(args: &CalibrateArgs, interrupt: Interrupt) -> anyhow::Result<u8> {
     use kneexo_harness::calibrate::{self, CalibrateOptions, describe};
-    let target = match &args.port {
-        Some(port) => TargetSpec::parse(&format!("serial:{port}"))?,
-        None => TargetSpec::parse(&args.target)?,
-    };
-    let sim_control = args
-        .sim_control
-        .as_deref()
-        .map(TargetSpec::parse)
-        .transpose()?;
+    let (target, sim_control) = args.rig.parse()?;
     let trace = args
         .trace
         .clone()
