@@ -112,6 +112,13 @@ const fn correction_of(stored: &StoredCalibration) -> Option<Correction> {
     }
 }
 
+/// Whether anything may be energised: only armed and with no fault latched. Every output
+/// of [`Controller::step`] passes this gate; otherwise it is [`Actuators::SAFE`].
+#[inline(always)]
+pub const fn outputs_allowed(armed: bool, faults: FaultFlags) -> bool {
+    armed && faults.is_empty()
+}
+
 /// The control core.
 pub struct Controller {
     calibration: SensorCalibration,
@@ -389,14 +396,15 @@ impl Controller {
             &self.settings,
         );
 
-        let wanted = match self.mode {
-            _ if !self.armed || !self.faults.is_empty() => Actuators::SAFE,
-            Mode::Unassisted => Actuators::SAFE,
-            Mode::Assisted => self.assisted(now_us, sample.pressure_adc, &band),
-            Mode::Bench => self.bench_output(sample.pressure_adc, ceiling_adc),
-        };
-        let output = if self.armed && self.faults.is_empty() {
-            wanted
+        // The one gate of every output; behind it, the cycle and the bench loop. (Disarming
+        // and every latch also put the cycle into its safe phase and the bench word to
+        // SAFE: two layers, so the gate is tested on its own, below.)
+        let output = if outputs_allowed(self.armed, self.faults) {
+            match self.mode {
+                Mode::Unassisted => Actuators::SAFE,
+                Mode::Assisted => self.assisted(now_us, sample.pressure_adc, &band),
+                Mode::Bench => self.bench_output(sample.pressure_adc, ceiling_adc),
+            }
         } else {
             Actuators::SAFE
         };
@@ -826,6 +834,34 @@ impl Controller {
             self.shown_actuators = self.output;
             self.change_due = false;
             self.next_telemetry_us = now_us + period;
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::outputs_allowed;
+    use kneexo_protocol::{Fault, FaultFlags};
+
+    #[test]
+    fn outputs_are_allowed_only_armed_with_no_fault_latched() {
+        let one = FaultFlags::NONE.with(Fault::PressureSensor);
+        let two = one.with(Fault::EmergencyStop);
+        // Armed, faults latched, energised allowed.
+        let table = [
+            (false, FaultFlags::NONE, false),
+            (true, FaultFlags::NONE, true),
+            (true, one, false),
+            (true, two, false),
+            (false, one, false),
+            (false, two, false),
+        ];
+        for (armed, faults, allowed) in table {
+            assert_eq!(
+                outputs_allowed(armed, faults),
+                allowed,
+                "{armed} {faults:?}"
+            );
         }
     }
 }
