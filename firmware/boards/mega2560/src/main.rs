@@ -54,7 +54,7 @@
 //! it is given).
 //!
 //! Measured in the processor-in-the-loop paper session (firmware/README.md, "Step time on
-//! the board"): 0 overruns in 191 115 ticks, worst tick 952 µs (a phase transition), every
+//! the board"): 0 overruns in 191 115 ticks, worst tick 941 µs (a phase transition), every
 //! one of the 19 137 telemetry frames sent; mean 321 µs. The goal of 500 µs is met by a
 //! quiet tick and nearly by one that answers a request, not by a tick that queues several
 //! messages (a phase transition, an arm, an emergency stop: ≈ 50 µs of bookkeeping each,
