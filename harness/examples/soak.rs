@@ -248,25 +248,20 @@ impl Client {
         counts.sessions += 1;
     }
 
-    /// Folds the device's own counters of the session into the totals.
+    /// Takes the device's own counters (since boot) and the session's outcome.
     fn close_session(&self, counts: &mut Counts) {
         let Some(t) = self.last_telemetry else {
             return;
         };
+        // The device's counters run since boot (WIRE.md §5), and the served exo is not
+        // power-cycled between sessions: the last session's are the soak's totals.
         let e = t.link.rx_errors;
-        for (total, n) in counts.device_rx_errors.iter_mut().zip([
-            e.too_long,
-            e.cobs,
-            e.too_short,
-            e.crc,
-            e.payload,
-        ]) {
-            *total += u64::from(n);
-        }
-        counts.device_tx_dropped += u64::from(t.link.tx_dropped);
+        counts.device_rx_errors =
+            [e.too_long, e.cobs, e.too_short, e.crc, e.payload].map(u64::from);
+        counts.device_tx_dropped = u64::from(t.link.tx_dropped);
         counts.worst_step_us = counts.worst_step_us.max(t.worst_step_us);
         counts.mean_step_us_max = counts.mean_step_us_max.max(t.mean_step_us);
-        counts.overruns += u64::from(t.overruns);
+        counts.overruns = u64::from(t.overruns);
         if !t.faults.is_empty() {
             counts.faulted_sessions += 1;
         }

@@ -71,15 +71,6 @@ pub struct DecoderStats {
 }
 
 impl DecoderStats {
-    /// Frames rejected for any reason.
-    pub fn errors(&self) -> u32 {
-        self.cobs_errors
-            + self.short_frames
-            + self.crc_errors
-            + self.payload_errors
-            + self.overlong_frames
-    }
-
     /// The rejected frames per kind, as the device reports them in
     /// [`crate::LinkCounters::rx_errors`] (each saturated at 65 535).
     pub fn rx_errors(&self) -> RxErrors {
