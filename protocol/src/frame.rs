@@ -406,6 +406,18 @@ mod tests {
     use super::*;
     use crate::{DeviceMessage, DeviceToHost, Event, EventKind};
 
+    #[test]
+    fn a_frame_by_value_holds_the_encoded_bytes_and_shows_them_in_hex() {
+        for message in messages() {
+            let mut bytes = [0u8; MAX_FRAME_LEN];
+            let n = encode(&message, &mut bytes).unwrap();
+            let frame = Frame::new(&message).unwrap();
+            assert_eq!(frame.as_bytes(), &bytes[..n]);
+            let hex: Vec<String> = bytes[..n].iter().map(|b| format!("{b:02x}")).collect();
+            assert_eq!(format!("{frame:?}"), format!("Frame[{}]", hex.join(" ")));
+        }
+    }
+
     fn messages() -> Vec<DeviceToHost> {
         let mut messages = Vec::new();
         for seq in [0, 5, 300, u16::MAX] {
