@@ -63,22 +63,7 @@ fn framing_a_few_pieces_a_tick_keeps_every_message_in_order() {
     // A telemetry frame takes 10 pieces or more: less than one frame a tick.
     slow.defer_framing_in_pieces(4);
     command_heavy(&mut slow);
-    let got = decode(&slow.wire);
-    assert!(gapless(&got), "a gap in seq");
-    assert_eq!(slow.last_telemetry().link.tx_dropped, 0);
-    assert_eq!(slow.events(), in_step.events());
-    let answers = |rig: &Rig| {
-        rig.inbox
-            .iter()
-            .filter(|m| m.message.request_id().is_some())
-            .map(|m| m.message)
-            .collect::<Vec<_>>()
-    };
-    assert_eq!(answers(&slow), answers(&in_step));
-    assert!(
-        slow.telemetry().len() < in_step.telemetry().len(),
-        "paced by the framing"
-    );
+    assert_paced_in_order(&slow, &in_step);
 }
 
 #[test]
@@ -88,22 +73,7 @@ fn framing_one_message_a_tick_keeps_every_message_in_order() {
     let mut slow = Rig::new();
     slow.defer_framing(1);
     command_heavy(&mut slow);
-    let got = decode(&slow.wire);
-    assert!(gapless(&got), "a gap in seq");
-    assert_eq!(slow.last_telemetry().link.tx_dropped, 0);
-    assert_eq!(slow.events(), in_step.events());
-    let answers = |rig: &Rig| {
-        rig.inbox
-            .iter()
-            .filter(|m| m.message.request_id().is_some())
-            .map(|m| m.message)
-            .collect::<Vec<_>>()
-    };
-    assert_eq!(answers(&slow), answers(&in_step));
-    assert!(
-        slow.telemetry().len() < in_step.telemetry().len(),
-        "paced by the framing"
-    );
+    assert_paced_in_order(&slow, &in_step);
 }
 
 #[test]
@@ -162,4 +132,25 @@ fn under_deferred_framing_the_step_frames_nothing() {
         [0, 1, 2]
     );
     assert!(ctl.armed());
+}
+
+/// `slow`, framed less than a tick's output a tick, sent every message of `in_step` in
+/// order with no gap and nothing dropped: the same events and answers, less telemetry.
+fn assert_paced_in_order(slow: &Rig, in_step: &Rig) {
+    let got = decode(&slow.wire);
+    assert!(gapless(&got), "a gap in seq");
+    assert_eq!(slow.last_telemetry().link.tx_dropped, 0);
+    assert_eq!(slow.events(), in_step.events());
+    let answers = |rig: &Rig| {
+        rig.inbox
+            .iter()
+            .filter(|m| m.message.request_id().is_some())
+            .map(|m| m.message)
+            .collect::<Vec<_>>()
+    };
+    assert_eq!(answers(slow), answers(in_step));
+    assert!(
+        slow.telemetry().len() < in_step.telemetry().len(),
+        "paced by the framing"
+    );
 }
