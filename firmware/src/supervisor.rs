@@ -240,15 +240,18 @@ impl Supervisor {
     }
 
     /// The readings move by a new calibration: the rules that compare a reading with an
-    /// earlier one (jumps, the pressure-stuck window, the damper's anchors) start afresh,
-    /// so the step a new zero makes is not taken for a sensor fault.
+    /// earlier one (jumps, the pressure-stuck window, the sealed-hold window, the damper's
+    /// and the torque's anchors) start afresh, so the step a new zero makes is not taken for
+    /// a sensor fault or a leak.
     pub fn rezero(&mut self) {
         let p = &mut self.previous;
         p.angle_ok = [false; 2];
         p.pressure_ok = false;
         p.force_ok = [false; 2];
         self.pressure_window = None;
+        self.sealed_window = None;
         self.damper_anchor = [None; 2];
+        self.torque_anchor = [None; 2];
     }
 
     /// The faults whose condition held at the last check: these cannot be cleared.
@@ -920,6 +923,27 @@ mod tests {
             assert!(!sealed_reading_falls(driven, fall, fast), "{valves:?}");
             let driven = holding().with_leg(Leg::Left, valves);
             assert!(!sealed_reading_falls(driven, fall, fast), "{valves:?}");
+        }
+    }
+
+    #[test]
+    fn a_new_zero_during_a_sealed_hold_is_not_a_leak() {
+        // Holding at 0.5 s the readings step down by 30 counts: a new calibration (rezero)
+        // makes no leak of it, the same step without one is a leak.
+        for (rezeroed, leak) in [(true, false), (false, true)] {
+            let (mut sup, scaling, mut sample) = setup();
+            let start = sample.pressure_adc;
+            let mut found = FaultFlags::NONE;
+            for ms in 2..1_002u64 {
+                if ms == 500 {
+                    sample.pressure_adc = start - 30;
+                    if rezeroed {
+                        sup.rezero();
+                    }
+                }
+                found = FaultFlags(found.0 | sup.check(ms * 1_000, &sample, holding(), &scaling).0);
+            }
+            assert_eq!(found.contains(Fault::AirLeak), leak, "rezeroed {rezeroed}");
         }
     }
 
