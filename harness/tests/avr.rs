@@ -298,6 +298,68 @@ fn the_same_scenario_and_seed_give_the_same_trace_bit_for_bit() {
     assert!(header.contains("simavr via avr-tester 0.6.4"), "{header}");
 }
 
+// ---- The board's reset state: every gate driven low before any firmware code runs -----------
+
+/// From the reset on, the six gate pins are never high; they become outputs driven low in
+/// the first microseconds, in the start-up code before `.data` is copied and `.bss` cleared
+/// (the board's `reset.rs`), so long before `main` sends its first byte (the boot
+/// delimiter) — and they stay low until a command drives them.
+#[test]
+fn from_reset_the_gates_are_driven_low_before_the_firmware_starts() {
+    let mut avr = AvrTester::atmega2560()
+        .with_clock_of_16_mhz()
+        .load(board_elf());
+    let mut driven_low_at_us = None;
+    let mut first_byte_at_us = None;
+    for us in 1..=5_000u32 {
+        avr.run_for_us(1);
+        let mut pins = avr.pins();
+        let gates: [(bool, bool); 6] = core::array::from_fn(|bit| {
+            let mut pin = match bit {
+                0 => pins.pa0(),
+                1 => pins.pa1(),
+                2 => pins.pa2(),
+                3 => pins.pa3(),
+                4 => pins.pa4(),
+                _ => pins.pa5(),
+            };
+            (pin.is_output(), pin.is_high())
+        });
+        let outputs = gates.iter().filter(|(output, _)| *output).count();
+        assert!(
+            gates.iter().all(|&(output, high)| !(output && high)),
+            "a gate high at {us} µs"
+        );
+        // All six at once (one write of DDRA), never some of them.
+        assert!(
+            outputs == 0 || outputs == 6,
+            "{outputs} of the six gates outputs at {us} µs"
+        );
+        if outputs == 6 {
+            driven_low_at_us.get_or_insert(us);
+        } else {
+            assert!(
+                driven_low_at_us.is_none(),
+                "a gate went back to an input at {us} µs"
+            );
+        }
+        if first_byte_at_us.is_none() && !avr.uart0().read::<Vec<u8>>().is_empty() {
+            first_byte_at_us = Some(us);
+        }
+    }
+    let low = driven_low_at_us.expect("the gates became outputs");
+    let first = first_byte_at_us.expect("the board sent its boot delimiter");
+    // The start-up code before `.init3` is a handful of instructions (stack pointer, zero
+    // register): under a microsecond at 16 MHz.
+    assert!(low <= 2, "gates driven low only {low} µs after the reset");
+    // Copying `.data` (≈ 2.7 KB) alone takes over 1 ms before `main` runs.
+    assert!(
+        first > low + 1_000,
+        "first byte at {first} µs, gates driven low at {low} µs"
+    );
+    assert_eq!(driven_actuators(&mut avr), Actuators::SAFE);
+}
+
 // ---- The board's watchdog: a hung firmware ends with every output off ----------------------
 
 /// The board crate's `hang-test` ELF (`build.sh` writes it beside the release ELF).

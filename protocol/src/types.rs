@@ -486,8 +486,9 @@ pub enum Board {
 ///
 /// On the ATmega2560 the board reads it from MCUSR's flags at boot: PORF (power-on), EXTRF
 /// (external reset pin), BORF (brown-out), WDRF (watchdog), JTRF (JTAG). When several flags
-/// are set it reports one, by priority Watchdog > BrownOut > External > Jtag > PowerOn. A
-/// board that cannot tell reports `Unknown`.
+/// are set it reports one, by priority Watchdog > Jtag > PowerOn > BrownOut > External (a
+/// slowly rising supply sets BORF with PORF: a power-on). A board that cannot tell reports
+/// `Unknown`.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize, Schema)]
 #[cfg_attr(feature = "proptest", derive(proptest_derive::Arbitrary))]
 pub enum ResetCause {

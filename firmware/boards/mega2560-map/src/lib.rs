@@ -8,10 +8,15 @@
 //! same constants, so the two cannot disagree; `docs/HARDWARE.md`'s wiring table is checked
 //! against [`WIRING`] by a test.
 //!
-//! No dependencies, `no_std`: it builds for the host and for `avr-none`.
+//! `no_std`, depending only on `kneexo-protocol` (for the reset cause): it builds for the
+//! host and for `avr-none`. Its few functions are the board's safety decisions that need no
+//! registers (the output word's port bits, the watchdog's mode and period, the reset cause),
+//! here so that host tests and the mutation gate cover them.
 #![no_std]
 #![deny(unsafe_code)]
 #![warn(missing_docs)]
+
+use kneexo_protocol::ResetCause;
 
 /// CPU clock of the Arduino Mega 2560 (16 MHz crystal), Hz.
 pub const CPU_HZ: u32 = 16_000_000;
@@ -73,11 +78,90 @@ pub const OUTPUT_FIRST_DIGITAL_PIN: u8 = 22;
 /// Bits of PORTA used as outputs (PA0..PA5); PA6 and PA7 stay inputs.
 pub const OUTPUT_MASK: u8 = 0b0011_1111;
 
+/// What PORTA is written with to drive the actuator word `actuator_bits`
+/// (`kneexo_protocol::Actuators::bits`): its bit `i` on PA`i`, and PA6, PA7 always 0 (they
+/// stay inputs with their pull-ups off, whatever the word holds).
+pub const fn output_port_bits(actuator_bits: u8) -> u8 {
+    actuator_bits & OUTPUT_MASK
+}
+
 /// AVR watchdog prescaler bits WDP3..0 = 0b0001: 4 096 cycles of the 128 kHz watchdog
 /// oscillator, 32 ms typical at 5 V (ATmega2560 datasheet, watchdog time-out table).
 pub const WATCHDOG_WDP: u8 = 0b0001;
 /// The watchdog period [`WATCHDOG_WDP`] selects, µs (4 096 / 128 kHz).
 pub const WATCHDOG_PERIOD_US: u32 = 32_000;
+
+/// WDTCSR bits (ATmega2560 datasheet, Watchdog Timer Control Register).
+pub mod wdtcsr {
+    /// Interrupt flag.
+    pub const WDIF: u8 = 1 << 7;
+    /// Interrupt enable: with WDE, the first time-out would interrupt instead of resetting.
+    pub const WDIE: u8 = 1 << 6;
+    /// Prescaler bit 3 (apart from WDP2..0, bits 2..0).
+    pub const WDP3: u8 = 1 << 5;
+    /// Change enable of the timed sequence.
+    pub const WDCE: u8 = 1 << 4;
+    /// System reset enable.
+    pub const WDE: u8 = 1 << 3;
+}
+
+/// WDTCSR of the armed watchdog: system-reset mode (WDE, no WDIE: a time-out resets the
+/// chip at once, it does not first run an interrupt), prescaler [`WATCHDOG_WDP`].
+pub const WATCHDOG_WDTCSR: u8 = wdtcsr::WDE
+    | (WATCHDOG_WDP & 0b0111)
+    | if WATCHDOG_WDP & 0b1000 != 0 {
+        wdtcsr::WDP3
+    } else {
+        0
+    };
+
+/// The time-out, µs, that the prescaler bits of a WDTCSR value select: 2 048 << WDP cycles
+/// of the 128 kHz watchdog oscillator (16 ms for WDP = 0, 8 s for WDP = 9; datasheet,
+/// watchdog time-out table; WDP 10–15 are reserved and read here as `None`).
+pub const fn watchdog_timeout_us(wdtcsr_value: u8) -> Option<u32> {
+    let wdp = (wdtcsr_value & 0b0111) | ((wdtcsr_value & wdtcsr::WDP3) >> 2);
+    if wdp > 9 { None } else { Some(16_000 << wdp) }
+}
+
+/// MCUSR bits (ATmega2560 datasheet, MCU Status Register): the reset flags.
+pub mod mcusr {
+    /// Power-on reset.
+    pub const PORF: u8 = 1 << 0;
+    /// External reset (the RESET pin).
+    pub const EXTRF: u8 = 1 << 1;
+    /// Brown-out reset.
+    pub const BORF: u8 = 1 << 2;
+    /// Watchdog system reset.
+    pub const WDRF: u8 = 1 << 3;
+    /// JTAG reset.
+    pub const JTRF: u8 = 1 << 4;
+}
+
+/// The reset cause that the MCUSR flags saved at a boot tell (the board clears MCUSR at
+/// every boot, so they are the flags of this reset and of any reset before it that no
+/// firmware cleared).
+///
+/// Several can be set; one is reported, by priority Watchdog > Jtag > PowerOn > BrownOut >
+/// External. A watchdog or JTAG reset is the most specific. A power-on also sets BORF when
+/// the supply rose slowly, so BORF counts as a brown-out only without PORF; EXTRF (the reset
+/// pin, or the USB bridge's DTR when a host opens the port) is the least telling. No flag at
+/// all means something cleared MCUSR before the application ran (a bootloader may):
+/// `Unknown`. Bits 5–7 are reserved and ignored.
+pub const fn reset_cause(flags: u8) -> ResetCause {
+    if flags & mcusr::WDRF != 0 {
+        ResetCause::Watchdog
+    } else if flags & mcusr::JTRF != 0 {
+        ResetCause::Jtag
+    } else if flags & mcusr::PORF != 0 {
+        ResetCause::PowerOn
+    } else if flags & mcusr::BORF != 0 {
+        ResetCause::BrownOut
+    } else if flags & mcusr::EXTRF != 0 {
+        ResetCause::External
+    } else {
+        ResetCause::Unknown
+    }
+}
 
 /// What a Mega 2560 pin carries.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -260,6 +344,108 @@ mod tests {
             assert_eq!(pin.as_bytes()[1], b'A');
             assert_eq!(pin.as_bytes()[2] - b'0', bit);
             assert!(OUTPUT_MASK & (1 << bit) != 0);
+        }
+    }
+    #[test]
+    fn the_port_gets_the_actuator_bits_and_never_pa6_or_pa7() {
+        for bits in 0..=255u8 {
+            let port = output_port_bits(bits);
+            assert_eq!(port & 0b1100_0000, 0, "word {bits:#010b} drove PA6/PA7");
+            assert_eq!(port & 0b0011_1111, bits & 0b0011_1111, "word {bits:#010b}");
+        }
+        assert_eq!(
+            output_port_bits(0),
+            0,
+            "the safe word drives every gate low"
+        );
+    }
+
+    #[test]
+    fn the_armed_watchdog_resets_the_chip_after_32_ms() {
+        use wdtcsr::*;
+        assert_ne!(WATCHDOG_WDTCSR & WDE, 0, "system reset enabled");
+        assert_eq!(WATCHDOG_WDTCSR & WDIE, 0, "reset mode, not interrupt mode");
+        assert_eq!(WATCHDOG_WDTCSR & (WDCE | WDIF), 0);
+        assert_eq!(
+            watchdog_timeout_us(WATCHDOG_WDTCSR),
+            Some(WATCHDOG_PERIOD_US)
+        );
+        assert_eq!(WATCHDOG_PERIOD_US, 32_000);
+    }
+
+    #[test]
+    fn watchdog_timeouts_follow_the_datasheet_table() {
+        use wdtcsr::WDP3;
+        // Datasheet: 2K cycles 16 ms, 4K 32 ms, 8K 64 ms, …, 512K 4.0 s, 1024K 8.0 s.
+        let table = [
+            (0b000, 16_000),
+            (0b001, 32_000),
+            (0b010, 64_000),
+            (0b011, 125_000),
+            (0b100, 250_000),
+            (0b101, 500_000),
+            (0b110, 1_000_000),
+            (0b111, 2_000_000),
+            (WDP3, 4_000_000),
+            (WDP3 | 0b001, 8_000_000),
+        ];
+        for (bits, nominal_us) in table {
+            let us = watchdog_timeout_us(bits).expect("a defined prescaler") as i64;
+            // The table gives 2^k × 16 ms rounded to about two figures (0.125 s for 128 ms).
+            assert!(
+                (us - nominal_us).abs() * 33 <= nominal_us,
+                "{bits:#010b}: {us} µs"
+            );
+            // The other bits do not change the period.
+            assert_eq!(
+                watchdog_timeout_us(bits | wdtcsr::WDE | wdtcsr::WDIE),
+                Some(us as u32)
+            );
+        }
+        for wdp in 10..16u8 {
+            let bits = (wdp & 0b0111) | if wdp & 0b1000 != 0 { WDP3 } else { 0 };
+            assert_eq!(watchdog_timeout_us(bits), None, "WDP {wdp} is reserved");
+        }
+    }
+
+    #[test]
+    fn reset_causes_by_flag_and_priority() {
+        use mcusr::*;
+        let cases = [
+            (0, ResetCause::Unknown),
+            (0b1110_0000, ResetCause::Unknown),
+            (PORF, ResetCause::PowerOn),
+            (EXTRF, ResetCause::External),
+            (BORF, ResetCause::BrownOut),
+            (WDRF, ResetCause::Watchdog),
+            (JTRF, ResetCause::Jtag),
+            // A slowly rising supply sets BORF with PORF: a power-on.
+            (PORF | BORF, ResetCause::PowerOn),
+            (PORF | EXTRF, ResetCause::PowerOn),
+            (BORF | EXTRF, ResetCause::BrownOut),
+            (JTRF | PORF, ResetCause::Jtag),
+            (JTRF | BORF | EXTRF, ResetCause::Jtag),
+            (WDRF | JTRF | PORF | BORF | EXTRF, ResetCause::Watchdog),
+            (WDRF | BORF, ResetCause::Watchdog),
+            (EXTRF | 0b1000_0000, ResetCause::External),
+        ];
+        for (flags, cause) in cases {
+            assert_eq!(reset_cause(flags), cause, "MCUSR {flags:#010b}");
+        }
+        // Every combination: the highest-priority flag set decides.
+        let priority = [
+            (WDRF, ResetCause::Watchdog),
+            (JTRF, ResetCause::Jtag),
+            (PORF, ResetCause::PowerOn),
+            (BORF, ResetCause::BrownOut),
+            (EXTRF, ResetCause::External),
+        ];
+        for flags in 0..=255u8 {
+            let expected = priority
+                .iter()
+                .find(|(bit, _)| flags & bit != 0)
+                .map_or(ResetCause::Unknown, |&(_, cause)| cause);
+            assert_eq!(reset_cause(flags), expected, "MCUSR {flags:#010b}");
         }
     }
 }

@@ -20,7 +20,7 @@
 use core::mem::MaybeUninit;
 use core::ptr::addr_of;
 
-use kneexo_mega2560_map::OUTPUT_MASK;
+use kneexo_mega2560_map::{OUTPUT_MASK, reset_cause, wdtcsr};
 use kneexo_protocol::ResetCause;
 
 /// MCUSR as it was at the reset, written by the `.init3` code.
@@ -45,17 +45,10 @@ core::arch::global_asm!(
     ddra = const 0x01,
     mcusr = const 0x34,
     wdtcsr = const 0x60,
-    wdce_wde = const (1 << 4) | (1 << 3),
+    wdce_wde = const wdtcsr::WDCE | wdtcsr::WDE,
     mask = const OUTPUT_MASK,
     flags = sym RESET_FLAGS,
 );
-
-/// MCUSR bits (datasheet, MCU Status Register).
-const PORF: u8 = 1 << 0;
-const EXTRF: u8 = 1 << 1;
-const BORF: u8 = 1 << 2;
-const WDRF: u8 = 1 << 3;
-const JTRF: u8 = 1 << 4;
 
 /// The MCUSR flags saved at this reset.
 fn flags() -> u8 {
@@ -63,29 +56,8 @@ fn flags() -> u8 {
     unsafe { (*addr_of!(RESET_FLAGS)).assume_init() }
 }
 
-/// Why the chip last reset, from the MCUSR flags saved at this reset.
+/// Why the chip last reset, from the MCUSR flags saved at this reset
+/// ([`kneexo_mega2560_map::reset_cause`]: the priority among several flags, host-tested).
 pub fn last_cause() -> ResetCause {
-    cause(flags())
-}
-
-/// The reset cause the MCUSR flags `flags` tell.
-///
-/// Flags accumulate until cleared, so several can be set: a watchdog or JTAG reset is the
-/// most specific and wins; a power-on also sets BORF when the supply rose slowly, so BORF
-/// counts as a brown-out only without PORF. No flag at all means something cleared MCUSR
-/// before the application ran (a bootloader may do so) — `Unknown`.
-fn cause(flags: u8) -> ResetCause {
-    if flags & WDRF != 0 {
-        ResetCause::Watchdog
-    } else if flags & JTRF != 0 {
-        ResetCause::Jtag
-    } else if flags & PORF != 0 {
-        ResetCause::PowerOn
-    } else if flags & BORF != 0 {
-        ResetCause::BrownOut
-    } else if flags & EXTRF != 0 {
-        ResetCause::External
-    } else {
-        ResetCause::Unknown
-    }
+    reset_cause(flags())
 }
