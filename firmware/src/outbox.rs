@@ -85,10 +85,10 @@ pub const MIN_ANSWERED_REQUEST_LEN: usize = 8;
 /// [`crate::run_tick`] can complete in one tick. It hands the core at most
 /// [`MAX_RX_PER_TICK`] = 64 bytes a tick; the first request may need only its last byte (the
 /// rest came in the tick before), every further one at least [`MIN_ANSWERED_REQUEST_LEN`]:
-/// 1 + ⌊63 / 8⌋ = 8. So under the driver loop no answer is ever framed early; only a caller
-/// feeding [`crate::Controller::handle_rx`] more bytes at once gets the early answers (in
-/// order, none lost). Costs 8 × 7 bytes of RAM on the ATmega2560.
-pub const MAX_HELD_ANSWERS: usize = 1 + (MAX_RX_PER_TICK - 1) / MIN_ANSWERED_REQUEST_LEN;
+/// 1 + ⌊63 / 8⌋ = ⌈64 / 8⌉ = 8. So under the driver loop no answer is ever framed early; only
+/// a caller feeding [`crate::Controller::handle_rx`] more bytes at once gets the early answers
+/// (in order, none lost). Costs 8 × 7 bytes of RAM on the ATmega2560.
+pub const MAX_HELD_ANSWERS: usize = MAX_RX_PER_TICK.div_ceil(MIN_ANSWERED_REQUEST_LEN);
 
 /// Frame length of a payload of at most `payload` bytes (short enough for one COBS block):
 /// payload, CRC, one COBS overhead byte, the delimiter.
@@ -397,7 +397,11 @@ pub struct Outbox {
     queue_len: usize,
     /// Room reserved for them: the sum of their `reserved`.
     queued_bytes: usize,
-    /// How many of the newest queued messages were queued since [`Outbox::end_tick`].
+    /// Messages queued since [`Outbox::end_tick`], framed since or not. The queue is first
+    /// in, first out, so this tick's messages are its newest and the oldest one queued is of
+    /// this tick exactly when at most this many are queued; once one of this tick's is
+    /// framed, every message still queued is this tick's as well, so the count needs no
+    /// decrement.
     queued_this_tick: usize,
     /// The telemetry frame last queued or framed, its `seq` set as it is framed; a
     /// [`Queued::Telemetry`] in the queue refers to it (`telemetry_queued`).
@@ -672,7 +676,8 @@ impl Outbox {
             }
         };
         if of_this_tick {
-            self.queued_this_tick -= 1;
+            // Still this tick's bytes, now at their framed length. (`queued_this_tick` stays:
+            // every message still queued is this tick's too, see its note.)
             self.this_tick = self.this_tick - reserved + n;
         }
     }
@@ -1557,6 +1562,61 @@ mod tests {
         want.extend([1, 2]);
         assert_eq!(times, want);
         assert_eq!(outbox.dropped(), 0);
+    }
+
+    /// The backlog is what earlier ticks left waiting. A tick that queues more than the
+    /// queue holds frames its own oldest messages at once; those bytes are still this tick's
+    /// and never count as backlog, whether framed or queued.
+    #[test]
+    fn bytes_a_tick_frames_itself_stay_out_of_the_backlog() {
+        let mut outbox = Outbox::new();
+        outbox.set_deferred_framing(true);
+        outbox.set_open(true);
+        // An earlier tick's event, framed between ticks and not yet sent.
+        outbox.event(0, EventKind::ArmChanged { armed: true });
+        outbox.end_tick();
+        while outbox.frame_pending() {}
+        let earlier = outbox.len();
+        assert_eq!(earlier, 11);
+        assert_eq!(outbox.backlog(), earlier);
+        for i in 1..=QUEUE_LEN as u64 + 2 {
+            outbox.event(i, EventKind::ArmChanged { armed: true });
+            assert_eq!(outbox.backlog(), earlier, "after event {i}");
+        }
+        assert_eq!(
+            outbox.len(),
+            earlier + 2 * 11,
+            "two of this tick's framed at once"
+        );
+        assert_eq!(outbox.queued(), QUEUE_LEN);
+        // At the tick's end all of it is earlier output.
+        outbox.end_tick();
+        assert_eq!(outbox.backlog(), earlier + (QUEUE_LEN + 2) * 11);
+        while outbox.frame_pending() {}
+        assert_eq!(outbox.backlog(), outbox.len());
+        let got = drain(&mut outbox);
+        assert_eq!(got.len(), QUEUE_LEN + 3);
+        assert!(gapless(&got) && outbox.dropped() == 0);
+    }
+
+    /// Telemetry is queued while less than [`TELEMETRY_BACKLOG`] bytes of earlier ticks
+    /// wait: at 47 bytes yes, at 48 no (12-byte events: an `ArmChanged` at a two-byte time).
+    #[test]
+    fn telemetry_is_ready_below_the_backlog_bound_and_not_at_it() {
+        assert_eq!(TELEMETRY_BACKLOG, 48);
+        for (times, ready) in [([0, 200, 200, 200], true), ([200, 200, 200, 200], false)] {
+            let mut outbox = Outbox::new();
+            outbox.set_open(true);
+            for t in times {
+                outbox.event(t, EventKind::ArmChanged { armed: true });
+            }
+            outbox.end_tick();
+            let waiting = if ready { 47 } else { 48 };
+            assert_eq!(outbox.backlog(), waiting);
+            assert_eq!(outbox.telemetry_ready(), ready, "{waiting} bytes waiting");
+            assert_eq!(outbox.telemetry(telemetry(1)), ready);
+            assert_eq!(outbox.telemetry_deferred(), u32::from(!ready));
+        }
     }
 
     #[test]

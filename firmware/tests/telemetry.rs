@@ -690,3 +690,22 @@ fn a_hello_is_answered_after_its_tick_s_events_and_the_session_s_first_telemetry
     hold(&mut rig, 50);
     assert!(rig.telemetry().is_empty());
 }
+
+/// Before a hello no telemetry is due, so none is counted as deferred: the counter means
+/// "a frame waited for room on the link", which a link without a session never owes.
+#[test]
+fn without_a_session_no_telemetry_is_due_or_deferred() {
+    let mut rig = Rig::new();
+    rig.ticks(2_000);
+    assert!(rig.telemetry().is_empty());
+    assert_eq!(rig.ctl.telemetry_deferred(), 0);
+    // The same rig once connected: due every 10 ms, sent, still none deferred.
+    let reply = rig.request(Command::Hello {
+        protocol_version: Identity::LOCAL.protocol_version,
+        schema_id: Identity::LOCAL.schema_id,
+    });
+    assert!(matches!(reply, DeviceMessage::HelloReply(r) if r.accepted));
+    rig.ticks(100);
+    assert!(rig.telemetry().len() >= 10);
+    assert_eq!(rig.ctl.telemetry_deferred(), 0);
+}
