@@ -39,16 +39,26 @@ pub struct Pam {
     c: [f64; 5],
     max_contraction_percent: f64,
     rest_length_m: f64,
+    /// Length at the largest contraction, m.
+    min_length_m: f64,
     /// L_f², m².
     thread_length_sq: f64,
     /// 1/(4π n²).
     inv_4pi_n2: f64,
     tube_volume_m3: f64,
-    /// s0 = √(b/a) of the force law.
-    s0: f64,
+    /// s0² = b/a of the force law.
+    s0_sq: f64,
+    /// 1/(1 − s0).
+    inv_one_minus_s0: f64,
     /// 1/(a π r0²), 1/m².
     inv_a_area: f64,
+    /// L0/100: length per percent of contraction, m.
+    length_per_percent_m: f64,
 }
+
+/// 1/[`PA_PER_BAR`], for the slope ∂ε/∂p by a multiplication (the muscle's law runs in every
+/// iteration of every leg solve, where the divisions are the long part of the work).
+const BAR_PER_PA: f64 = 1.0 / PA_PER_BAR;
 
 /// The muscle's length under a pressure and a tension, with its sensitivities.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -91,15 +101,19 @@ impl Pam {
         let n = l0 * theta.tan() / (core::f64::consts::PI * params.rest_diameter_m);
         let a = 3.0 / theta.tan().powi(2);
         let r0 = params.rest_diameter_m / 2.0;
+        let s0 = 1.0 / (3f64.sqrt() * theta.cos());
         Pam {
             c: params.contraction_coefficients,
             max_contraction_percent: params.max_contraction_percent,
             rest_length_m: l0,
+            min_length_m: l0 * (1.0 - params.max_contraction_percent / 100.0),
             thread_length_sq: lf * lf,
             inv_4pi_n2: 1.0 / (4.0 * core::f64::consts::PI * n * n),
             tube_volume_m3,
-            s0: 1.0 / (3f64.sqrt() * theta.cos()),
+            s0_sq: s0 * s0,
+            inv_one_minus_s0: 1.0 / (1.0 - s0),
             inv_a_area: 1.0 / (a * core::f64::consts::PI * r0 * r0),
+            length_per_percent_m: l0 / 100.0,
         }
     }
 
@@ -129,7 +143,7 @@ impl Pam {
     /// Length at the largest contraction, m.
     #[inline]
     pub fn min_length_m(&self) -> f64 {
-        self.rest_length_m * (1.0 - self.max_contraction_percent / 100.0)
+        self.min_length_m
     }
 
     /// Unloaded length (m) at an absolute pressure (Pa): Eq. 2.
@@ -141,33 +155,45 @@ impl Pam {
 
     /// Length under `tension_n` (clamped at 0: a PAM carries no compression) at gauge
     /// pressure `gauge_pa`, by the force law of the module doc.
+    ///
+    /// Written for the leg solve's inner loop: the constant divisors are precomputed
+    /// reciprocals, and 1/p and 1/√(s0² + φ) are each taken once.
     #[inline]
     pub fn loaded(&self, gauge_pa: f64, tension_n: f64) -> Loaded {
         let tension = tension_n.max(0.0);
+        // Pa to bar by division, as the other callers of `contraction` do, so that unloaded
+        // the length is Eq. 2's to the bit (this division runs beside 1/p, not after it).
         let (eps_free, slope_per_bar) = self.contraction(gauge_pa / PA_PER_BAR);
-        let l0 = self.rest_length_m;
         // At zero tension ∂ε/∂F is the slope of the law's limit F → 0⁺, where it is smooth.
         let (eps, de_dp, de_df) = if gauge_pa <= 0.0 {
             let eps = if tension == 0.0 { eps_free } else { 0.0 };
             (eps, 0.0, 0.0)
         } else {
-            let phi = tension * self.inv_a_area / gauge_pa;
-            let root = (self.s0 * self.s0 + phi).sqrt();
-            let shape = (1.0 - root) / (1.0 - self.s0);
+            let inv_gauge = 1.0 / gauge_pa;
+            let phi = tension * self.inv_a_area * inv_gauge;
+            let root = (self.s0_sq + phi).sqrt();
+            // Unloaded the shape is 1 exactly (the muscle follows Eq. 2 to the bit), which the
+            // product with the rounded 1/(1 − s0) would not guarantee.
+            let shape = if phi == 0.0 {
+                1.0
+            } else {
+                (1.0 - root) * self.inv_one_minus_s0
+            };
             let eps = eps_free * shape;
             if eps <= 0.0 {
                 (0.0, 0.0, 0.0)
             } else {
-                let de_dphi = -eps_free / (2.0 * root * (1.0 - self.s0));
-                let de_dp = slope_per_bar / PA_PER_BAR * shape - de_dphi * phi / gauge_pa;
-                (eps, de_dp, de_dphi * self.inv_a_area / gauge_pa)
+                let de_dphi = -0.5 * eps_free * self.inv_one_minus_s0 / root;
+                let de_dp = slope_per_bar * BAR_PER_PA * shape - de_dphi * phi * inv_gauge;
+                (eps, de_dp, de_dphi * self.inv_a_area * inv_gauge)
             }
         };
+        let per_percent = self.length_per_percent_m;
         Loaded {
             contraction_percent: eps,
-            length_m: l0 * (1.0 - eps / 100.0),
-            dl_dp: -l0 * de_dp / 100.0,
-            dl_df: -l0 * de_df / 100.0,
+            length_m: self.rest_length_m - per_percent * eps,
+            dl_dp: -per_percent * de_dp,
+            dl_df: -per_percent * de_df,
         }
     }
 

@@ -23,7 +23,7 @@ use crate::faults::Faults;
 use crate::human::Subject;
 use crate::params::Params;
 use crate::pneumatics::{
-    self, CHAMBERS, Drive, Evaluation, Network, cylinder_of, pam_of, valve_slot,
+    self, Assembly, CHAMBERS, Drive, Evaluation, Network, Start, cylinder_of, pam_of, valve_slot,
 };
 use crate::rng::Rng;
 use crate::sensors::{self, Truth};
@@ -78,7 +78,7 @@ impl Plant {
         ];
         let temperature_k = [params.gas.temperature_k; CHAMBERS];
         let mass_kg = net.masses_at(&[ATMOSPHERE_PA; CHAMBERS], &temperature_k, knee);
-        let eval = net.evaluate(&mass_kg, &temperature_k, None, knee);
+        let eval = net.evaluate(&mass_kg, &temperature_k, Start::Rest, knee);
         let (tp, tc) = (
             params.gas.pam_heat_time_constant_s,
             params.gas.cylinder_heat_time_constant_s,
@@ -200,7 +200,7 @@ impl Plant {
         self.eval = self.net.evaluate(
             &self.mass_kg,
             &self.temperature_k,
-            Some(&self.eval),
+            Start::Next(&self.eval),
             self.knee,
         );
         let energy = thermal::step(
@@ -243,9 +243,12 @@ impl Plant {
         let eval = if depth == 0 {
             &self.eval
         } else {
-            refreshed =
-                self.net
-                    .evaluate(&self.mass_kg, &self.temperature_k, Some(&self.eval), angles);
+            refreshed = self.net.evaluate(
+                &self.mass_kg,
+                &self.temperature_k,
+                Start::Same(&self.eval),
+                angles,
+            );
             &refreshed
         };
         let drive = Drive {
@@ -253,7 +256,9 @@ impl Plant {
             pump_on,
             faults: &self.faults,
         };
-        let asm = self.net.assemble(eval, &self.temperature_k, &drive);
+        let mut asm = Assembly::zero();
+        self.net
+            .assemble_into(eval, &self.temperature_k, &drive, &mut asm);
         let increment = asm.implicit_increment(&self.mass_kg, &eval.dp_dm, h);
         match increment {
             Some(dm) => {
@@ -346,9 +351,12 @@ impl Plant {
         let target = self.net.masses_at(&p, &self.temperature_k, angles);
         let i = pneumatics::index(chamber);
         self.mass_kg[i] = target[i];
-        self.eval = self
-            .net
-            .evaluate(&self.mass_kg, &self.temperature_k, Some(&self.eval), angles);
+        self.eval = self.net.evaluate(
+            &self.mass_kg,
+            &self.temperature_k,
+            Start::Same(&self.eval),
+            angles,
+        );
         Ok(())
     }
 
@@ -367,7 +375,7 @@ impl Plant {
         self.eval = self.net.evaluate(
             &self.mass_kg,
             &self.temperature_k,
-            Some(&self.eval),
+            Start::Same(&self.eval),
             self.knee,
         );
         Ok(())

@@ -56,11 +56,17 @@ pub const ALL_CHAMBERS: [Chamber; CHAMBERS] = [
 ];
 
 const PAM: [usize; 2] = [0, 1];
-/// Elimination order of the implicit solve: the tree's leaves first.
-const ELIMINATION_ORDER: [usize; CHAMBERS] = [2, 3, 5, 0, 1, 4];
 const CYLINDER: [usize; 2] = [2, 3];
 const MANIFOLD: usize = 4;
 const PUMP_LINE: usize = 5;
+/// The network between chambers is a tree rooted at the manifold: each chamber's neighbour
+/// towards it (the manifold is its own). Every connection joins a chamber to its parent or
+/// to the atmosphere, so ∂f/∂p has a chamber's own entry and the two between it and its
+/// parent, nothing else ([`Assembly`] keeps just those).
+const PARENT: [usize; CHAMBERS] = [MANIFOLD, MANIFOLD, PAM[0], PAM[1], MANIFOLD, MANIFOLD];
+/// Elimination order of the implicit solve: the tree's leaves first (cylinders, pump line,
+/// then the PAMs), the root, the manifold, last.
+const LEAVES_FIRST: [usize; CHAMBERS - 1] = [2, 3, 5, 0, 1];
 
 /// State index of a chamber.
 #[inline]
@@ -112,6 +118,9 @@ pub struct Network {
     pump_line_volume_m3: f64,
     attached: [bool; 2],
     friction: Friction,
+    /// √(T_ref/T) at wall temperature: that of the atmosphere, and of every chamber the
+    /// energy equation leaves at it (the manifold and pump line always, the PAMs by default).
+    ambient_temperature_factor: f64,
 }
 
 /// The cylinder's seal friction (see [`crate::joint`]).
@@ -119,7 +128,8 @@ pub struct Network {
 struct Friction {
     coulomb_n: f64,
     viscous_n_s_per_m: f64,
-    velocity_m_per_s: f64,
+    /// 1/v_s, s/m: the Coulomb term's smoothing velocity, as a reciprocal.
+    inv_velocity_s_per_m: f64,
 }
 
 impl Friction {
@@ -127,9 +137,23 @@ impl Friction {
     /// against the motion, zero at rest.
     #[inline]
     fn force_n(&self, velocity_m_per_s: f64) -> f64 {
-        -(self.coulomb_n * (velocity_m_per_s / self.velocity_m_per_s).tanh()
+        -(self.coulomb_n * (velocity_m_per_s * self.inv_velocity_s_per_m).tanh()
             + self.viscous_n_s_per_m * velocity_m_per_s)
     }
+}
+
+/// One leg's solve: the PAM and the cylinder at the PAM length found.
+#[derive(Debug, Clone, Copy)]
+struct LegSolution {
+    pam: PamPoint,
+    joint: JointPoint,
+    /// Cylinder pressure, Pa.
+    cylinder_pa: f64,
+    /// The cylinder's ∂p/∂m, Pa/kg.
+    cylinder_dp_dm: f64,
+    /// The root as best known for the predictor: the accepted length less the Newton
+    /// correction from it (see [`Network::evaluate`]).
+    root_m: f64,
 }
 
 /// The chambers' pressures and geometry for a given state and knee angles.
@@ -145,6 +169,11 @@ pub struct Evaluation {
     pub pam: [PamPoint; 2],
     /// The cylinders and joints.
     pub joint: [JointPoint; 2],
+    /// Each leg's PAM-length root as the solve left it, m: `pam[leg].length_m` less the
+    /// Newton correction from there (the predictor's history, see [`Network::evaluate`]).
+    pub root_length_m: [f64; 2],
+    /// The same at the three evaluations before this one, m (the latest first).
+    pub earlier_length_m: [[f64; 3]; 2],
 }
 
 impl Evaluation {
@@ -171,6 +200,27 @@ impl Evaluation {
                 let old = self.pressure_pa[c] * before_k[c] / after_k[c];
                 self.joint[leg].rod_force_n += piston_area_m2 * (self.pressure_pa[c] - old);
             }
+        }
+    }
+}
+
+/// Where [`Network::evaluate`] starts each leg's PAM-length solve.
+#[derive(Debug, Clone, Copy)]
+pub enum Start<'a> {
+    /// No earlier evaluation: from the PAM's rest length.
+    Rest,
+    /// The same instant as this evaluation with a changed state (an initial condition, a
+    /// halved step's restart): from its lengths, and the length history starts over.
+    Same(&'a Evaluation),
+    /// One step after this evaluation: from the lengths extrapolated from it.
+    Next(&'a Evaluation),
+}
+
+impl<'a> Start<'a> {
+    fn previous(self) -> Option<&'a Evaluation> {
+        match self {
+            Start::Rest => None,
+            Start::Same(e) | Start::Next(e) => Some(e),
         }
     }
 }
@@ -202,13 +252,19 @@ pub struct Edge {
     pub flow: EdgeFlow,
 }
 
-/// Net mass flows f (kg/s) and their pressure sensitivities G = ∂f/∂p.
+/// Net mass flows f (kg/s) and their pressure sensitivities G = ∂f/∂p: the network is a
+/// tree, so only each chamber's own entry and the two between it and its parent (its
+/// neighbour towards the manifold) can be non-zero, and only those are kept.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Assembly {
     /// Net inflow per chamber, kg/s.
     pub rate: [f64; CHAMBERS],
-    /// ∂rate_i/∂p_j, kg/(s·Pa).
-    pub g: [[f64; CHAMBERS]; CHAMBERS],
+    /// ∂rate_i/∂p_i, kg/(s·Pa).
+    pub g_own: [f64; CHAMBERS],
+    /// ∂rate_i/∂p_parent(i), kg/(s·Pa) (0 for the manifold, the root).
+    pub g_to_parent: [f64; CHAMBERS],
+    /// ∂rate_parent(i)/∂p_i, kg/(s·Pa) (0 for the manifold, the root).
+    pub g_of_parent: [f64; CHAMBERS],
     /// The connections, for the energy equation.
     pub edges: [Edge; MAX_EDGES],
     /// How many of `edges` are used.
@@ -218,10 +274,13 @@ pub struct Assembly {
 }
 
 impl Assembly {
-    fn zero() -> Assembly {
+    /// No flows.
+    pub fn zero() -> Assembly {
         Assembly {
             rate: [0.0; CHAMBERS],
-            g: [[0.0; CHAMBERS]; CHAMBERS],
+            g_own: [0.0; CHAMBERS],
+            g_to_parent: [0.0; CHAMBERS],
+            g_of_parent: [0.0; CHAMBERS],
             edges: [Edge::default(); MAX_EDGES],
             edge_count: 0,
             pump: (0.0, 0.0),
@@ -233,7 +292,8 @@ impl Assembly {
         &self.edges[..self.edge_count]
     }
 
-    /// A connection from chamber `a` to chamber `b` (or atmosphere, `None`).
+    /// A connection from chamber `a` to chamber `b` (or atmosphere, `None`); `a` and `b`
+    /// are neighbours in the tree.
     #[inline]
     fn edge(&mut self, a: usize, b: Option<usize>, f: EdgeFlow) {
         if f.mass_flow == 0.0 && f.d_pa == 0.0 {
@@ -242,58 +302,65 @@ impl Assembly {
         self.edges[self.edge_count] = Edge { a, b, flow: f };
         self.edge_count += 1;
         self.rate[a] -= f.mass_flow;
-        self.g[a][a] -= f.d_pa;
+        self.g_own[a] -= f.d_pa;
         if let Some(b) = b {
             self.rate[b] += f.mass_flow;
-            self.g[a][b] -= f.d_pb;
-            self.g[b][a] += f.d_pa;
-            self.g[b][b] += f.d_pb;
+            if PARENT[a] == b {
+                self.g_to_parent[a] -= f.d_pb;
+                self.g_of_parent[a] += f.d_pa;
+            } else {
+                debug_assert_eq!(PARENT[b], a, "a connection off the tree");
+                self.g_of_parent[b] -= f.d_pb;
+                self.g_to_parent[b] += f.d_pa;
+            }
+            self.g_own[b] += f.d_pb;
         }
     }
 
     /// The linearly implicit Euler increment Δm for step `h`; `None` if it would leave a
     /// mass non-positive or non-finite.
+    ///
+    /// I − hJ has the tree's pattern, so Gaussian elimination leaves first touches only each
+    /// chamber's parent: one multiplier per chamber, no fill-in (dense elimination in that
+    /// order with its zero products skipped).
     pub fn implicit_increment(
         &self,
         mass: &[f64; CHAMBERS],
         dp_dm: &[f64; CHAMBERS],
         h: f64,
     ) -> Option<[f64; CHAMBERS]> {
-        let mut m = [[0.0; CHAMBERS]; CHAMBERS];
+        // (I − hJ)_ii, (I − hJ)_i,parent(i), (I − hJ)_parent(i),i and the right-hand side.
+        let mut own = [0.0; CHAMBERS];
+        let mut to_parent = [0.0; CHAMBERS];
+        let mut of_parent = [0.0; CHAMBERS];
         let mut x = [0.0; CHAMBERS];
         for i in 0..CHAMBERS {
-            for j in 0..CHAMBERS {
-                m[i][j] = -h * self.g[i][j] * dp_dm[j];
-            }
-            m[i][i] += 1.0;
+            own[i] = -h * self.g_own[i] * dp_dm[i] + 1.0;
+            to_parent[i] = -h * self.g_to_parent[i] * dp_dm[PARENT[i]];
+            of_parent[i] = -h * self.g_of_parent[i] * dp_dm[i];
             x[i] = h * self.rate[i];
         }
-        // Leaves first (cylinders, pump line, then the PAMs, the manifold last): the network
-        // is a tree, so this order creates no fill-in.
-        for (n, &k) in ELIMINATION_ORDER.iter().enumerate() {
-            let pivot = m[k][k];
-            let row_k = m[k];
-            for &i in &ELIMINATION_ORDER[n + 1..] {
-                let factor = m[i][k] / pivot;
-                if factor != 0.0 {
-                    for &j in &ELIMINATION_ORDER[n + 1..] {
-                        m[i][j] -= factor * row_k[j];
-                    }
-                    x[i] -= factor * x[k];
-                }
-            }
+        // A chamber's pivot is final once its children are eliminated; its reciprocal serves
+        // its multiplier and its back substitution (one division per chamber, and the chain
+        // of dependent divisions from the leaves to the root and back is halved). A closed
+        // connection's multiplier is 0 and its update changes nothing.
+        let mut inv_own = [0.0; CHAMBERS];
+        for k in LEAVES_FIRST {
+            inv_own[k] = 1.0 / own[k];
+            let factor = of_parent[k] * inv_own[k];
+            let parent = PARENT[k];
+            own[parent] -= factor * to_parent[k];
+            x[parent] -= factor * x[k];
         }
-        for (n, &k) in ELIMINATION_ORDER.iter().enumerate().rev() {
-            let mut s = x[k];
-            for &j in &ELIMINATION_ORDER[n + 1..] {
-                s -= m[k][j] * x[j];
-            }
-            x[k] = s / m[k][k];
+        x[MANIFOLD] /= own[MANIFOLD];
+        for k in LEAVES_FIRST.into_iter().rev() {
+            x[k] = (x[k] - to_parent[k] * x[PARENT[k]]) * inv_own[k];
         }
-        let ok = (0..CHAMBERS).all(|i| {
-            let next = mass[i] + x[i];
-            next.is_finite() && next > 0.0
-        });
+        // Every new mass positive and finite: the least one positive and their sum finite (a
+        // NaN or an infinity anywhere makes it not), two tests instead of twelve.
+        let next: [f64; CHAMBERS] = core::array::from_fn(|i| mass[i] + x[i]);
+        let least = next.iter().copied().fold(f64::INFINITY, f64::min);
+        let ok = least > 0.0 && next.iter().sum::<f64>().is_finite();
         ok.then_some(x)
     }
 }
@@ -336,8 +403,9 @@ impl Network {
             friction: Friction {
                 coulomb_n: params.cylinder.coulomb_friction_n,
                 viscous_n_s_per_m: params.cylinder.viscous_friction_n_s_per_m,
-                velocity_m_per_s: params.cylinder.friction_velocity_m_per_s,
+                inv_velocity_s_per_m: 1.0 / params.cylinder.friction_velocity_m_per_s,
             },
+            ambient_temperature_factor: gas.temperature_factor(gas.ambient_k),
         })
     }
 
@@ -389,28 +457,42 @@ impl Network {
         knee: (f64, f64),
         previous: Option<&JointPoint>,
         start_m: f64,
-    ) -> (PamPoint, JointPoint, f64, f64) {
+    ) -> LegSolution {
         let (knee_rad, knee_velocity) = knee;
         let (span, lever_arm) = self.joint.span_and_lever_arm(knee_rad, previous);
         // The piston's velocity from the span's, dD/dt = −r θ̇ (the PAM's own rate left out).
         let friction = self.friction.force_n(-lever_arm * knee_velocity);
         let area = self.joint.piston_area_m2();
+        // p = m R T / V: m R T is fixed during the solve, and each volume's reciprocal serves
+        // the pressure and the slope's ∂p/∂L both (one division each per iteration).
+        let (mrt_pam, mrt_cyl) = (mass_pam * rt_pam, mass_cyl * rt_cyl);
         let (mut lo, mut hi) = (self.pam.min_length_m(), self.pam.rest_length_m());
         let mut l = start_m.clamp(lo, hi);
         let mut iterations = 0;
         loop {
             let v_pam = self.pam.chamber_volume_m3(l);
-            let p_pam = mass_pam * rt_pam / v_pam;
+            let inv_v_pam = 1.0 / v_pam;
+            let p_pam = mrt_pam * inv_v_pam;
             let (raw, v_cyl) = self.joint.chamber(span, l);
-            let p_cyl = mass_cyl * rt_cyl / v_cyl;
+            let inv_v_cyl = 1.0 / v_cyl;
+            let p_cyl = mrt_cyl * inv_v_cyl;
             let sliding = raw > 0.0 && raw < self.joint.stroke_m();
             let force =
                 self.joint.force_n(p_cyl - ATMOSPHERE_PA) + if sliding { friction } else { 0.0 };
             let law = self.pam.loaded(p_pam - ATMOSPHERE_PA, force);
             let residual = l - law.length_m;
             iterations += 1;
-            if residual.abs() <= 1e-13 || iterations >= 40 || hi - lo <= 1e-14 {
-                let volume_slope = self.pam.volume_slope_m2(l);
+            let volume_slope = self.pam.volume_slope_m2(l);
+            let dp_pam_dl = -p_pam * volume_slope * inv_v_pam;
+            let df_dl = if force > 0.0 && sliding {
+                -area * area * p_cyl * inv_v_cyl
+            } else {
+                0.0
+            };
+            let slope = 1.0 - law.dl_dp * dp_pam_dl - law.dl_df * df_dl;
+            let step = residual / slope;
+            let converged = residual.abs() <= 1e-13;
+            if converged || iterations >= 40 || hi - lo <= 1e-14 {
                 let dmass_dpressure = (v_pam + p_pam * volume_slope * law.dl_dp) / rt_pam;
                 let pam = PamPoint {
                     pressure_pa: p_pam,
@@ -423,21 +505,22 @@ impl Network {
                 };
                 let mut joint = self.joint.point(knee_rad, span, lever_arm, raw, v_cyl);
                 joint.rod_force_n = force;
-                return (pam, joint, p_cyl, rt_cyl / v_cyl);
+                return LegSolution {
+                    pam,
+                    joint,
+                    cylinder_pa: p_cyl,
+                    cylinder_dp_dm: rt_cyl * inv_v_cyl,
+                    // Within the tolerance (slope ≥ 1: a shift of at most 1e-13 m); a solve
+                    // that stopped otherwise (a kink) keeps its length.
+                    root_m: if converged { l - step } else { l },
+                };
             }
             if residual > 0.0 {
                 hi = l;
             } else {
                 lo = l;
             }
-            let dp_pam_dl = -p_pam * self.pam.volume_slope_m2(l) / v_pam;
-            let df_dl = if force > 0.0 && sliding {
-                -area * area * p_cyl / v_cyl
-            } else {
-                0.0
-            };
-            let slope = 1.0 - law.dl_dp * dp_pam_dl - law.dl_df * df_dl;
-            let next = l - residual / slope;
+            let next = l - step;
             l = if next > lo && next < hi {
                 next
             } else {
@@ -447,45 +530,67 @@ impl Network {
     }
 
     /// Pressures and geometry of a state at the chambers' temperatures and the knees' (angle
-    /// rad, velocity rad/s), whose velocity sets the seal friction. `previous`, the last
-    /// evaluation, starts each leg's solve and lends its trigonometry to a knee that has not
-    /// moved; without it the solve starts from the PAM's rest length.
+    /// rad, velocity rad/s), whose velocity sets the seal friction. An earlier evaluation
+    /// (`start`) starts each leg's solve and lends its trigonometry to a knee that has not
+    /// moved.
+    ///
+    /// **Predictor.** A step later ([`Start::Next`]) each leg's solve starts from the cubic
+    /// through its last four lengths, L₀ + 3(ΔL₁ − ΔL₂) + ΔL₃ (ΔL₁, ΔL₂, ΔL₃ the last three
+    /// changes, the latest first). Between valve switches the length is smooth in time, so
+    /// this start is off by O(h⁴ L⁗) where the last length is off by O(h L′): in the paper's
+    /// session five solves in six then meet the tolerance at the start, and the mean falls
+    /// from 2.85 iterations to 1.26 (a quadratic gives 1.63; a knee with tremor, rough in
+    /// time, still takes 2.8). The history is of the roots as best known, each accepted
+    /// length less its Newton correction: the accepted lengths themselves are off by up to
+    /// the tolerance, which the extrapolation would amplify eightfold into the next start.
+    /// The tolerance and the safeguards are the solver's own, so the result still meets
+    /// |residual| ≤ 1e-13 m and differs from a solve started elsewhere only within it. After
+    /// a switch or a jump the prediction is just a poorer start: the solve is bracketed in
+    /// [L_min, L0] and falls back to bisection whatever it starts from. The history assumes
+    /// equal steps (the plant's fixed step); unequal ones only make the start poorer.
     #[inline]
     pub fn evaluate(
         &self,
         mass: &[f64; CHAMBERS],
         temperature_k: &[f64; CHAMBERS],
-        previous: Option<&Evaluation>,
+        start: Start<'_>,
         knee: [(f64, f64); 2],
     ) -> Evaluation {
-        let mut pressure = [0.0; CHAMBERS];
-        let mut dp_dm = [0.0; CHAMBERS];
-        let mut volume = [0.0; CHAMBERS];
-        let rest = self
-            .pam
-            .point(self.gas.r * self.gas.ambient_k, ATMOSPHERE_PA, 0.0);
-        let mut pams = [rest; 2];
-        let mut joints = [JointPoint::default(); 2];
-        for leg in 0..2 {
+        let previous = start.previous();
+        let solve = |leg: usize| {
+            let guess = match start {
+                Start::Rest => self.pam.rest_length_m(),
+                Start::Same(e) => e.pam[leg].length_m,
+                Start::Next(e) => {
+                    let last = e.root_length_m[leg];
+                    let [l1, l2, l3] = e.earlier_length_m[leg];
+                    let (d1, d2, d3) = (last - l1, l1 - l2, l2 - l3);
+                    last + (3.0 * (d1 - d2) + d3)
+                }
+            };
             let (p, c) = (PAM[leg], CYLINDER[leg]);
-            let start = previous.map_or(self.pam.rest_length_m(), |e| e.pam[leg].length_m);
-            let (pam, joint, p_cyl, dp_dm_cyl) = self.solve_leg(
+            self.solve_leg(
                 mass[p],
                 mass[c],
                 self.gas.r * temperature_k[p],
                 self.gas.r * temperature_k[c],
                 knee[leg],
                 previous.map(|e| &e.joint[leg]),
-                start,
-            );
-            pressure[p] = pam.pressure_pa;
-            dp_dm[p] = 1.0 / pam.dmass_dpressure;
-            volume[p] = pam.volume_m3;
-            pressure[c] = p_cyl;
-            dp_dm[c] = dp_dm_cyl;
-            volume[c] = joint.chamber_volume_m3;
-            pams[leg] = pam;
-            joints[leg] = joint;
+                guess,
+            )
+        };
+        let legs = [solve(0), solve(1)];
+        let mut pressure = [0.0; CHAMBERS];
+        let mut dp_dm = [0.0; CHAMBERS];
+        let mut volume = [0.0; CHAMBERS];
+        for (leg, solved) in legs.iter().enumerate() {
+            let (p, c) = (PAM[leg], CYLINDER[leg]);
+            pressure[p] = solved.pam.pressure_pa;
+            dp_dm[p] = 1.0 / solved.pam.dmass_dpressure;
+            volume[p] = solved.pam.volume_m3;
+            pressure[c] = solved.cylinder_pa;
+            dp_dm[c] = solved.cylinder_dp_dm;
+            volume[c] = solved.joint.chamber_volume_m3;
         }
         for (i, v) in [
             (MANIFOLD, self.manifold_volume_m3),
@@ -500,8 +605,16 @@ impl Network {
             pressure_pa: pressure,
             dp_dm,
             volume_m3: volume,
-            pam: pams,
-            joint: joints,
+            pam: legs.map(|solved| solved.pam),
+            joint: legs.map(|solved| solved.joint),
+            root_length_m: legs.map(|solved| solved.root_m),
+            earlier_length_m: core::array::from_fn(|leg| match start {
+                Start::Next(e) => {
+                    let [l1, l2, _] = e.earlier_length_m[leg];
+                    [e.root_length_m[leg], l1, l2]
+                }
+                Start::Rest | Start::Same(_) => [legs[leg].root_m; 3],
+            }),
         }
     }
 
@@ -514,21 +627,33 @@ impl Network {
             + (self.manifold_volume_m3 + self.pump_line_volume_m3) / rt
     }
 
-    /// Net flows and sensitivities of a state.
+    /// Net flows and sensitivities of a state, written over `asm`: in the caller's place
+    /// rather than returned, since the returned value was copied out (most of a kilobyte,
+    /// every step).
     #[inline]
-    pub fn assemble(
+    pub fn assemble_into(
         &self,
         eval: &Evaluation,
         temperature_k: &[f64; CHAMBERS],
         drive: &Drive<'_>,
-    ) -> Assembly {
+        asm: &mut Assembly,
+    ) {
+        *asm = Assembly::zero();
         let p = &eval.pressure_pa;
         let rl = self.laminar_ratio;
-        let tf = temperature_k.map(|t| self.gas.temperature_factor(t));
-        let tf_atm = self.gas.temperature_factor(self.gas.ambient_k);
-        let mut asm = Assembly::zero();
+        // A chamber at wall temperature (most of them, most of the time) takes the factor
+        // computed once: the same value without its square root and division.
+        let tf_atm = self.ambient_temperature_factor;
+        let tf = temperature_k.map(|t| {
+            if t == self.gas.ambient_k {
+                tf_atm
+            } else {
+                self.gas.temperature_factor(t)
+            }
+        });
         for leg in Leg::BOTH {
-            let (pam, cyl) = (PAM[leg.index()], CYLINDER[leg.index()]);
+            let i = leg.index();
+            let (pam, cyl) = (PAM[i], CYLINDER[i]);
             let clutch = drive.openings[valve_slot(Valve::clutch(leg))];
             asm.edge(
                 cyl,
@@ -543,7 +668,7 @@ impl Network {
                 self.valve
                     .flow(transfer, rl, p[pam], p[cyl], tf[pam], tf[cyl]),
             );
-            if self.attached[leg.index()] {
+            if self.attached[i] {
                 asm.edge(
                     MANIFOLD,
                     Some(pam),
@@ -571,7 +696,7 @@ impl Network {
                 self.pump
                     .mass_flow(p[PUMP_LINE], self.reference_compliance(p[PUMP_LINE]), share);
             asm.rate[PUMP_LINE] += q;
-            asm.g[PUMP_LINE][PUMP_LINE] += dq;
+            asm.g_own[PUMP_LINE] += dq;
             asm.pump = (q, dq);
         }
         if !drive.faults.active().is_empty() {
@@ -585,7 +710,6 @@ impl Network {
                 }
             }
         }
-        asm
     }
 }
 

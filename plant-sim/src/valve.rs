@@ -142,6 +142,10 @@ impl Spool {
     #[inline]
     pub fn advance(&mut self, commanded: ValvePosition, dt_s: f64, switch_time_s: f64) {
         let goal = target(commanded);
+        if self.position == goal {
+            // At rest where commanded (most steps): nothing moves.
+            return;
+        }
         let step = dt_s / switch_time_s;
         self.position = if goal > self.position {
             (self.position + step).min(goal)
