@@ -150,11 +150,15 @@ fn a_volume_result_file_gives_a_scenarios_plant_its_dead_volume_as_measured() {
     let who = Provenance::now("sim".into(), None);
     write_volume(&dir.join("rig-volume.toml"), &f, &who).unwrap();
     let loaded = Identified::load(&dir.join("rig-volume.toml"), "rig-volume.toml").unwrap();
-    assert_eq!(
-        loaded.values,
-        Values::Volume {
-            dead_volume_m3: f.dead_volume_m3
-        }
+    // The file holds cm³ in decimal: the volume comes back to within an ulp.
+    let same = |m3: f64| (m3 - f.dead_volume_m3).abs() <= f64::EPSILON * f.dead_volume_m3;
+    let Values::Volume { dead_volume_m3 } = loaded.values else {
+        panic!("a volume result, got {:?}", loaded.values);
+    };
+    assert!(
+        same(dead_volume_m3),
+        "{dead_volume_m3:e} vs {:e}",
+        f.dead_volume_m3
     );
     assert_eq!(loaded.provenance, who);
     std::fs::write(
@@ -165,7 +169,8 @@ fn a_volume_result_file_gives_a_scenarios_plant_its_dead_volume_as_measured() {
     let s = Scenario::load(&dir.join("rig.toml"), kneexo_firmware::DEFAULT_CONFIG).unwrap();
     assert_eq!(s.sim.identified.len(), 1);
     let plant = scenario_plant(&s.sim, s.seed);
-    assert_eq!(plant.cylinder.dead_volume_m3, f.dead_volume_m3);
+    assert_eq!(plant.cylinder.dead_volume_m3, dead_volume_m3);
+    assert!(same(plant.cylinder.dead_volume_m3));
     let row = |name| plant.table().into_iter().find(|r| r.name == name).unwrap();
     assert_eq!(row("cylinder.dead_volume").provenance, Tag::Measured);
     assert_eq!(row("human.seated_angle").provenance, Tag::Fitted);

@@ -56,6 +56,23 @@ pub fn deg_from_rad(rad: f64) -> f64 {
     rad.to_degrees()
 }
 
+/// Cubic centimetres in a cubic metre (volumes are m³ inside, cm³ in result files).
+pub const CM3_PER_M3: f64 = 1e6;
+
+/// Cubic centimetres from cubic metres.
+#[inline]
+pub fn cm3_from_m3(m3: f64) -> f64 {
+    m3 * CM3_PER_M3
+}
+
+/// Cubic metres from cubic centimetres: a division, the correctly rounded inverse of
+/// [`cm3_from_m3`] (multiplying by 1e-6 instead, itself a rounded constant, comes back an
+/// ulp off for about a third of values).
+#[inline]
+pub fn m3_from_cm3(cm3: f64) -> f64 {
+    cm3 / CM3_PER_M3
+}
+
 /// Absolute pressure in whole pascals, as carried on the wire, from a gauge figure in bar.
 /// Saturates at the `u32` range; negative absolute pressures become 0.
 #[inline]
@@ -73,6 +90,19 @@ pub fn wire_pa_from_bar_gauge(bar_gauge: f64) -> u32 {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn volumes_round_trip_through_cubic_centimetres_within_an_ulp() {
+        let mut exact = 0;
+        for i in 1..10_000u32 {
+            let m3 = f64::from(i) * 3.7e-9 + 1e-7;
+            let back = m3_from_cm3(cm3_from_m3(m3));
+            assert!((back - m3).abs() <= f64::EPSILON * m3, "{m3:e} → {back:e}");
+            exact += u32::from(back == m3);
+        }
+        assert!(exact > 9_000, "{exact} of 9 999 exact");
+        assert_eq!(cm3_from_m3(25e-6), 25.0);
+    }
 
     #[test]
     fn gauge_and_absolute_round_trip() {

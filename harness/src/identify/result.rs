@@ -13,6 +13,7 @@ use std::path::Path;
 
 use kneexo_plant_sim::Params;
 use kneexo_plant_sim::pneumatics::Network;
+use kneexo_protocol::units::{cm3_from_m3, m3_from_cm3};
 use serde::{Deserialize, Serialize};
 use toml::Spanned;
 
@@ -175,9 +176,9 @@ pub fn write_pump(
 /// Writes a volume result.
 pub fn write_volume(path: &Path, fit: &VolumeFit, who: &Provenance) -> Result<(), WriteError> {
     let mut b = body("volume", who);
-    b.dead_volume_cm3 = unspanned(fit.dead_volume_m3 * 1e6);
-    b.residual_cm3 = unspanned(fit.residual_m3 * 1e6);
-    b.quantisation_cm3 = unspanned(fit.quantisation_m3 * 1e6);
+    b.dead_volume_cm3 = unspanned(cm3_from_m3(fit.dead_volume_m3));
+    b.residual_cm3 = unspanned(cm3_from_m3(fit.residual_m3));
+    b.quantisation_cm3 = unspanned(cm3_from_m3(fit.quantisation_m3));
     b.shares = unspanned(fit.shares.len() as u64);
     write(path, "volume", &b)
 }
@@ -311,14 +312,14 @@ impl Identified {
                 }
             }
             "volume" => Values::Volume {
-                dead_volume_m3: number(
+                dead_volume_m3: m3_from_cm3(number(
                     &raw.dead_volume_cm3,
                     "dead_volume_cm3",
                     "volume",
                     0.0,
-                    MAX_DEAD_VOLUME_M3 * 1e6,
+                    cm3_from_m3(MAX_DEAD_VOLUME_M3),
                     "cm³",
-                )? * 1e-6,
+                )?),
             },
             other => {
                 return Err(at(
