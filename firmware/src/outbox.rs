@@ -1774,6 +1774,30 @@ mod tests {
         }
     }
 
+    /// A message that fills the ring to its last byte fits; one byte more does not.
+    /// 20 events of 11 bytes and 3 of 12 (an `ArmChanged` at a one-byte and at a two-byte
+    /// time) are exactly [`TX_BUFFER_LEN`].
+    #[test]
+    fn the_ring_takes_frames_up_to_its_last_byte() {
+        assert_eq!(20 * 11 + 3 * 12, TX_BUFFER_LEN);
+        for mut outbox in deferred_and_not() {
+            outbox.set_open(true);
+            for i in 0..23u64 {
+                let time_us = if i < 20 { i } else { 200 + i };
+                outbox.event(time_us, EventKind::ArmChanged { armed: true });
+            }
+            assert_eq!(outbox.dropped(), 0, "deferred: {}", outbox.defer);
+            outbox.event(0, EventKind::ArmChanged { armed: true });
+            assert_eq!(outbox.dropped(), 1, "deferred: {}", outbox.defer);
+            outbox.end_tick();
+            while outbox.frame_pending() {}
+            assert_eq!(outbox.len(), TX_BUFFER_LEN);
+            let got = drain(&mut outbox);
+            assert_eq!(got.len(), 23);
+            assert!(gapless(&got));
+        }
+    }
+
     #[test]
     fn the_shortest_answered_request_is_min_answered_request_len() {
         use kneexo_protocol::{Actuators, Command, HostToDevice, Mode};
