@@ -1597,6 +1597,22 @@ mod tests {
         let got = drain(&mut outbox);
         assert_eq!(got.len(), QUEUE_LEN + 3);
         assert!(gapless(&got) && outbox.dropped() == 0);
+
+        // A second telemetry frame in a tick frames the first to free its slot: the first
+        // was reserved at the longest telemetry frame and is now shorter, still this tick's.
+        outbox.event(0, EventKind::ArmChanged { armed: true });
+        outbox.end_tick();
+        while outbox.frame_pending() {}
+        assert_eq!(outbox.backlog(), earlier);
+        assert!(outbox.telemetry(telemetry(1)));
+        assert_eq!(outbox.backlog(), earlier);
+        assert!(outbox.telemetry(telemetry(2)));
+        assert!(outbox.len() > earlier && outbox.len() < earlier + MAX_TELEMETRY_FRAME_LEN);
+        assert_eq!(
+            outbox.backlog(),
+            earlier,
+            "the framed telemetry is this tick's"
+        );
     }
 
     /// Telemetry is queued while less than [`TELEMETRY_BACKLOG`] bytes of earlier ticks
