@@ -11,8 +11,11 @@
 //! Filling both PAMs then takes twice as long, less the share of the manifold and pump line
 //! that the two legs have in common (Table I doubles the one-leg time). The pump never runs
 //! backwards; a check valve (zero cracking pressure) sits between pump line and manifold.
-//! Q(0) for the BD-04A-20L is ≈3.6 l/min of free air, far below its rated 20 l/min free flow:
-//! Eq. 1 describes the pump filling this PAM through its tubing, which is all the plant needs.
+//! For the BD-04A-20L this is ≈ 3.9 l/min of free air at 0 bar, rising to ≈ 6.7 l/min at
+//! 1 bar and falling to zero at p_max, far below its rated 20 l/min free flow: Eq. 1 describes
+//! the pump filling this PAM through its tubing, which is all the plant needs. A pump curve
+//! that falls linearly with back pressure ([`linear_pump_fill`]) cannot follow Eq. 1 into
+//! this PAM, whose volume grows as it contracts (the plant-sim README, section 6).
 
 use kneexo_protocol::units::{PA_PER_BAR, bar_gauge_from_pa};
 
@@ -78,6 +81,38 @@ impl PumpModel {
     }
 }
 
+/// The fill from 0 bar gauge of a system whose air mass has the slope `compliance(p)` (kg/Pa,
+/// at gauge pressure `p` in Pa) by a pump whose free-air flow falls linearly with back
+/// pressure to zero at `p_max_pa` (gauge), Q = Q0 (1 − p/p_max), Q0 = `free_flow_m3_s`:
+/// dp/dt = ρ_atm Q(p) / M'(p), `air_density` = ρ_atm (kg/m³). The gauge pressure (Pa) at
+/// `step_s`, 2 `step_s`, … up to `end_s` (classical Runge–Kutta).
+///
+/// Into a rigid volume V (M' = V/(R T) at the air's temperature) this is exactly Eq. 1 with
+/// k = V p_max / (p_atm Q0); into a PAM, whose volume grows as it contracts, it is not.
+pub fn linear_pump_fill(
+    free_flow_m3_s: f64,
+    p_max_pa: f64,
+    air_density: f64,
+    compliance: impl Fn(f64) -> f64,
+    step_s: f64,
+    end_s: f64,
+) -> Vec<f64> {
+    let rate =
+        |p: f64| air_density * free_flow_m3_s * (1.0 - p / p_max_pa).max(0.0) / compliance(p);
+    let steps = (end_s / step_s).round() as usize;
+    let mut p = 0.0;
+    let mut out = Vec::with_capacity(steps);
+    for _ in 0..steps {
+        let k1 = rate(p);
+        let k2 = rate(p + 0.5 * step_s * k1);
+        let k3 = rate(p + 0.5 * step_s * k2);
+        let k4 = rate(p + step_s * k3);
+        p += step_s / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4);
+        out.push(p);
+    }
+    out
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -91,5 +126,25 @@ mod tests {
         let p = BD_04A_20L.eq1_pressure_bar_gauge(BD_04A_20L.eq1_fill_time_s(0.0, 3.2));
         assert!((p - 3.2).abs() < 1e-12);
         assert_eq!(BD_04A_20L.eq1_fill_time_s(0.0, 3.32), f64::INFINITY);
+    }
+
+    #[test]
+    fn a_linear_pump_into_a_rigid_volume_is_eq1() {
+        // 186 cm³ at 20 °C and the BD-04A-20L's rated 20 l/min: k = V p_max / (p_atm Q0).
+        let (v, q0, p_max) = (186e-6, 20e-3 / 60.0, 3.32e5);
+        let rt = 287.05 * 293.15;
+        let rho = kneexo_protocol::units::ATMOSPHERE_PA / rt;
+        let k = v * p_max / (kneexo_protocol::units::ATMOSPHERE_PA * q0);
+        let fill = linear_pump_fill(q0, p_max, rho, |_| v / rt, 0.005, 8.0);
+        let model = PumpModel {
+            time_constant_s: k,
+            ..BD_04A_20L
+        };
+        for (i, p) in fill.iter().enumerate() {
+            let t = 0.005 * (i + 1) as f64;
+            let eq1 = model.eq1_pressure_bar_gauge(t) * PA_PER_BAR;
+            assert!((p - eq1).abs() < 1e-6, "t {t}: {p} Pa vs Eq. 1 {eq1} Pa");
+        }
+        assert_eq!(fill.len(), 1_600);
     }
 }

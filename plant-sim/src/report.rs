@@ -15,7 +15,7 @@ use core::fmt;
 
 use kneexo_protocol::sim::{Chamber, Legs};
 use kneexo_protocol::types::{Actuators, Leg, LegValves, Valve, ValvePosition};
-use kneexo_protocol::units::pa_from_bar_gauge;
+use kneexo_protocol::units::{PA_PER_BAR, pa_from_bar_gauge};
 use serde::Serialize;
 
 use crate::error::PlantError;
@@ -334,6 +334,16 @@ pub struct PumpFill {
     /// Both legs' fill time over one leg's if the experiment charged one PAM chamber and
     /// the rest of that volume is shared (tubing, rig): (V + V_pam)/V. Table I takes 2.
     pub both_legs_ratio: f64,
+    /// The air the model's one-PAM system (unloaded PAM chamber, manifold, pump line) takes
+    /// per pascal, as a volume V = R T M'(p) at 0 and at 3.2 bar gauge, cm³: a PAM's volume
+    /// grows as it contracts, so the system is far from rigid.
+    pub model_system_cm3: [f64; 2],
+    /// The free flow of the linear pump curve that fills the model's system closest to Eq. 1
+    /// (least squares over Eq. 1's time to 3.2 bar), l/min.
+    pub linear_free_flow_l_per_min: f64,
+    /// That fill's largest departure from Eq. 1 over the same time, bar: what a linear curve
+    /// cannot follow on the model's volume (the paper's fit of Eq. 1 has R² = 0.9969).
+    pub linear_max_deviation_bar: f64,
 }
 
 impl PumpFill {
@@ -341,21 +351,66 @@ impl PumpFill {
     pub fn compute(params: &Params) -> Result<PumpFill, PlantError> {
         let p_atm = kneexo_protocol::units::ATMOSPHERE_PA;
         let q0 = |p: &PumpModel| p.free_flow_l_per_min * 1e-3 / 60.0;
-        let p_max = |p: &PumpModel| p.max_pressure_bar_gauge * kneexo_protocol::units::PA_PER_BAR;
+        let p_max = |p: &PumpModel| p.max_pressure_bar_gauge * PA_PER_BAR;
         let volume = BD_04A_20L.time_constant_s * p_atm * q0(&BD_04A_20L) / p_max(&BD_04A_20L);
         let net = crate::pneumatics::Network::new(params)?;
         let pam = net
             .pam
             .point(net.gas.r * net.gas.ambient_k, pa_from_bar_gauge(3.2), 0.0)
             .volume_m3;
+        let rt = net.gas.r * net.gas.ambient_k;
+        let compliance = |p_gauge: f64| net.reference_compliance(p_atm + p_gauge);
+        let (linear_q0, linear_max_deviation_pa) =
+            closest_linear_pump(&BD_04A_20L, p_atm / rt, &compliance);
         Ok(PumpFill {
             charged_volume_cm3: volume * 1e6,
             predicted_k_bd_07a_35l_s: volume * p_max(&BD_07A_35L) / (p_atm * q0(&BD_07A_35L)),
             paper_k_bd_07a_35l_s: BD_07A_35L.time_constant_s,
             pam_chamber_cm3: pam * 1e6,
             both_legs_ratio: (volume + pam) / volume,
+            model_system_cm3: [0.0, 3.2].map(|bar| rt * compliance(bar * PA_PER_BAR) * 1e6),
+            linear_free_flow_l_per_min: linear_q0 * 60e3,
+            linear_max_deviation_bar: linear_max_deviation_pa / PA_PER_BAR,
         })
     }
+}
+
+/// The free flow (m³/s) of the linear pump curve with `pump`'s p_max whose fill of a
+/// system of `compliance` (kg/Pa at a gauge pressure in Pa) is closest to `pump`'s Eq. 1 in
+/// least squares over Eq. 1's time to 3.2 bar, and that fill's largest departure from Eq. 1
+/// there, Pa. Golden-section search on the free flow between 0.1 and 100 l/min.
+fn closest_linear_pump(
+    pump: &PumpModel,
+    air_density: f64,
+    compliance: &impl Fn(f64) -> f64,
+) -> (f64, f64) {
+    const STEP_S: f64 = 0.005;
+    let p_max = pump.max_pressure_bar_gauge * PA_PER_BAR;
+    let end_s = pump.eq1_fill_time_s(0.0, 3.2);
+    let eq1: Vec<f64> = (1..=(end_s / STEP_S).round() as usize)
+        .map(|i| pump.eq1_pressure_bar_gauge(i as f64 * STEP_S) * PA_PER_BAR)
+        .collect();
+    let departures = |q0: f64| {
+        let fill = crate::pump::linear_pump_fill(q0, p_max, air_density, compliance, STEP_S, end_s);
+        fill.iter()
+            .zip(&eq1)
+            .map(|(p, e)| p - e)
+            .collect::<Vec<f64>>()
+    };
+    let cost = |q0: f64| departures(q0).iter().map(|d| d * d).sum::<f64>();
+    let (mut lo, mut hi) = (0.1e-3 / 60.0, 100e-3 / 60.0);
+    let golden = (5f64.sqrt() - 1.0) / 2.0;
+    for _ in 0..80 {
+        let (a, b) = (hi - golden * (hi - lo), lo + golden * (hi - lo));
+        if cost(a) < cost(b) {
+            hi = b;
+        } else {
+            lo = a;
+        }
+    }
+    let q0 = 0.5 * (lo + hi);
+    let worst = departures(q0).iter().fold(0.0f64, |w, d| w.max(d.abs()));
+    (q0, worst)
 }
 
 /// The model's physical choices, named.
@@ -766,6 +821,16 @@ impl fmt::Display for ModelReport {
             pf.pam_chamber_cm3,
             pf.both_legs_ratio
         )?;
+        writeln!(
+            f,
+            "  the model's one-PAM system takes air as {:.0} cm³ at 0 bar, {:.0} cm³ at 3.2 bar: \
+             the closest linear curve ({:.1} l/min)\n  fills it up to {:.2} bar off Eq. 1, so \
+             the plant's pump follows Eq. 1 (Q = M'(p)(p_max − p)/k), the measured fill",
+            pf.model_system_cm3[0],
+            pf.model_system_cm3[1],
+            pf.linear_free_flow_l_per_min,
+            pf.linear_max_deviation_bar
+        )?;
         writeln!(f)?;
         writeln!(
             f,
@@ -854,5 +919,25 @@ impl fmt::Display for ModelReport {
             )?;
         }
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Into a rigid volume a linear pump is Eq. 1: the closest curve is the one with
+    /// k = V p_max / (p_atm Q0), and it follows Eq. 1 to the integrator's accuracy.
+    #[test]
+    fn the_closest_linear_pump_to_eq1_into_a_rigid_volume_is_exact() {
+        let (v, rt) = (150e-6, 287.05 * 293.15);
+        let p_atm = kneexo_protocol::units::ATMOSPHERE_PA;
+        let (q0, worst_pa) = closest_linear_pump(&BD_04A_20L, p_atm / rt, &|_| v / rt);
+        let expected = v * 3.32 * PA_PER_BAR / (p_atm * BD_04A_20L.time_constant_s);
+        assert!(
+            (q0 - expected).abs() < 1e-6 * expected,
+            "{q0} vs {expected} m³/s"
+        );
+        assert!(worst_pa < 1.0, "{worst_pa} Pa off Eq. 1");
     }
 }

@@ -34,6 +34,15 @@ fn json_has_exactly_the_issue_shape_and_computed_numbers() {
     assert!((fill.charged_volume_cm3 - v * 1e6).abs() < 1e-9);
     let k = v * 6.5e5 / (101_325.0 * 35e-3 / 60.0);
     assert!((fill.predicted_k_bd_07a_35l_s - k).abs() < 1e-9);
+    // The model's one-PAM system is far from rigid (its PAM grows as it contracts), so no
+    // linear pump curve fills it the way Eq. 1 does: the plant keeps Eq. 1's curve.
+    let [at_0, at_3_2] = fill.model_system_cm3;
+    assert!(at_3_2 > 2.0 * at_0, "{:?}", fill.model_system_cm3);
+    assert!(fill.linear_max_deviation_bar > 0.2, "{fill:?}");
+    assert!(
+        (1.0..20.0).contains(&fill.linear_free_flow_l_per_min),
+        "{fill:?}"
+    );
     // Every cycle figure beside the paper's, with its role; the error is model − paper.
     let figures = json["figures"].as_array().unwrap();
     assert_eq!(figures.len(), CYCLE_TARGETS.len());
