@@ -34,7 +34,14 @@ pub const BAUD: u32 = 115_200;
 /// USART0 in double-speed mode (U2X0 = 1), as the Arduino core runs 115 200 baud.
 pub const USART_U2X: bool = true;
 /// UBRR0 for [`BAUD`] with U2X0: round(16 MHz / (8 × 115 200)) − 1 = 16.
-pub const UBRR0: u16 = ((CPU_HZ + 4 * BAUD) / (8 * BAUD) - 1) as u16;
+pub const UBRR0: u16 = ubrr_u2x(CPU_HZ, BAUD);
+
+/// The baud-rate register for `baud` at `cpu_hz` in double-speed mode (U2X = 1), rounded to
+/// the nearest rate: round(f / (8 baud)) − 1 (ATmega2560 datasheet, USART baud rate
+/// equations).
+pub const fn ubrr_u2x(cpu_hz: u32, baud: u32) -> u16 {
+    ((cpu_hz + 4 * baud) / (8 * baud) - 1) as u16
+}
 /// The baud rate the USART really runs at: 16 MHz / (8 × (UBRR0 + 1)) = 117 647 baud
 /// (+2.1 % from nominal, within the ±4.5 % an 8N1 receiver tolerates).
 pub const ACTUAL_BAUD: u32 = CPU_HZ / (8 * (UBRR0 as u32 + 1));
@@ -94,15 +101,15 @@ pub const WATCHDOG_PERIOD_US: u32 = 32_000;
 /// WDTCSR bits (ATmega2560 datasheet, Watchdog Timer Control Register).
 pub mod wdtcsr {
     /// Interrupt flag.
-    pub const WDIF: u8 = 1 << 7;
+    pub const WDIF: u8 = 0b1000_0000;
     /// Interrupt enable: with WDE, the first time-out would interrupt instead of resetting.
-    pub const WDIE: u8 = 1 << 6;
+    pub const WDIE: u8 = 0b0100_0000;
     /// Prescaler bit 3 (apart from WDP2..0, bits 2..0).
-    pub const WDP3: u8 = 1 << 5;
+    pub const WDP3: u8 = 0b0010_0000;
     /// Change enable of the timed sequence.
-    pub const WDCE: u8 = 1 << 4;
+    pub const WDCE: u8 = 0b0001_0000;
     /// System reset enable.
-    pub const WDE: u8 = 1 << 3;
+    pub const WDE: u8 = 0b0000_1000;
 }
 
 /// WDTCSR of the armed watchdog: system-reset mode (WDE, no WDIE: a time-out resets the
@@ -126,15 +133,15 @@ pub const fn watchdog_timeout_us(wdtcsr_value: u8) -> Option<u32> {
 /// MCUSR bits (ATmega2560 datasheet, MCU Status Register): the reset flags.
 pub mod mcusr {
     /// Power-on reset.
-    pub const PORF: u8 = 1 << 0;
+    pub const PORF: u8 = 0b0000_0001;
     /// External reset (the RESET pin).
-    pub const EXTRF: u8 = 1 << 1;
+    pub const EXTRF: u8 = 0b0000_0010;
     /// Brown-out reset.
-    pub const BORF: u8 = 1 << 2;
+    pub const BORF: u8 = 0b0000_0100;
     /// Watchdog system reset.
-    pub const WDRF: u8 = 1 << 3;
+    pub const WDRF: u8 = 0b0000_1000;
     /// JTAG reset.
-    pub const JTRF: u8 = 1 << 4;
+    pub const JTRF: u8 = 0b0001_0000;
 }
 
 /// The reset cause that the MCUSR flags saved at a boot tell (the board clears MCUSR at
@@ -322,6 +329,31 @@ mod tests {
         let error = (ACTUAL_BAUD as f64 - BAUD as f64) / BAUD as f64;
         assert!(error.abs() < 0.025, "baud error {error}");
         assert_eq!(TWBR, 12);
+    }
+
+    #[test]
+    fn baud_registers_of_the_datasheet_table() {
+        // ATmega2560 datasheet, UBRRn settings at 16 MHz with U2Xn = 1: 9 600 → 207,
+        // 57 600 → 34 (rounded up from 33.7), 115 200 → 16, 250 000 → 7, 1 M → 1.
+        for (baud, ubrr) in [
+            (9_600, 207),
+            (57_600, 34),
+            (115_200, 16),
+            (250_000, 7),
+            (1_000_000, 1),
+        ] {
+            assert_eq!(ubrr_u2x(16_000_000, baud), ubrr, "{baud} baud");
+        }
+    }
+
+    #[test]
+    fn readings_beyond_the_converter_s_range_are_its_top_count() {
+        assert_eq!(adc_mv_for_counts(1024), adc_mv_for_counts(1023));
+        assert_eq!(adc_mv_for_counts(u16::MAX), adc_mv_for_counts(1023));
+        assert!(adc_mv_for_counts(1023) < ADC_REFERENCE_MV);
+        assert_eq!(adc_counts_for_mv(ADC_REFERENCE_MV), 1023);
+        assert_eq!(adc_counts_for_mv(ADC_REFERENCE_MV + 1_000), 1023);
+        assert_eq!(adc_counts_for_mv(0), 0);
     }
 
     #[test]
