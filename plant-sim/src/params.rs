@@ -43,8 +43,11 @@ pub struct GasParams {
     pub gas_constant_j_per_kg_k: f64,
     /// Heat capacity ratio γ = cp/cv of air (1.4, derived).
     pub heat_capacity_ratio: f64,
-    /// Wall heat-transfer time constant of a PAM chamber, s (1.5, assumed; plausible range
-    /// 0.5–5 s): a sealed chamber's gas relaxes to the wall temperature as e^(−t/τ).
+    /// Wall heat-transfer time constant of a PAM chamber, s: a sealed chamber's gas relaxes
+    /// to the wall temperature as e^(−t/τ). 0 (the default, assumed) keeps the PAM at the
+    /// wall temperature, as the paper's model does; a plausible τ is 0.5–5 s, and with 1.5 s
+    /// the cycle's standing and after-return pressures move by −0.09 and +0.08 bar (the
+    /// plant-sim README, "Where model and paper disagree").
     pub pam_heat_time_constant_s: f64,
     /// Wall heat-transfer time constant of a cylinder chamber, s (1.0, assumed; plausible
     /// range 0.3–3 s).

@@ -2,10 +2,10 @@
 //!
 //! Owns PORTA. Bit `i` of the protocol's actuator word drives PA`i` (the map's
 //! `output_port_bits`: PA0..PA5, PA6 and PA7 never), so one write sets all six at once and
-//! no intermediate combination reaches the valves. The reset code ([`crate::reset`]) has already driven every gate low and made the
-//! six pins outputs before any Rust code runs; before that, and whenever the chip is in
-//! reset (the watchdog's included), the pins are high-impedance and the gates' pull-down
-//! resistors hold every MOSFET off.
+//! no intermediate combination reaches the valves. The reset code ([`crate::reset`]) has
+//! already driven every gate low and made the six pins outputs before any Rust code runs;
+//! before that, and whenever the chip is in reset (the watchdog's included), the pins are
+//! high-impedance and the gates' pull-down resistors hold every MOSFET off.
 
 use avr_device::atmega2560::PORTA;
 use kneexo_mega2560_map::output_port_bits;

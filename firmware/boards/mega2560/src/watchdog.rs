@@ -1,11 +1,11 @@
 //! The hardware watchdog: the last line of defence against a hung main loop.
 //!
 //! Owns WDTCSR. Armed once the peripherals are set up, in reset mode (no interrupt) with
-//! the map's [`WATCHDOG_WDTCSR`] (32 ms, host-tested there), and fed ([`feed`]) only at the end of a completed control
-//! tick. A main loop stuck anywhere, or a Timer1 that stopped (no tick becomes due), misses
-//! ≈ 32 ticks and the watchdog resets the chip: its pins go high-impedance at once and the
-//! gates' pull-downs switch every valve and the pump off; the next boot reports the
-//! reset cause `Watchdog`. The reset code ([`crate::reset`]) disables it first thing after a
+//! the map's [`WATCHDOG_WDTCSR`] (32 ms, host-tested there), and fed ([`feed`]) only at the
+//! end of a completed control tick. A main loop stuck anywhere, or a Timer1 that stopped
+//! (no tick becomes due), misses ≈ 32 ticks and the watchdog resets the chip: its pins go
+//! high-impedance at once and the gates' pull-downs switch every valve and the pump off; the
+//! next boot reports the reset cause `Watchdog`. The reset code ([`crate::reset`]) disables it first thing after a
 //! reset, since a watchdog reset leaves it running with its shortest period.
 
 use kneexo_mega2560_map::WATCHDOG_WDTCSR;
