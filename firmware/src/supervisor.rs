@@ -629,7 +629,7 @@ mod tests {
         let (mut sup, scaling, sample) = setup();
         let mut found = FaultFlags::NONE;
         for ms in 2..4_002u64 {
-            found = FaultFlags(found.0 | sup.check(ms * 1_000, &sample, driven, &scaling).0);
+            found = found.union(sup.check(ms * 1_000, &sample, driven, &scaling));
         }
         found
     }
@@ -663,7 +663,7 @@ mod tests {
         for ms in 2..4_002u64 {
             // Closed for the first second, then valve P vents for the rest.
             let driven = if ms < 1_000 { closed } else { vented };
-            found = FaultFlags(found.0 | sup.check(ms * 1_000, &sample, driven, &scaling).0);
+            found = found.union(sup.check(ms * 1_000, &sample, driven, &scaling));
         }
         assert_eq!(found, FaultFlags::NONE);
     }
@@ -679,7 +679,7 @@ mod tests {
             if ms == 1_000 {
                 sample.pressure_adc = start + rise_counts;
             }
-            found = FaultFlags(found.0 | sup.check(ms * 1_000, &sample, closed, &scaling).0);
+            found = found.union(sup.check(ms * 1_000, &sample, closed, &scaling));
         }
         found.contains(Fault::PumpNoRise)
     }
@@ -708,7 +708,7 @@ mod tests {
                 150.0 * (ms - 102) as f32 / 1_000.0
             };
             sample.force_adc[0] = cal.adc_from_force_n(f);
-            found = FaultFlags(found.0 | sup.check(ms * 1_000, &sample, driven, &scaling).0);
+            found = found.union(sup.check(ms * 1_000, &sample, driven, &scaling));
         }
         assert!(!found.contains(Fault::AngleSensorLeft), "{found:?}");
     }
@@ -806,7 +806,7 @@ mod tests {
                 (damper, 150.0)
             };
             sample.force_adc[0] = cal.adc_from_force_n(force_n);
-            found = FaultFlags(found.0 | sup.check(ms * 1_000, &sample, driven, &scaling).0);
+            found = found.union(sup.check(ms * 1_000, &sample, driven, &scaling));
         }
         assert_eq!(found, FaultFlags::NONE);
     }
@@ -823,7 +823,7 @@ mod tests {
             for ms in 2..200u64 {
                 // Anchored at the first sealed tick, then one count a tick up to `by`.
                 sample.force_adc[0] = start + by.min((ms - 2) as u16);
-                found = FaultFlags(found.0 | sup.check(ms * 1_000, &sample, damper, &scaling).0);
+                found = found.union(sup.check(ms * 1_000, &sample, damper, &scaling));
             }
             assert_eq!(found.contains(Fault::AngleSensorLeft), stuck, "rise {by}");
         }
@@ -875,7 +875,7 @@ mod tests {
             if ms == 1_000 {
                 sample.pressure_adc = start - 40;
             }
-            found = FaultFlags(found.0 | sup.check(ms * 1_000, &sample, closed, &scaling).0);
+            found = found.union(sup.check(ms * 1_000, &sample, closed, &scaling));
         }
         assert_eq!(found, FaultFlags::NONE);
     }
@@ -941,7 +941,7 @@ mod tests {
                         sup.rezero();
                     }
                 }
-                found = FaultFlags(found.0 | sup.check(ms * 1_000, &sample, holding(), &scaling).0);
+                found = found.union(sup.check(ms * 1_000, &sample, holding(), &scaling));
             }
             assert_eq!(found.contains(Fault::AirLeak), leak, "rezeroed {rezeroed}");
         }
@@ -961,7 +961,7 @@ mod tests {
                     1_500.. => start - end_below,
                     _ => start,
                 };
-                found = FaultFlags(found.0 | sup.check(ms * 1_000, &sample, holding(), &scaling).0);
+                found = found.union(sup.check(ms * 1_000, &sample, holding(), &scaling));
             }
             assert_eq!(found.contains(Fault::AirLeak), leak, "{end_below} below");
         }
@@ -1042,7 +1042,7 @@ mod tests {
             } else {
                 start
             };
-            found = FaultFlags(found.0 | sup.check(ms * 1_000, &sample, driven, &scaling).0);
+            found = found.union(sup.check(ms * 1_000, &sample, driven, &scaling));
         }
         found
     }
@@ -1086,7 +1086,7 @@ mod tests {
                     sample.pressure_adc = p0 - TORQUE_STUCK_PRESSURE_FALL_COUNTS - 1;
                     sample.force_adc[0] = f0 - limits.torque_force_fall_adc - 1;
                 }
-                found = FaultFlags(found.0 | sup.check(ms * 1_000, &sample, torque, &scaling).0);
+                found = found.union(sup.check(ms * 1_000, &sample, torque, &scaling));
             }
             found.contains(Fault::AngleSensorLeft)
         };
@@ -1109,7 +1109,7 @@ mod tests {
             let k = ((ms - 2) / 100) as u16;
             sample.pressure_adc = p0 - k;
             sample.force_adc[0] = f0 - k * 4;
-            found = FaultFlags(found.0 | sup.check(ms * 1_000, &sample, torque, &scaling).0);
+            found = found.union(sup.check(ms * 1_000, &sample, torque, &scaling));
         }
         assert!(!found.contains(Fault::AngleSensorLeft), "{found:?}");
     }

@@ -141,14 +141,7 @@ fn assert_paced_in_order(slow: &Rig, in_step: &Rig) {
     assert!(gapless(&got), "a gap in seq");
     assert_eq!(slow.last_telemetry().link.tx_dropped, 0);
     assert_eq!(slow.events(), in_step.events());
-    let answers = |rig: &Rig| {
-        rig.inbox
-            .iter()
-            .filter(|m| m.message.request_id().is_some())
-            .map(|m| m.message)
-            .collect::<Vec<_>>()
-    };
-    assert_eq!(answers(slow), answers(in_step));
+    assert_eq!(slow.answers(), in_step.answers());
     assert!(
         slow.telemetry().len() < in_step.telemetry().len(),
         "paced by the framing"

@@ -213,14 +213,7 @@ fn framing_one_message_a_tick_loses_and_reorders_nothing() {
         events.len(),
         expected.len()
     );
-    let answers = |rig: &Rig| {
-        rig.inbox
-            .iter()
-            .filter(|m| m.message.request_id().is_some())
-            .map(|m| m.message)
-            .collect::<Vec<_>>()
-    };
-    assert_eq!(answers(&s.rig), answers(&in_step.rig));
+    assert_eq!(s.rig.answers(), in_step.rig.answers());
 }
 
 #[test]

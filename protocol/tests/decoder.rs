@@ -1,20 +1,12 @@
 //! The streaming decoder's counters, one of each kind of rejected frame, and `reset`
 //! dropping a half-received frame.
 
-use kneexo_protocol::frame::{self, MAX_FRAME_LEN};
+mod common;
+
+use common::frame_of;
+use kneexo_protocol::frame::MAX_FRAME_LEN;
 use kneexo_protocol::{Channel, DeviceToHost, HostToDevice};
 use kneexo_protocol::{DecodeError, Decoder, Feed};
-
-/// A frame on the wire: `payload`, its CRC bound to `link`, COBS, the delimiter.
-fn frame_of(link: u8, payload: &[u8]) -> Vec<u8> {
-    let mut body = payload.to_vec();
-    body.extend_from_slice(&frame::frame_check(link, payload).to_le_bytes());
-    let mut out = vec![0u8; cobs::max_encoding_length(body.len())];
-    let n = cobs::encode(&body, &mut out);
-    out.truncate(n);
-    out.push(0);
-    out
-}
 
 /// Request id 8, Heartbeat: a valid host frame.
 const HEARTBEAT: [u8; 2] = [0x08, 0x01];

@@ -5,6 +5,8 @@
 //! holds the Rust encoder and decoder to those bytes, in both directions, and requires the
 //! table here and the vectors in WIRE.md to name the same set.
 
+mod common;
+
 use std::collections::BTreeMap;
 
 use kneexo_protocol::plant::{BoardToPlant, PlantToBoard, SensorSample};
@@ -14,6 +16,8 @@ use kneexo_protocol::sim::{
 };
 use kneexo_protocol::*;
 use serde::{Serialize, de::DeserializeOwned};
+
+use common::frame_of;
 
 /// A message of any set, so one table holds them all.
 #[derive(Debug)]
@@ -673,17 +677,6 @@ fn a_frame_with_a_corrupted_crc_is_rejected_and_the_next_one_still_decodes() {
     assert!(matches!(decoder.feed(rest), Feed::Message { .. }));
     assert_eq!(decoder.stats().crc_errors, 1);
     assert_eq!(decoder.stats().frames, 1);
-}
-
-/// A frame of `payload` on the link `link`, built by hand.
-fn frame_of(link: u8, payload: &[u8]) -> Vec<u8> {
-    let mut body = payload.to_vec();
-    body.extend_from_slice(&frame::frame_check(link, payload).to_le_bytes());
-    let mut out = vec![0u8; cobs::max_encoding_length(body.len())];
-    let n = cobs::encode(&body, &mut out);
-    out.truncate(n);
-    out.push(0);
-    out
 }
 
 /// WIRE.md §3: a varint must be in its shortest form. `88 00` is 8 in two bytes; postcard's

@@ -333,6 +333,15 @@ impl Rig {
             .collect()
     }
 
+    /// The answers received (every message that carries a request id), in order.
+    pub fn answers(&self) -> Vec<DeviceMessage> {
+        self.inbox
+            .iter()
+            .filter(|m| m.message.request_id().is_some())
+            .map(|m| m.message)
+            .collect()
+    }
+
     /// The phase changes of a leg received, as (from, to, cause).
     pub fn phase_changes(&self, leg: Leg) -> Vec<(Phase, Phase, Cause)> {
         self.events()
