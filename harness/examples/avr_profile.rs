@@ -220,14 +220,16 @@ fn main() -> Result<()> {
         was_active = active;
         if active {
             // A library routine's cycles go to the line that called it.
-            let caller_site = stack
-                .iter()
-                .rev()
-                .find(|(f, _)| f.is_some_and(|i| !symbols.library[i]))
-                .map(|&(_, site)| site);
-            let charged = match caller_site {
-                Some(site) if here.is_some_and(|i| symbols.library[i]) => site,
-                _ => pc,
+            let in_library = here.is_some_and(|i| symbols.library[i]);
+            let charged = if in_library
+                && let Some(&(_, site)) = stack
+                    .iter()
+                    .rev()
+                    .find(|(f, _)| f.is_some_and(|i| !symbols.library[i]))
+            {
+                site
+            } else {
+                pc
             };
             *current.by_address.entry(charged).or_default() += cycles;
             *self_cycles.entry(here).or_default() += cycles;
