@@ -45,8 +45,8 @@ use kneexo_protocol::plant::SensorSample;
 use kneexo_protocol::sensor::SensorCalibration;
 use kneexo_protocol::{
     Actuators, Board as BoardKind, CalibrationRecord, Cause, Command, EventKind, Fault, FaultFlags,
-    Leg, LegTelemetry, Mode, NO_READING, NO_READING_PA, NackReason, Phase, ResetCause,
-    StoredCalibration, Telemetry,
+    Leg, LegTelemetry, Mode, NO_READING, NackReason, Phase, ResetCause, StoredCalibration,
+    Telemetry,
 };
 
 use crate::cycle::Cycle;
@@ -353,12 +353,11 @@ impl Controller {
     pub fn step(&mut self, now_us: u64, sample: &SensorSample) -> Actuators {
         let derived = derived(&mut self.derived, &self.calibration, &self.settings);
         let (band, ceiling_adc) = (derived.band, derived.ceiling_adc);
-        let sample = &match &self.correction {
-            Some(correction) => correction.apply(sample),
-            None => *sample,
-        };
         self.sample = *sample;
-
+        if let Some(correction) = &self.correction {
+            correction.apply(&mut self.sample);
+        }
+        let sample = &self.sample;
         let found = self
             .supervisor
             .check(now_us, sample, self.output, &derived.scaling);
@@ -366,6 +365,7 @@ impl Controller {
             derived.scaling.angle_counts(sample.angle_counts[0]),
             derived.scaling.angle_counts(sample.angle_counts[1]),
         ];
+        let pressure_adc = sample.pressure_adc;
         if let Some(silent_ms) = self
             .supervisor
             .check_watchdog(now_us, self.settings.heartbeat_timeout_us)
@@ -402,8 +402,8 @@ impl Controller {
         let output = if outputs_allowed(self.armed, self.faults) {
             match self.mode {
                 Mode::Unassisted => Actuators::SAFE,
-                Mode::Assisted => self.assisted(now_us, sample.pressure_adc, &band),
-                Mode::Bench => self.bench_output(sample.pressure_adc, ceiling_adc),
+                Mode::Assisted => self.assisted(now_us, pressure_adc, &band),
+                Mode::Bench => self.bench_output(pressure_adc, ceiling_adc),
             }
         } else {
             Actuators::SAFE
@@ -769,7 +769,9 @@ impl Controller {
             self.outbox.defer_telemetry();
             return;
         }
-        let scaling = &derived(&mut self.derived, &self.calibration, &self.settings).scaling;
+        let wire = derived(&mut self.derived, &self.calibration, &self.settings)
+            .scaling
+            .wire();
         let link = self.endpoint.counters(&self.outbox);
         // A sensor whose reading is unusable (the supervisor's present sensor faults:
         // encoder not answering or out of range, ADC outside the electrical window) shows
@@ -797,7 +799,7 @@ impl Controller {
                 let angle_read = !unread.contains(angle_fault(side));
                 *leg = LegTelemetry {
                     knee_angle_mrad: if angle_read {
-                        crate::measure::mrad_from_counts(self.knee_states[i].angle_counts)
+                        self.knee_states[i].angle_counts
                     } else {
                         NO_READING
                     },
@@ -809,16 +811,16 @@ impl Controller {
                     cylinder_force_dn: if unread.contains(force_fault(side)) {
                         NO_READING
                     } else {
-                        scaling.force_wire_dn(self.sample.force_adc[i])
+                        self.sample.force_adc[i].min(kneexo_protocol::sensor::ADC_MAX) as i16
                     },
                     phase: self.cycle.phase(side),
                 };
             }
             *time_us = now_us;
             *manifold_pressure_pa = if unread.contains(Fault::PressureSensor) {
-                NO_READING_PA
+                crate::measure::RAW_NO_READING_PA
             } else {
-                scaling.pressure_wire_pa(self.sample.pressure_adc)
+                self.sample.pressure_adc as u32
             };
             *actuators = self.output;
             *mode = self.mode;
@@ -829,7 +831,7 @@ impl Controller {
             *overruns = self.timing.overruns();
             *link_counters = link;
         };
-        if self.outbox.telemetry_with(fill) {
+        if self.outbox.telemetry_readings_with(wire, fill) {
             self.timing.restart_mean();
             self.shown_actuators = self.output;
             self.change_due = false;

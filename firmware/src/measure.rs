@@ -12,6 +12,7 @@
 //! (encoder counts are 12 bit, ADC counts 10 bit).
 
 use kneexo_protocol::CalibrationRecord;
+use kneexo_protocol::message::{NO_READING, NO_READING_PA, Telemetry};
 use kneexo_protocol::plant::SensorSample;
 use kneexo_protocol::sensor::{ADC_MAX, AS5600_COUNTS_PER_REV, SensorCalibration};
 
@@ -40,9 +41,18 @@ pub struct Scaling {
     pressure_counts_per_pa: f32,
     force_n_at_zero: f32,
     force_n_per_count: f32,
-    /// The same pressure line in Pa with [`WIRE_FRAC_BITS`], for telemetry.
+    /// The telemetry's integer conversions of the same lines.
+    wire: WireScaling,
+}
+
+/// The telemetry's conversions of ADC counts to its wire units, in integers (offset and
+/// slope with [`WIRE_FRAC_BITS`] fractional bits). Kept apart from [`Scaling`] so that the
+/// outbox can convert a telemetry frame's readings when it frames it ([`WireScaling::convert`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct WireScaling {
+    /// The pressure line in Pa: (offset, slope).
     pressure_fixed: (i32, i32),
-    /// The force line in dN with [`WIRE_FRAC_BITS`], for telemetry.
+    /// The force line in dN: (offset, slope).
     force_dn_fixed: (i32, i32),
 }
 
@@ -67,6 +77,50 @@ pub fn mrad_from_counts(counts: i16) -> i16 {
     ((counts as i32 * MRAD_PER_COUNT_Q16) >> 16) as i16
 }
 
+impl WireScaling {
+    /// Manifold pressure in whole Pa (the telemetry's unit) without soft-float; 0 below 0.
+    pub fn pressure_wire_pa(&self, adc: u16) -> u32 {
+        let (b, a) = self.pressure_fixed;
+        let v = (adc.min(ADC_MAX) as i32 * a + b) >> WIRE_FRAC_BITS;
+        v.max(0) as u32
+    }
+
+    /// Cylinder force in dN (the telemetry's unit) without soft-float.
+    pub fn force_wire_dn(&self, adc: u16) -> i16 {
+        let (b, a) = self.force_dn_fixed;
+        let v = (adc.min(ADC_MAX) as i32 * a + b) >> WIRE_FRAC_BITS;
+        v.clamp(i16::MIN as i32, i16::MAX as i32) as i16
+    }
+
+    /// Converts, in place, a telemetry frame that the control step filled with readings
+    /// instead of wire units, for the outbox to convert when it frames it (on the board
+    /// between ticks, which spares the tick three of the frame's 32-bit products and their
+    /// clamps): a leg's `knee_angle_mrad` holds the knee's encoder counts and
+    /// `cylinder_force_dn` the force ADC counts (as `i16`), each [`NO_READING`] when not
+    /// read; `manifold_pressure_pa` holds the pressure ADC counts, or [`RAW_NO_READING_PA`]
+    /// when not read; the velocity is already in mrad/s (its scaling needs the filter's
+    /// 32-bit state). No reading collides with a marker: counts are 12 and 10 bit (a failed
+    /// read is [`READ_FAILED`], −1 as `i16`).
+    pub fn convert(&self, t: &mut Telemetry) {
+        for leg in &mut t.legs {
+            if leg.knee_angle_mrad != NO_READING {
+                leg.knee_angle_mrad = mrad_from_counts(leg.knee_angle_mrad);
+            }
+            if leg.cylinder_force_dn != NO_READING {
+                leg.cylinder_force_dn = self.force_wire_dn(leg.cylinder_force_dn as u16);
+            }
+        }
+        t.manifold_pressure_pa = match u16::try_from(t.manifold_pressure_pa) {
+            Ok(adc) => self.pressure_wire_pa(adc),
+            Err(_) => NO_READING_PA,
+        };
+    }
+}
+
+/// "Pressure not read" in a telemetry frame filled with readings ([`WireScaling::convert`]):
+/// outside every `u16` count.
+pub const RAW_NO_READING_PA: u32 = u32::MAX;
+
 impl Scaling {
     /// Slope and offset of the calibration's pressure and force conversions.
     pub fn new(calibration: &SensorCalibration) -> Scaling {
@@ -82,23 +136,16 @@ impl Scaling {
             pressure_counts_per_pa: 1.0 / dp,
             force_n_at_zero: f0,
             force_n_per_count: df,
-            pressure_fixed: (fixed(p0), fixed(dp)),
-            force_dn_fixed: (fixed(f0 * 10.0), fixed(df * 10.0)),
+            wire: WireScaling {
+                pressure_fixed: (fixed(p0), fixed(dp)),
+                force_dn_fixed: (fixed(f0 * 10.0), fixed(df * 10.0)),
+            },
         }
     }
 
-    /// Manifold pressure in whole Pa (the telemetry's unit) without soft-float; 0 below 0.
-    pub fn pressure_wire_pa(&self, adc: u16) -> u32 {
-        let (b, a) = self.pressure_fixed;
-        let v = (adc.min(ADC_MAX) as i32 * a + b) >> WIRE_FRAC_BITS;
-        v.max(0) as u32
-    }
-
-    /// Cylinder force in dN (the telemetry's unit) without soft-float.
-    pub fn force_wire_dn(&self, adc: u16) -> i16 {
-        let (b, a) = self.force_dn_fixed;
-        let v = (adc.min(ADC_MAX) as i32 * a + b) >> WIRE_FRAC_BITS;
-        v.clamp(i16::MIN as i32, i16::MAX as i32) as i16
+    /// The telemetry's integer conversions.
+    pub fn wire(&self) -> &WireScaling {
+        &self.wire
     }
 
     /// The calibration this scaling came from.
@@ -216,28 +263,25 @@ impl Correction {
         }
     }
 
-    /// The sample corrected: encoder counts modulo 4096 and ADC counts clamped to 0 … 1023
-    /// (a reading above 1023, which a 10-bit ADC does not give, first to 1023);
-    /// [`READ_FAILED`] stays.
+    /// Corrects the sample in place: encoder counts modulo 4096 and ADC counts clamped to
+    /// 0 … 1023 (a reading above 1023, which a 10-bit ADC does not give, first to 1023);
+    /// [`READ_FAILED`] stays. In place: on the ATmega2560 a sample passed and returned by
+    /// value costs two `memcpy` calls of its 10 bytes.
     #[inline(never)]
-    pub fn apply(&self, sample: &SensorSample) -> SensorSample {
-        let mut out = *sample;
+    pub fn apply(&self, out: &mut SensorSample) {
         for (c, d) in out.angle_counts.iter_mut().zip(self.angle_counts) {
             if *c != READ_FAILED {
                 *c = c.wrapping_add(d) & (AS5600_COUNTS_PER_REV - 1);
             }
         }
-        let adc = |raw: u16, d: i16| {
-            if raw == READ_FAILED {
-                raw
-            } else {
-                (raw.min(ADC_MAX) as i16 + d).clamp(0, ADC_MAX as i16) as u16
+        let adc = |raw: &mut u16, d: i16| {
+            if *raw != READ_FAILED {
+                *raw = ((*raw).min(ADC_MAX) as i16 + d).clamp(0, ADC_MAX as i16) as u16;
             }
         };
-        out.pressure_adc = adc(out.pressure_adc, self.adc_counts[0]);
-        out.force_adc[0] = adc(out.force_adc[0], self.adc_counts[1]);
-        out.force_adc[1] = adc(out.force_adc[1], self.adc_counts[2]);
-        out
+        adc(&mut out.pressure_adc, self.adc_counts[0]);
+        adc(&mut out.force_adc[0], self.adc_counts[1]);
+        adc(&mut out.force_adc[1], self.adc_counts[2]);
     }
 }
 
@@ -259,16 +303,23 @@ mod tests {
             force_adc: r.force_zero_adc,
         };
         let n = CalibrationRecord::NOMINAL;
-        let z = c.apply(&at_zero);
+        let corrected = |c: &Correction, mut s: SensorSample| {
+            c.apply(&mut s);
+            s
+        };
+        let z = corrected(&c, at_zero);
         assert_eq!(z.angle_counts, n.angle_zero_counts);
         assert_eq!(z.pressure_adc, n.pressure_zero_adc);
         assert_eq!(z.force_adc, n.force_zero_adc);
         // 10 counts of flexion past a zero of 4090 wrap to 4; ADC clamps at the rails.
-        let c2 = c.apply(&SensorSample {
-            angle_counts: [READ_FAILED, 4],
-            pressure_adc: 1023,
-            force_adc: [0, READ_FAILED],
-        });
+        let c2 = corrected(
+            &c,
+            SensorSample {
+                angle_counts: [READ_FAILED, 4],
+                pressure_adc: 1023,
+                force_adc: [0, READ_FAILED],
+            },
+        );
         assert_eq!(c2.angle_counts, [READ_FAILED, 1034]);
         assert_eq!(c2.pressure_adc, 1015);
         assert_eq!(c2.force_adc, [12, READ_FAILED]);
@@ -278,7 +329,59 @@ mod tests {
             pressure_adc: 0,
             force_adc: [1023, 511],
         };
-        assert_eq!(Correction::new(&n).apply(&same), same);
+        assert_eq!(corrected(&Correction::new(&n), same), same);
+    }
+
+    #[test]
+    fn a_frame_of_readings_converts_to_the_wire_units_and_keeps_no_reading() {
+        use kneexo_protocol::{Actuators, FaultFlags, LegTelemetry, LinkCounters, Mode, Phase};
+        let leg = |angle, velocity, force| LegTelemetry {
+            knee_angle_mrad: angle,
+            knee_velocity_mrad_s: velocity,
+            cylinder_force_dn: force,
+            phase: Phase::Charged,
+        };
+        let frame = || Telemetry {
+            time_us: 0,
+            legs: [leg(0, 0, 0); 2],
+            manifold_pressure_pa: 0,
+            actuators: Actuators::SAFE,
+            mode: Mode::Assisted,
+            armed: true,
+            faults: FaultFlags::NONE,
+            worst_step_us: 0,
+            mean_step_us: 0,
+            overruns: 0,
+            link: LinkCounters::default(),
+        };
+        let wire = *Scaling::new(&SensorCalibration::DEFAULT).wire();
+        for (counts, adc, pressure_adc) in [(0, 0, 0), (1_000, 1_023, 700), (-2_047, 512, 1_023)] {
+            let mut t = frame();
+            t.legs = [
+                leg(counts, -321, adc),
+                leg(NO_READING, NO_READING, NO_READING),
+            ];
+            t.manifold_pressure_pa = pressure_adc;
+            wire.convert(&mut t);
+            // The reading converted as the step once did it; the velocity is the step's.
+            assert_eq!(
+                t.legs[0],
+                leg(
+                    mrad_from_counts(counts),
+                    -321,
+                    wire.force_wire_dn(adc as u16)
+                )
+            );
+            assert_eq!(t.legs[1], leg(NO_READING, NO_READING, NO_READING));
+            assert_eq!(
+                t.manifold_pressure_pa,
+                wire.pressure_wire_pa(pressure_adc as u16)
+            );
+        }
+        let mut t = frame();
+        t.manifold_pressure_pa = RAW_NO_READING_PA;
+        wire.convert(&mut t);
+        assert_eq!(t.manifold_pressure_pa, NO_READING_PA);
     }
 
     #[test]
@@ -301,9 +404,15 @@ mod tests {
         let s = Scaling::new(&SensorCalibration::DEFAULT);
         for adc in 0..=ADC_MAX {
             let pa = s.pressure_pa(adc).max(0.0);
-            assert!((s.pressure_wire_pa(adc) as f32 - pa).abs() <= 2.0, "{adc}");
+            assert!(
+                (s.wire().pressure_wire_pa(adc) as f32 - pa).abs() <= 2.0,
+                "{adc}"
+            );
             let dn = s.force_n(adc) * 10.0;
-            assert!((s.force_wire_dn(adc) as f32 - dn).abs() <= 1.5, "{adc}");
+            assert!(
+                (s.wire().force_wire_dn(adc) as f32 - dn).abs() <= 1.5,
+                "{adc}"
+            );
         }
         for counts in -2047i16..=2048 {
             let mrad = counts as f32 * ANGLE_LSB_RAD * 1e3;

@@ -55,6 +55,7 @@ use kneexo_protocol::{
 };
 
 use crate::board::MAX_RX_PER_TICK;
+use crate::measure::WireScaling;
 use crate::settings::DEFAULT_CONFIG;
 use crate::{CONTROL_RATE_HZ, FIRMWARE_VERSION};
 
@@ -407,6 +408,9 @@ pub struct Outbox {
     /// [`Queued::Telemetry`] in the queue refers to it (`telemetry_queued`).
     telemetry: DeviceToHost,
     telemetry_queued: bool,
+    /// The slot holds readings, to be converted to wire units with this scaling as the
+    /// frame is begun ([`Outbox::telemetry_readings_with`]).
+    readings: Option<WireScaling>,
     /// What configuration and calibration answers carry.
     carried: Carried,
     /// The frame of the oldest queued message while [`Outbox::frame_piece`] builds it.
@@ -497,6 +501,7 @@ impl Outbox {
                 }),
             },
             telemetry_queued: false,
+            readings: None,
             carried: Carried {
                 config: DEFAULT_CONFIG,
                 calibration: StoredCalibration::Missing,
@@ -595,6 +600,9 @@ impl Outbox {
             // It is built in the room reserved for it, at its frame's length, so it fits
             // and touches nothing else; were it ever not to, it would be counted as dropped
             // and its `seq` would show the gap. The ring's `u8` indices wrap by themselves.
+            if matches!(self.queue[head].message, Queued::Telemetry) {
+                self.convert_readings();
+            }
             let entry = &self.queue[head];
             let tail = (self.head + self.len) as u8;
             self.telemetry.seq = entry.seq;
@@ -776,6 +784,25 @@ impl Outbox {
     /// outbox's telemetry slot, and only if it is queued: on the ATmega2560 this spares the
     /// step the copies of a 49-byte value (≈ 70 µs, `avr-probe`).
     pub fn telemetry_with(&mut self, fill: impl FnOnce(&mut Telemetry)) -> bool {
+        self.queue_telemetry(None, fill)
+    }
+
+    /// [`Outbox::telemetry_with`] with `fill` writing readings instead of wire units (the
+    /// convention of [`WireScaling::convert`]): the frame's value is converted with `wire`
+    /// when its framing begins, between ticks under deferred framing.
+    pub fn telemetry_readings_with(
+        &mut self,
+        wire: &WireScaling,
+        fill: impl FnOnce(&mut Telemetry),
+    ) -> bool {
+        self.queue_telemetry(Some(*wire), fill)
+    }
+
+    fn queue_telemetry(
+        &mut self,
+        readings: Option<WireScaling>,
+        fill: impl FnOnce(&mut Telemetry),
+    ) -> bool {
         if !self.open {
             return false;
         }
@@ -790,6 +817,7 @@ impl Outbox {
                 return false;
             };
             fill(slot);
+            self.readings = readings;
             self.push(Queued::Telemetry, self.held_bytes + EVENT_RESERVE)
         };
         if !queued {
@@ -909,6 +937,9 @@ impl Outbox {
     #[inline(never)]
     fn write(&mut self, seq: u16, message: &Queued, reserve: usize) -> Option<usize> {
         let (tail, room) = self.room(reserve)?;
+        if matches!(message, Queued::Telemetry) {
+            self.convert_readings();
+        }
         let n = frame_into(
             &mut self.ring,
             tail,
@@ -920,6 +951,15 @@ impl Outbox {
         )?;
         self.len += n;
         Some(n)
+    }
+
+    /// Converts the telemetry slot's readings to wire units, if it holds readings.
+    fn convert_readings(&mut self) {
+        if let (Some(wire), DeviceMessage::Telemetry(t)) =
+            (self.readings.take(), &mut self.telemetry.message)
+        {
+            wire.convert(t);
+        }
     }
 
     /// Where the next frame starts in the ring and how long it may be with `reserve` bytes

@@ -54,8 +54,8 @@
 //! it is given).
 //!
 //! Measured in the processor-in-the-loop paper session (firmware/README.md, "Step time on
-//! the board"): 0 overruns in 191 115 ticks, worst tick 994 µs (an end of charge), every
-//! one of the 19 137 telemetry frames sent; mean 320 µs. The goal of 500 µs is met by a
+//! the board"): 0 overruns in 191 117 ticks, worst tick 922 µs (an end of charge), every
+//! one of the 19 133 telemetry frames sent; mean 287 µs. The goal of 500 µs is met by a
 //! quiet tick and nearly by one that answers a request, not by a tick that queues several
 //! messages (a phase transition, an arm, an emergency stop: ≈ 50 µs of bookkeeping each,
 //! and past 500 µs the sensor round's interrupts besides).
