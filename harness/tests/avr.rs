@@ -1005,8 +1005,13 @@ fn each_answer_path_step_time_on_the_board() {
         let report = host.report();
         let (worst_us, overruns) = host.timing;
         println!(
-            "path {name}={worst_us} overruns={overruns} latency_us={}",
-            report["worst_latency_us"]
+            "path {name}={worst_us} overruns={overruns} latency_us={} worst tick: begun {} carried out {} stepped {} end {} µs, {} TWI interrupts",
+            report["worst_latency_us"],
+            report["worst_tick_latency_us"],
+            report["worst_tick_carried_us"],
+            report["worst_tick_stepped_us"],
+            report["worst_tick_us"],
+            report["worst_tick_twi_interrupts"],
         );
         ticks += u64::from(report["ticks"]);
         sum_us += u64::from(report["step_sum_us"]);

@@ -1,8 +1,12 @@
 //! Re-runs the calibration fit ([`kneexo_plant_sim::fit`]) and prints the fitted values as
-//! the `FITTED` constant of `params.rs`, with the figures before and after.
+//! the `FITTED` constant of `params.rs`, with the figures before and after, each marked
+//! within or outside its tolerance.
 //!
-//! `cargo run -p kneexo-plant-sim --example fit --release [-- MAX_EVALUATIONS]` (default 600;
-//! 0 only evaluates the current calibration).
+//! `cargo run -p kneexo-plant-sim --example fit --release [-- MAX_EVALUATIONS] [--pam-tau S]
+//! [--restarts N]`: MAX_EVALUATIONS per Nelder–Mead run (default 600; 0 only evaluates the
+//! current calibration); `--pam-tau` fits with that PAM heat time constant instead of the
+//! default (plant-sim/README.md, "Where model and paper disagree" 4, runs it at 0.8, 1.5
+//! and 3 s); `--restarts` runs Nelder–Mead that many times more, each from the last result.
 
 use kneexo_plant_sim::fit::{self, FitOutcome};
 use kneexo_plant_sim::params::{FITTED, Fitted, Params};
@@ -11,9 +15,15 @@ use kneexo_plant_sim::report::{CYCLE_TARGETS, FIGURES};
 fn print_figures(title: &str, objective: f64, figures: &[f64; FIGURES]) {
     println!("{title}: objective {objective:.4}");
     for (t, v) in CYCLE_TARGETS.iter().zip(figures) {
+        let error = v - t.paper;
+        let within = if error.abs() <= t.tolerance {
+            "within"
+        } else {
+            "OUTSIDE"
+        };
         println!(
-            "  {:<22} {:>8.3} {:<4} (paper {} ± {}, {:?})",
-            t.name, v, t.unit, t.paper, t.tolerance, t.role
+            "  {:<22} {:>8.3} {:<4} (paper {} ± {}, {:?}) error {:+.3} {within}",
+            t.name, v, t.unit, t.paper, t.tolerance, t.role, error
         );
     }
 }
@@ -42,11 +52,28 @@ fn print_const(f: &Fitted) {
 }
 
 fn main() {
-    let max_evaluations = std::env::args()
-        .nth(1)
-        .map(|a| a.parse().expect("MAX_EVALUATIONS is a number"))
-        .unwrap_or(600);
-    let base = Params::default();
+    let mut max_evaluations = 600;
+    let mut restarts = 0;
+    let mut base = Params::default();
+    let mut args = std::env::args().skip(1);
+    while let Some(arg) = args.next() {
+        let mut value = |name: &str| {
+            args.next()
+                .unwrap_or_else(|| panic!("{name} needs a value"))
+        };
+        match arg.as_str() {
+            "--pam-tau" => {
+                base.gas.pam_heat_time_constant_s =
+                    value("--pam-tau").parse().expect("--pam-tau S: seconds")
+            }
+            "--restarts" => restarts = value("--restarts").parse().expect("--restarts N"),
+            n => max_evaluations = n.parse().expect("MAX_EVALUATIONS is a number"),
+        }
+    }
+    println!(
+        "PAM heat time constant {} s, cylinder {} s",
+        base.gas.pam_heat_time_constant_s, base.gas.cylinder_heat_time_constant_s
+    );
     let (objective, figures) = fit::objective(&base, &FITTED);
     print_figures(
         "current calibration",
@@ -56,14 +83,23 @@ fn main() {
     if max_evaluations == 0 {
         return;
     }
+    let mut start = FITTED;
+    let mut total = 0;
+    let mut outcome = None;
+    for _ in 0..=restarts {
+        let run = fit::fit(&base, start, max_evaluations);
+        total += run.evaluations;
+        start = run.fitted;
+        outcome = Some(run);
+    }
     let FitOutcome {
         fitted,
         objective,
         figures,
-        evaluations,
-    } = fit::fit(&base, FITTED, max_evaluations);
+        ..
+    } = outcome.expect("at least one run");
     print_figures(
-        &format!("fitted ({evaluations} evaluations)"),
+        &format!("fitted ({total} evaluations in {} runs)", restarts + 1),
         objective,
         &figures,
     );

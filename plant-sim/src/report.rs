@@ -585,9 +585,15 @@ impl Choices {
             pam_force: "Tondu–Lopez with its correction from Eq. 2 (free contraction exact), \
                         fitted braid angle; tension ≥ 0",
             thermal: format!(
-                "energy equation per chamber: PAM {}, cylinder {}; manifold and pump line \
+                "energy equation per chamber: PAM {}{}, cylinder {}; manifold and pump line \
                  isothermal",
                 tau(params.gas.pam_heat_time_constant_s),
+                if params.gas.pam_heat_time_constant_s == 0.0 {
+                    " (the paper's assumption: no calibration at a plausible 0.8–3 s \
+                     reaches the paper's figures, plant-sim/README.md 4a)"
+                } else {
+                    ""
+                },
                 tau(params.gas.cylinder_heat_time_constant_s)
             ),
             friction: format!(

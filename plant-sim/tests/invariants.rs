@@ -1,5 +1,6 @@
 //! Property tests over random valve, pump, step and motion sequences: air mass is conserved
-//! when nothing vents and the pump is off; every chamber's energy budget closes; a PAM is
+//! when nothing vents and the pump is off; every chamber's energy budget closes (the PAM's
+//! isothermal and with a wall time constant); a PAM is
 //! never in compression (it carries a tension ≥ 0 and is never shorter than its free length
 //! at its pressure); the seal friction never drives the piston; absolute pressures stay in
 //! (0, physical bound]; nothing becomes NaN or infinite; `dt = 0` changes nothing.
@@ -86,7 +87,11 @@ fn step_ops(
 }
 
 fn charged_plant() -> Plant {
-    let mut plant = Plant::new(Params::default(), 3).unwrap();
+    charged_plant_with(Params::default())
+}
+
+fn charged_plant_with(params: Params) -> Plant {
+    let mut plant = Plant::new(params, 3).unwrap();
     for c in [Chamber::PamLeft, Chamber::PamRight, Chamber::Manifold] {
         plant.set_pressure_pa(c, pa_from_bar_gauge(3.2)).unwrap();
     }
@@ -150,9 +155,16 @@ proptest! {
         prop_assert!(plant.pressure_pa(Chamber::Manifold) > ATMOSPHERE_PA);
     }
 
+    /// With the PAM isothermal (its default) and with a wall time constant of its own in
+    /// and beyond the plausible range, so that its energy equation is the one checked.
     #[test]
-    fn every_chambers_energy_budget_closes(ops in prop::collection::vec(op(), 1..25)) {
-        let mut plant = charged_plant();
+    fn every_chambers_energy_budget_closes(
+        ops in prop::collection::vec(op(), 1..25),
+        pam_tau_s in prop_oneof![Just(0.0), 0.05f64..8.0],
+    ) {
+        let mut params = Params::default();
+        params.gas.pam_heat_time_constant_s = pam_tau_s;
+        let mut plant = charged_plant_with(params);
         let chambers = [Chamber::PamLeft, Chamber::PamRight, Chamber::CylinderLeft, Chamber::CylinderRight];
         let start = chambers.map(|c| (plant.internal_energy_j(c), plant.energy_budget(c)));
         step_ops(&mut plant, ops, |_| Ok(()))?;

@@ -65,6 +65,13 @@ pub fn tick_us() -> u64 {
     interrupt::free(|cs| TICK_US.borrow(cs).get())
 }
 
+/// Timer1's count into the current period (0.5 µs a count), read as it stands: the test
+/// build's cheap marks inside a tick (`hang_test`), which wrap at the next compare match.
+#[cfg(feature = "hang-test")]
+pub fn count() -> u16 {
+    tc1().tcnt1().read().bits()
+}
+
 /// Microseconds since [`start`].
 pub fn now_us() -> u64 {
     interrupt::free(|cs| {

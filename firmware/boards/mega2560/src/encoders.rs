@@ -207,9 +207,24 @@ fn next_leg(round: &Round) -> Action {
     }
 }
 
+/// TWI interrupts served, counted in the test build only (its worst tick's breakdown,
+/// `hang_test`).
+#[cfg(feature = "hang-test")]
+static INTERRUPTS: Mutex<Cell<u8>> = Mutex::new(Cell::new(0));
+
+/// TWI interrupts served so far, wrapping (test build).
+#[cfg(feature = "hang-test")]
+pub fn interrupts() -> u8 {
+    avr_device::interrupt::free(|cs| INTERRUPTS.borrow(cs).get())
+}
+
 #[avr_device::interrupt(atmega2560)]
 fn TWI() {
     avr_device::interrupt::free(|cs| {
+        #[cfg(feature = "hang-test")]
+        INTERRUPTS
+            .borrow(cs)
+            .set(INTERRUPTS.borrow(cs).get().wrapping_add(1));
         let t = twi();
         let code = t.twsr().read().bits() & status::MASK;
         let data = t.twdr().read().bits();

@@ -7,15 +7,20 @@
 //!   interrupts keep running, no tick completes);
 //! - [`STOP_TIMER`]: Timer1 is stopped and the main loop goes on (no tick becomes due);
 //! - [`REPORT`]: one text line on USART1 (Mega pins 18 TX1 / 19 RX1, same rate as USART0):
-//!   `worst_step_us=<µs> overruns=<n> ticks=<n> step_sum_us=<µs> worst_latency_us=<µs> stack_max=<bytes> static=<bytes> rx_overruns=<n> rx_overflows=<n> reset=<cause>`
+//!   `worst_step_us=<µs> overruns=<n> ticks=<n> step_sum_us=<µs> worst_latency_us=<µs> worst_tick_latency_us=<µs> worst_tick_carried_us=<µs> worst_tick_stepped_us=<µs> worst_tick_us=<µs> worst_tick_twi_interrupts=<n> stack_max=<bytes> static=<bytes> rx_overruns=<n> rx_overflows=<n> reset=<cause>`
 //!   (`ticks`, `step_sum_us`, `worst_latency_us`: the ticks timed, the sum of their step
 //!   times, for the mean step, and the longest wait from a compare match to its tick's
-//!   work, since boot or the last [`RESTART_TIMING`]);
+//!   work; `worst_tick_*`: the longest tick's marks from its compare match — its work
+//!   begun, the requests carried out, the step done, the tick's end — and the TWI
+//!   interrupts served inside it; all since boot or the last [`RESTART_TIMING`]);
 //! - [`RESTART_TIMING`]: the core's worst step and overruns (as telemetry reports them) and
 //!   the sum above start again from the next tick, so that a test reads one path's ticks.
 //!
-//! The watcher runs after the timed part of each tick, so the test build's step times are
-//! those of the release build's tick.
+//! The watcher runs after the timed part of each tick. Inside it the test build only reads
+//! Timer1's count twice more (two loads each) and counts its TWI interrupts. Its step
+//! times are close to the release build's, not equal: the every-path run's mean step is
+//! 273 µs with the marks and 267.5 µs without them. The marks inside a tick are that count,
+//! so they wrap past the next compare match: an overrun tick's are not meaningful.
 //!
 //! In both hangs the watchdog resets the chip within its 32 ms; the test then sees the boot
 //! delimiter again and the reset cause `Watchdog`. The report is how the deepest stack use
@@ -53,6 +58,33 @@ pub struct HangTest {
     step_sum_us: u64,
     /// The longest wait from a compare match to the start of its tick's work, µs.
     worst_latency_us: u32,
+    /// The marks of the longest tick.
+    worst: TickMarks,
+}
+
+/// Where a tick's time went, µs from its compare match.
+#[derive(Clone, Copy)]
+pub struct TickMarks {
+    /// Its work begun.
+    pub latency_us: u32,
+    /// The decoded requests carried out.
+    pub carried_us: u32,
+    /// The control step done.
+    pub stepped_us: u32,
+    /// The tick's end (its step time).
+    pub elapsed_us: u32,
+    /// TWI interrupts served inside it.
+    pub twi_interrupts: u8,
+}
+
+impl TickMarks {
+    const NONE: TickMarks = TickMarks {
+        latency_us: 0,
+        carried_us: 0,
+        stepped_us: 0,
+        elapsed_us: 0,
+        twi_interrupts: 0,
+    };
 }
 
 impl HangTest {
@@ -62,6 +94,7 @@ impl HangTest {
             ticks: 0,
             step_sum_us: 0,
             worst_latency_us: 0,
+            worst: TickMarks::NONE,
         }
     }
 
@@ -76,12 +109,14 @@ impl HangTest {
         u.ucsr1b().write(|w| w.txen1().set_bit());
     }
 
-    /// After the timed part of a tick that took `elapsed_us`, its work begun `latency_us`
-    /// after its compare match: counts it.
-    pub fn after_tick(&mut self, elapsed_us: u32, latency_us: u32) {
+    /// After the timed part of a tick: counts it.
+    pub fn after_tick(&mut self, marks: TickMarks) {
         self.ticks = self.ticks.wrapping_add(1);
-        self.step_sum_us += u64::from(elapsed_us);
-        self.worst_latency_us = self.worst_latency_us.max(latency_us);
+        self.step_sum_us += u64::from(marks.elapsed_us);
+        self.worst_latency_us = self.worst_latency_us.max(marks.latency_us);
+        if marks.elapsed_us > self.worst.elapsed_us {
+            self.worst = marks;
+        }
     }
 
     /// A request was just decoded between ticks: carries it out if it is a test ping.
@@ -101,40 +136,39 @@ impl HangTest {
                 core::hint::spin_loop();
             },
             STOP_TIMER => clock::stop(),
-            REPORT => report(
-                controller.timing(),
-                self.ticks,
-                self.step_sum_us,
-                self.worst_latency_us,
-            ),
+            REPORT => report(controller.timing(), self),
             RESTART_TIMING => {
                 controller.restart_step_timing();
-                self.ticks = 0;
-                self.step_sum_us = 0;
-                self.worst_latency_us = 0;
+                *self = HangTest::new();
             }
             _ => {}
         }
     }
 }
 
-fn report(
-    timing: kneexo_firmware::timing::StepTiming,
-    ticks: u32,
-    step_sum_us: u64,
-    worst_latency_us: u32,
-) {
+fn report(timing: kneexo_firmware::timing::StepTiming, counted: &HangTest) {
     let losses = serial::stats();
+    let worst = &counted.worst;
     put_str("worst_step_us=");
     put_u32(timing.worst_us());
     put_str(" overruns=");
     put_u32(timing.overruns());
     put_str(" ticks=");
-    put_u32(ticks);
+    put_u32(counted.ticks);
     put_str(" step_sum_us=");
-    put_u32(step_sum_us.min(u32::MAX as u64) as u32);
+    put_u32(counted.step_sum_us.min(u32::MAX as u64) as u32);
     put_str(" worst_latency_us=");
-    put_u32(worst_latency_us);
+    put_u32(counted.worst_latency_us);
+    put_str(" worst_tick_latency_us=");
+    put_u32(worst.latency_us);
+    put_str(" worst_tick_carried_us=");
+    put_u32(worst.carried_us);
+    put_str(" worst_tick_stepped_us=");
+    put_u32(worst.stepped_us);
+    put_str(" worst_tick_us=");
+    put_u32(worst.elapsed_us);
+    put_str(" worst_tick_twi_interrupts=");
+    put_u32(u32::from(worst.twi_interrupts));
     put(b' ');
     put_str("stack_max=");
     put_u32(stack::deepest_use() as u32);

@@ -82,6 +82,8 @@ mod watchdog;
 use core::ptr::addr_of_mut;
 
 use kneexo_firmware::Controller;
+#[cfg(feature = "hang-test")]
+use kneexo_mega2560_map::TIMER1_COUNTS_PER_US;
 use kneexo_protocol::sensor::SensorCalibration;
 use kneexo_protocol::{Board as BoardKind, StoredCalibration};
 
@@ -129,15 +131,27 @@ fn main() -> ! {
             served_us = tick_us;
             #[cfg(feature = "hang-test")]
             let latency_us = (clock::now_us() - tick_us) as u32;
+            #[cfg(feature = "hang-test")]
+            let twi_before = encoders::interrupts();
             controller.carry_out(tick_us);
+            #[cfg(feature = "hang-test")]
+            let carried = clock::count();
             let actuators = controller.step(tick_us, &sensors::latest());
+            #[cfg(feature = "hang-test")]
+            let stepped = clock::count();
             outputs::drive(actuators);
             move_tx(controller);
             let elapsed_us = (clock::now_us() - tick_us).min(u32::MAX as u64) as u32;
             controller.record_step_time(elapsed_us);
             sensors::start_round();
             #[cfg(feature = "hang-test")]
-            hang_test.after_tick(elapsed_us, latency_us);
+            hang_test.after_tick(hang_test::TickMarks {
+                latency_us,
+                carried_us: u32::from(carried / TIMER1_COUNTS_PER_US as u16),
+                stepped_us: u32::from(stepped / TIMER1_COUNTS_PER_US as u16),
+                elapsed_us,
+                twi_interrupts: encoders::interrupts().wrapping_sub(twi_before),
+            });
             watchdog::feed();
         } else {
             move_tx(controller);
