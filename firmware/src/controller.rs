@@ -77,6 +77,10 @@ struct Derived {
 }
 
 impl Derived {
+    /// Out of line and cold: the step's call of [`derived`] is then a test of the slot
+    /// (inlined, its soft-float weighed on every step's registers).
+    #[cold]
+    #[inline(never)]
     fn new(calibration: &SensorCalibration, settings: &Settings) -> Derived {
         let scaling = Scaling::new(calibration);
         let default_band = PressureBand::new(&Settings::DEFAULT, &scaling);
@@ -286,19 +290,36 @@ impl Controller {
         self.received.iter()
     }
 
-    /// The split receive path, in the tick: carries out the decoded requests in order, up to
-    /// a `Configure` whose derivation is not finished (it and those behind it wait for a
-    /// later tick). Their answers go out as [`Controller::handle_rx`]'s do.
+    /// The split receive path: carries out the decoded requests in order, up to a
+    /// `Configure` whose derivation is not finished (it and those behind it wait). Their
+    /// answers go out as [`Controller::handle_rx`]'s do.
     pub fn carry_out(&mut self, now_us: u64) {
-        while let Some(request) = self.received.pop_ready() {
-            let configure = matches!(request.command, Command::Configure(_));
-            self.carry_out_request(now_us, request, true);
-            if configure {
-                // Dropped if the request was refused before its configuration was looked at
-                // (a session not open): the next `Configure` is derived afresh.
-                let _ = self.received.take_derived();
-            }
+        while self.carry_out_next(now_us) {}
+    }
+
+    /// [`Controller::carry_out`] of the oldest decoded request only, if it is ready;
+    /// returns whether one was carried out. A board calls it between ticks with the time
+    /// of the next tick, the first step that acts on the request (the ATmega2560's main
+    /// loop does, one request at a time in the idle time). Its events carry that time and
+    /// its answer waits for that step's end, as if it were carried out at the start of
+    /// that tick.
+    pub fn carry_out_next(&mut self, now_us: u64) -> bool {
+        let Some(request) = self.received.pop_ready() else {
+            return false;
+        };
+        let configure = matches!(request.command, Command::Configure(_));
+        self.carry_out_request(now_us, request, true);
+        if configure {
+            // Dropped if the request was refused before its configuration was looked at
+            // (a session not open): the next `Configure` is derived afresh.
+            let _ = self.received.take_derived();
         }
+        true
+    }
+
+    /// Whether a decoded request is ready to be carried out ([`Controller::carry_out_next`]).
+    pub fn request_ready(&self) -> bool {
+        self.received.ready()
     }
 
     /// Carries out one decoded request; `ahead`: it came through the split receive path, so
@@ -777,10 +798,9 @@ impl Controller {
         // encoder not answering or out of range, ADC outside the electrical window) shows
         // as "no reading".
         let unread = self.supervisor.present();
-        let mean_step_us = self.timing.mean_us().min(u16::MAX as u32) as u16;
         // Written in place into the outbox's slot (no copy of the 49-byte value); the
         // pattern names every field, so none can be left stale.
-        let fill = |t: &mut Telemetry| {
+        let fill = |t: &mut Telemetry, kept: &mut crate::measure::Readings| {
             let Telemetry {
                 time_us,
                 legs,
@@ -803,11 +823,8 @@ impl Controller {
                     } else {
                         NO_READING
                     },
-                    knee_velocity_mrad_s: if angle_read {
-                        self.knee_states[i].velocity_mrad_s()
-                    } else {
-                        NO_READING
-                    },
+                    // The velocity itself goes to `velocities` (`WireScaling::convert`).
+                    knee_velocity_mrad_s: if angle_read { 0 } else { NO_READING },
                     cylinder_force_dn: if unread.contains(force_fault(side)) {
                         NO_READING
                     } else {
@@ -815,6 +832,7 @@ impl Controller {
                     },
                     phase: self.cycle.phase(side),
                 };
+                kept.velocities[i] = self.knee_states[i].velocity;
             }
             *time_us = now_us;
             *manifold_pressure_pa = if unread.contains(Fault::PressureSensor) {
@@ -827,7 +845,9 @@ impl Controller {
             *armed = self.armed;
             *faults = self.faults;
             *worst_step_us = self.timing.worst_us().min(u16::MAX as u32) as u16;
-            *mean = mean_step_us;
+            // Divided when framed (`WireScaling::convert`).
+            *mean = 0;
+            kept.mean = self.timing.mean();
             *overruns = self.timing.overruns();
             *link_counters = link;
         };

@@ -55,8 +55,9 @@ use kneexo_protocol::{
 };
 
 use crate::board::MAX_RX_PER_TICK;
-use crate::measure::WireScaling;
+use crate::measure::{Readings, WireScaling};
 use crate::settings::DEFAULT_CONFIG;
+use crate::timing::Mean;
 use crate::{CONTROL_RATE_HZ, FIRMWARE_VERSION};
 
 /// Size of the transmit ring, bytes: the protocol's ring length, whose `u8` indices wrap
@@ -114,9 +115,21 @@ const fn varint_len(value: u32) -> usize {
     }
 }
 
+/// Postcard's length of a `u16` varint, in 16-bit comparisons.
+const fn varint_len_u16(value: u16) -> usize {
+    if value < 1 << 7 {
+        1
+    } else if value < 1 << 14 {
+        2
+    } else {
+        3
+    }
+}
+
 /// Postcard's length of an unsigned 64-bit integer: a `u32`'s when the high half is 0 (a
 /// time in µs is, for the first 71 minutes after boot), else 5 bytes for the low 35 bits
 /// and one for each further 7.
+#[inline(always)]
 const fn varint_len_u64(value: u64) -> usize {
     if value >> 32 == 0 {
         return varint_len(value as u32);
@@ -343,23 +356,27 @@ pub enum Queued {
 /// for an event or an answer, [`MAX_TELEMETRY_FRAME_LEN`] for a telemetry frame.
 pub fn queued_frame_len(seq: u16, message: &Queued) -> usize {
     match message {
-        Queued::Event(event) => {
-            let kind = match event.kind {
-                EventKind::PhaseChanged { .. } => 4,
-                EventKind::ModeChanged { .. } => 2,
-                EventKind::ArmChanged { .. }
-                | EventKind::FaultRaised { .. }
-                | EventKind::FaultCleared { .. } => 1,
-                EventKind::WatchdogExpired { silent_ms } => varint_len(silent_ms),
-                EventKind::PumpChanged {
-                    pump_on_total_ms, ..
-                } => TAG + varint_len(pump_on_total_ms),
-            };
-            frame_len(varint_len(seq as u32) + TAG + varint_len_u64(event.time_us) + TAG + kind)
-        }
+        Queued::Event(event) => event_frame_len(seq, event.time_us, &event.kind),
         Queued::Answer(answer) => answer.frame_len(seq),
         Queued::Telemetry => MAX_TELEMETRY_FRAME_LEN,
     }
+}
+
+/// The frame length of the event `kind` at `time_us` with this `seq`.
+#[inline(always)]
+const fn event_frame_len(seq: u16, time_us: u64, kind: &EventKind) -> usize {
+    let kind = match *kind {
+        EventKind::PhaseChanged { .. } => 4,
+        EventKind::ModeChanged { .. } => 2,
+        EventKind::ArmChanged { .. }
+        | EventKind::FaultRaised { .. }
+        | EventKind::FaultCleared { .. } => 1,
+        EventKind::WatchdogExpired { silent_ms } => varint_len(silent_ms),
+        EventKind::PumpChanged {
+            pump_on_total_ms, ..
+        } => TAG + varint_len(pump_on_total_ms),
+    };
+    frame_len(varint_len_u16(seq) + TAG + varint_len_u64(time_us) + TAG + kind)
 }
 
 /// A message waiting to be framed.
@@ -408,9 +425,15 @@ pub struct Outbox {
     /// [`Queued::Telemetry`] in the queue refers to it (`telemetry_queued`).
     telemetry: DeviceToHost,
     telemetry_queued: bool,
-    /// The slot holds readings, to be converted to wire units with this scaling as the
-    /// frame is begun ([`Outbox::telemetry_readings_with`]).
-    readings: Option<WireScaling>,
+    /// The slot holds readings, to be converted to wire units with `wire` as the frame is
+    /// begun ([`Outbox::telemetry_readings_with`]).
+    readings: bool,
+    /// The conversion of such readings: the controller's, the same for its lifetime, kept
+    /// from the first frame of readings on (a copy every frame cost the tick ≈ 20 µs on the
+    /// ATmega2560).
+    wire: Option<WireScaling>,
+    /// What a frame of readings keeps beside it.
+    kept: Readings,
     /// What configuration and calibration answers carry.
     carried: Carried,
     /// The frame of the oldest queued message while [`Outbox::frame_piece`] builds it.
@@ -501,7 +524,15 @@ impl Outbox {
                 }),
             },
             telemetry_queued: false,
-            readings: None,
+            readings: false,
+            wire: None,
+            kept: Readings {
+                velocities: [0; 2],
+                mean: Mean {
+                    sum_us: 0,
+                    steps: 0,
+                },
+            },
             carried: Carried {
                 config: DEFAULT_CONFIG,
                 calibration: StoredCalibration::Missing,
@@ -731,12 +762,26 @@ impl Outbox {
     /// Queues an event, if a session is open, and notes it (also when it is dropped). It is
     /// dropped if it does not fit with the held answers' room to spare.
     pub fn event(&mut self, now_us: u64, kind: EventKind) {
-        if self.open {
-            self.event_noted = true;
-            self.push_or_drop(Queued::Event(Event {
+        if !self.open {
+            return;
+        }
+        self.event_noted = true;
+        let event = || {
+            Queued::Event(Event {
                 time_us: now_us,
                 kind,
-            }));
+            })
+        };
+        let queued = if self.defer {
+            // Its length from the values at hand and the entry written in place: on the
+            // ATmega2560 building the message first and copying it in cost ≈ 5 µs an event.
+            let n = event_frame_len(self.seq, now_us, &kind);
+            self.queue_with(n, false, self.held_bytes, event)
+        } else {
+            self.push(event(), self.held_bytes)
+        };
+        if !queued {
+            self.note_drop();
         }
     }
 
@@ -784,24 +829,30 @@ impl Outbox {
     /// outbox's telemetry slot, and only if it is queued: on the ATmega2560 this spares the
     /// step the copies of a 49-byte value (≈ 70 µs, `avr-probe`).
     pub fn telemetry_with(&mut self, fill: impl FnOnce(&mut Telemetry)) -> bool {
-        self.queue_telemetry(None, fill)
+        self.queue_telemetry(false, |t, _| fill(t))
     }
 
     /// [`Outbox::telemetry_with`] with `fill` writing readings instead of wire units (the
     /// convention of [`WireScaling::convert`]): the frame's value is converted with `wire`
     /// when its framing begins, between ticks under deferred framing.
+    /// `wire` must be the same on every call (the controller's scaling, fixed by its
+    /// calibration); it is copied once.
     pub fn telemetry_readings_with(
         &mut self,
         wire: &WireScaling,
-        fill: impl FnOnce(&mut Telemetry),
+        fill: impl FnOnce(&mut Telemetry, &mut Readings),
     ) -> bool {
-        self.queue_telemetry(Some(*wire), fill)
+        match &self.wire {
+            None => self.wire = Some(*wire),
+            Some(kept) => debug_assert_eq!(kept, wire, "one scaling for the outbox's lifetime"),
+        }
+        self.queue_telemetry(true, fill)
     }
 
     fn queue_telemetry(
         &mut self,
-        readings: Option<WireScaling>,
-        fill: impl FnOnce(&mut Telemetry),
+        readings: bool,
+        fill: impl FnOnce(&mut Telemetry, &mut Readings),
     ) -> bool {
         if !self.open {
             return false;
@@ -816,7 +867,7 @@ impl Outbox {
             let DeviceMessage::Telemetry(slot) = &mut self.telemetry.message else {
                 return false;
             };
-            fill(slot);
+            fill(slot, &mut self.kept);
             self.readings = readings;
             self.push(Queued::Telemetry, self.held_bytes + EVENT_RESERVE)
         };
@@ -890,42 +941,66 @@ impl Outbox {
 
     /// Queues an answer or event if it fits with the held answers' room to spare; one that
     /// does not fit uses its `seq` and is counted.
+    #[inline(always)]
     fn push_or_drop(&mut self, message: Queued) {
         if !self.push(message, self.held_bytes) {
-            self.seq = self.seq.wrapping_add(1);
-            self.dropped = self.dropped.saturating_add(1);
+            self.note_drop();
         }
+    }
+
+    /// A message that did not fit: its `seq` is used and it is counted.
+    fn note_drop(&mut self) {
+        self.seq = self.seq.wrapping_add(1);
+        self.dropped = self.dropped.saturating_add(1);
     }
 
     /// Frames `message` with the next `seq` into the ring, or queues it for
     /// [`Outbox::frame_pending`] under deferred framing, if it fits with `reserve` bytes to
     /// spare; the `seq` is used only then.
+    #[inline(always)]
     fn push(&mut self, message: Queued, reserve: usize) -> bool {
+        if self.defer {
+            let n = queued_frame_len(self.seq, &message);
+            return self.queue_with(n, matches!(message, Queued::Telemetry), reserve, || message);
+        }
         let seq = self.seq;
-        let n = if self.defer {
-            let n = queued_frame_len(seq, &message);
-            if self.used() + n + reserve > TX_BUFFER_LEN {
-                return false;
+        match self.write(seq, &message, reserve) {
+            Some(n) => {
+                self.seq = seq.wrapping_add(1);
+                self.this_tick += n;
+                true
             }
-            if self.queue_len == QUEUE_LEN {
-                self.frame_pending();
-            }
-            self.queue[(self.queue_head + self.queue_len) % QUEUE_LEN] = Entry {
-                seq,
-                reserved: n as u8,
-                message,
-            };
-            self.queue_len += 1;
-            self.queued_this_tick += 1;
-            self.queued_bytes += n;
-            self.telemetry_queued |= matches!(message, Queued::Telemetry);
-            n
-        } else {
-            match self.write(seq, &message, reserve) {
-                Some(n) => n,
-                None => return false,
-            }
-        };
+            None => false,
+        }
+    }
+
+    /// Queues the message `make` gives, with the next `seq` and `n` bytes reserved (its
+    /// [`queued_frame_len`]; `telemetry`: it is the telemetry slot's), if it fits with
+    /// `reserve` bytes to spare; the `seq` is used only then. The message is made straight
+    /// into its entry, after a full queue has framed its oldest.
+    #[inline(always)]
+    fn queue_with(
+        &mut self,
+        n: usize,
+        telemetry: bool,
+        reserve: usize,
+        make: impl FnOnce() -> Queued,
+    ) -> bool {
+        if self.used() + n + reserve > TX_BUFFER_LEN {
+            return false;
+        }
+        if self.queue_len == QUEUE_LEN {
+            self.frame_pending();
+        }
+        let seq = self.seq;
+        let entry = &mut self.queue[(self.queue_head + self.queue_len) % QUEUE_LEN];
+        entry.seq = seq;
+        entry.reserved = n as u8;
+        entry.message = make();
+        self.queue_len += 1;
+        self.queued_this_tick += 1;
+        self.queued_bytes += n;
+        self.telemetry_queued |= telemetry;
         self.seq = seq.wrapping_add(1);
         self.this_tick += n;
         true
@@ -955,10 +1030,11 @@ impl Outbox {
 
     /// Converts the telemetry slot's readings to wire units, if it holds readings.
     fn convert_readings(&mut self) {
-        if let (Some(wire), DeviceMessage::Telemetry(t)) =
-            (self.readings.take(), &mut self.telemetry.message)
+        if core::mem::take(&mut self.readings)
+            && let (Some(wire), DeviceMessage::Telemetry(t)) =
+                (&self.wire, &mut self.telemetry.message)
         {
-            wire.convert(t);
+            wire.convert(t, &self.kept);
         }
     }
 
@@ -1040,6 +1116,9 @@ mod tests {
             assert_eq!(varint_len_u64(value), groups_of_seven(value), "{value}");
             if let Ok(small) = u32::try_from(value) {
                 assert_eq!(varint_len(small), groups_of_seven(value), "{small}");
+            }
+            if let Ok(small) = u16::try_from(value) {
+                assert_eq!(varint_len_u16(small), groups_of_seven(value), "{small}");
             }
         }
     }

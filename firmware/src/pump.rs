@@ -73,11 +73,16 @@ pub fn drive(valves: Actuators, on: bool) -> Actuators {
 /// The pump's state and its on-time account.
 ///
 /// The total is kept as whole milliseconds and a microsecond remainder, both `u32`, so that
-/// no 64-bit division is needed (it costs almost 3 KB of flash on the AVR).
+/// no 64-bit division is needed (it costs almost 3 KB of flash on the AVR), and a running
+/// pump's time is added to it on every step ([`Pump::account`]), so that the step that
+/// stops the pump carries a millisecond or two instead of dividing a whole run: the
+/// division of a 3 s run cost that step ≈ 75 µs on the ATmega2560.
 #[derive(Debug, Clone, Copy, Default)]
 pub struct Pump {
     on: bool,
     changed_us: u64,
+    /// While on: the time up to which the run is in the total.
+    accrued_us: u64,
     on_total_ms: u32,
     on_total_rem_us: u32,
 }
@@ -88,6 +93,7 @@ impl Pump {
         Pump {
             on: false,
             changed_us: 0,
+            accrued_us: 0,
             on_total_ms: 0,
             on_total_rem_us: 0,
         }
@@ -109,23 +115,26 @@ impl Pump {
         }
     }
 
-    /// Records the pump state as driven; emits `PumpChanged` on each change.
+    /// Records the pump state as driven, every step: a running pump's time since the last
+    /// step joins the total; emits `PumpChanged` on each change.
     pub fn account(&mut self, now_us: u64, on: bool, outbox: &mut Outbox) {
+        if self.on && now_us > self.accrued_us {
+            // A time earlier than the last (the clock went back) adds nothing, and the run
+            // goes on from the latest time seen.
+            (self.on_total_ms, self.on_total_rem_us) = self.with_run(now_us);
+            self.accrued_us = now_us;
+        }
         if on == self.on {
             return;
         }
-        if self.on {
-            let (ms, rem_us) = self.split_run(now_us);
-            self.on_total_ms = ms;
-            self.on_total_rem_us = rem_us;
-        }
         self.on = on;
         self.changed_us = now_us;
+        self.accrued_us = now_us;
         outbox.event(
             now_us,
             EventKind::PumpChanged {
                 on,
-                pump_on_total_ms: self.on_total_ms(now_us),
+                pump_on_total_ms: self.on_total_ms,
             },
         );
     }
@@ -133,22 +142,37 @@ impl Pump {
     /// Total pump-on time since boot up to `now_us`, ms.
     pub fn on_total_ms(&self, now_us: u64) -> u32 {
         if self.on {
-            self.split_run(now_us).0
+            self.with_run(now_us).0
         } else {
             self.on_total_ms
         }
     }
 
-    /// The total with the current run added, as (ms, µs remainder). One run is bounded by
-    /// the pump timeout, far below `u32::MAX` µs; longer ones saturate.
-    fn split_run(&self, now_us: u64) -> (u32, u32) {
-        let run_us = now_us.saturating_sub(self.changed_us).min(u32::MAX as u64) as u32;
-        let rem_us = self.on_total_rem_us as u64 + run_us as u64;
-        let rem_us = rem_us.min(u32::MAX as u64) as u32;
-        (
-            self.on_total_ms.saturating_add(rem_us / 1_000),
-            rem_us % 1_000,
-        )
+    /// The total with the run since the last accrual added, as (ms, µs remainder). One
+    /// run is bounded by the pump timeout, far below `u32::MAX` µs; longer ones saturate.
+    fn with_run(&self, now_us: u64) -> (u32, u32) {
+        // One 64-bit subtraction, and the high half tested for 0 (a run shorter than 71
+        // minutes): each step of a running pump comes here.
+        let run_us = now_us.wrapping_sub(self.accrued_us);
+        let run_us = if now_us < self.accrued_us {
+            0
+        } else if run_us >> 32 == 0 {
+            run_us as u32
+        } else {
+            u32::MAX
+        };
+        let rem_us = self.on_total_rem_us.saturating_add(run_us);
+        if rem_us < 1_000 {
+            (self.on_total_ms, rem_us)
+        } else if rem_us < 2_000 {
+            // A step of the control period carries one ms at most: no division.
+            (self.on_total_ms.saturating_add(1), rem_us - 1_000)
+        } else {
+            (
+                self.on_total_ms.saturating_add(rem_us / 1_000),
+                rem_us % 1_000,
+            )
+        }
     }
 }
 
@@ -213,6 +237,46 @@ mod tests {
             5,
             "the open run adds to the carried 0.5 ms"
         );
+    }
+
+    proptest::proptest! {
+        /// Accounted step by step, with steps of any length (the control period, shorter,
+        /// longer than 2 ms, none), the total is the whole ms of the pump's on-time at
+        /// every step, before and after it is accounted (after, it is the value a
+        /// `PumpChanged` carries).
+        #[test]
+        fn the_total_is_the_whole_ms_of_the_on_time_whatever_the_steps(
+            steps in proptest::collection::vec((0u64..5_000, proptest::bool::ANY), 1..300),
+        ) {
+            let mut outbox = Outbox::booted();
+            outbox.set_open(true);
+            let mut pump = Pump::new();
+            let (mut t_us, mut on_us, mut was_on) = (0u64, 0u64, false);
+            for (dt_us, on) in steps {
+                // A third of the steps are the regular 1 ms.
+                let dt_us = if dt_us % 3 == 0 { 1_000 } else { dt_us };
+                t_us += dt_us;
+                if was_on {
+                    on_us += dt_us;
+                }
+                proptest::prop_assert_eq!(pump.on_total_ms(t_us) as u64, on_us / 1_000);
+                pump.account(t_us, on, &mut outbox);
+                proptest::prop_assert_eq!(pump.on_total_ms(t_us) as u64, on_us / 1_000);
+                was_on = on;
+            }
+        }
+    }
+
+    #[test]
+    fn a_clock_that_went_back_adds_nothing_and_the_run_goes_on_from_the_latest_time() {
+        let mut outbox = Outbox::new();
+        let mut pump = Pump::new();
+        pump.account(0, true, &mut outbox);
+        pump.account(5_000, true, &mut outbox);
+        pump.account(3_000, true, &mut outbox);
+        assert_eq!(pump.on_total_ms(3_000), 5);
+        pump.account(6_500, false, &mut outbox);
+        assert_eq!(pump.on_total_ms(6_500), 6, "5 ms, then 1.5 ms from 5 ms on");
     }
 
     #[test]

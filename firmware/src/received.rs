@@ -130,6 +130,16 @@ impl Received {
         };
     }
 
+    /// Whether the oldest request is ready to be carried out ([`Received::pop_ready`]).
+    pub fn ready(&self) -> bool {
+        self.len > 0
+            && (!matches!(self.queue[self.head].command, Command::Configure(_))
+                || matches!(
+                    self.derivation,
+                    Derivation::Ready(_) | Derivation::Settings(Err(_))
+                ))
+    }
+
     /// Takes the oldest request if it is ready to be carried out. A `Configure` is ready
     /// once its derivation is finished (settings and band, or the reason it is refused),
     /// which then waits for [`Received::take_derived`]; one whose derivation is not
@@ -137,18 +147,10 @@ impl Received {
     /// with the request: on the ATmega2560 each copy of it (≈ 100 bytes) costs the tick
     /// ≈ 25 µs, and only a `Configure` needs it.
     pub fn pop_ready(&mut self) -> Option<HostToDevice> {
-        if self.len == 0 {
+        if !self.ready() {
             return None;
         }
         let request = self.queue[self.head];
-        if matches!(request.command, Command::Configure(_))
-            && !matches!(
-                self.derivation,
-                Derivation::Ready(_) | Derivation::Settings(Err(_))
-            )
-        {
-            return None;
-        }
         self.head = (self.head + 1) % DECODED_LEN;
         self.len -= 1;
         Some(request)

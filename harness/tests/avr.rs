@@ -763,6 +763,10 @@ fn a_line_slower_than_the_boards_uart_is_refused_naming_its_section() {
 /// name)` runs after each path, once a telemetry frame queued after its answer came (15
 /// ticks: the frame of a tick reports the ticks before it, every 10 ms). Every `Nack` reason is requested but `AboveCeiling`
 /// (a bench pump at 5.5 bar gauge, which the default plant cannot reach while sitting).
+/// Ticks of `first_charge`, after the 1.5 s of `assisted_with_heartbeats`: the first charge
+/// from atmosphere to the setpoint takes ≈ 12 s (`paper-assisted.toml`).
+const FIRST_CHARGE_TICKS: u32 = 13_000;
+
 fn exercise_every_path(host: &mut Host, restart: bool, mut on_path: impl FnMut(&mut Host, &str)) {
     use kneexo_protocol::sim::PlantFault;
     use kneexo_protocol::{
@@ -797,6 +801,22 @@ fn exercise_every_path(host: &mut Host, restart: bool, mut on_path: impl FnMut(&
                 assert!(
                     expect(&reply),
                     "{name}: {command:?} answered with {reply:?}"
+                );
+            }
+            None if name == "first_charge" => {
+                idle(host, FIRST_CHARGE_TICKS);
+                let charged = host.heard.iter().any(|m| {
+                    matches!(m, DeviceMessage::Event(e) if matches!(
+                        e.kind,
+                        kneexo_protocol::EventKind::PhaseChanged {
+                            to: kneexo_protocol::Phase::Charged,
+                            ..
+                        }
+                    ))
+                });
+                assert!(
+                    charged,
+                    "{name}: no end of charge in {FIRST_CHARGE_TICKS} ms"
                 );
             }
             None => idle(host, 1_500),
@@ -926,6 +946,9 @@ fn exercise_every_path(host: &mut Host, restart: bool, mut on_path: impl FnMut(&
         },
     );
     path(host, "assisted_with_heartbeats", None, &|_| true);
+    // On to the end of the first charge: both legs' `PhaseChanged`, the pump's event and a
+    // telemetry frame in one tick, the paper session's longest kind of tick.
+    path(host, "first_charge", None, &|_| true);
     path(host, "emergency_stop", Some(Command::EmergencyStop), &ack);
     path(
         host,
@@ -1005,10 +1028,9 @@ fn each_answer_path_step_time_on_the_board() {
         let report = host.report();
         let (worst_us, overruns) = host.timing;
         println!(
-            "path {name}={worst_us} overruns={overruns} latency_us={} worst tick: begun {} carried out {} stepped {} end {} µs, {} TWI interrupts",
+            "path {name}={worst_us} overruns={overruns} latency_us={} worst tick: begun {} stepped {} end {} µs, {} TWI interrupts",
             report["worst_latency_us"],
             report["worst_tick_latency_us"],
-            report["worst_tick_carried_us"],
             report["worst_tick_stepped_us"],
             report["worst_tick_us"],
             report["worst_tick_twi_interrupts"],
@@ -1038,11 +1060,11 @@ fn every_answer_path_is_answered_on_the_board() {
         if name == "ping" {
             overruns_at_ping = Some(overruns);
         }
-        if name == "assisted_with_heartbeats" {
+        if name == "assisted_with_heartbeats" || name == "first_charge" {
             assert_eq!(
                 Some(overruns),
                 overruns_at_ping,
-                "1.5 s assisted with heartbeats: no late tick"
+                "{name}: assisted with heartbeats, no late tick"
             );
         }
     });

@@ -4,7 +4,8 @@
 //! `path <name>=<µs>` lines: the host's set-up (hello, disarm, clear fault, mode, configure,
 //! arm), then a heartbeat, a ping, a nack, an emergency stop and its clear, bench mode, a
 //! bench word, a refused configuration and a second hello. Then deferred framing on, a session is opened,
-//! assisted mode armed, and 4000 steps run on a synthetic charging trace with telemetry
+//! assisted mode armed, and 4400 steps run on a synthetic charging trace (through the end of
+//! the charge) with telemetry
 //! every 10 ms and a heartbeat every 100 ms; after each step every queued message is framed
 //! a piece at a time with `frame_piece` (as the board does), each piece timed. Reported on USART0 as text: the first step, the
 //! mean and worst of the other steps (which frame nothing), the mean and worst of those that
@@ -215,7 +216,9 @@ extern "C" fn main() -> ! {
     let mut other_worst: u32 = 0;
     let mut piece_worst: u32 = 0;
     let mut frames: u32 = 0;
-    const STEPS: u32 = 4_000;
+    // The ramp passes the 3.2 bar setpoint at step 4 200: the end of the charge (both legs'
+    // `PhaseChanged`, the pump's event and a telemetry frame), the longest kind of tick.
+    const STEPS: u32 = 4_400;
     for i in 0..STEPS {
         let now_us = base_us + 1_000 * (i as u64 + 1);
         if i % 100 == 0 {

@@ -7,20 +7,26 @@
 //!   at once (it only gathers them, a few µs a byte); a delimiter, whose feeding decodes
 //!   the frame (COBS, CRC and postcard: 121 µs for a heartbeat's 8 B and 353 µs for a
 //!   `Configure`'s 27 B in the probe), waits until that fits (`Controller::decode_rx`). The
-//!   request goes to the core's queue of decoded requests, which the next tick carries
-//!   out (`Controller::carry_out`).
+//!   request goes to the core's queue of decoded requests.
+//! - **Carrying out**: the oldest decoded request that is ready
+//!   (`Controller::carry_out_next`), one at a time, stamped with the next tick's time: that
+//!   tick's step is the first to act on it, and its answer waits for that step's end, so
+//!   on the wire it is as if the tick had carried it out. On the board it takes 75–290 µs
+//!   (an arm, an emergency stop, a hello into a session: their events; a calibration
+//!   written to the EEPROM), which the tick no longer carries.
 //! - **Deriving**: a decoded `Configure` waits for its settings (`Settings::new`, 236 µs in
 //!   the probe) and its pressure band (two soft-float threshold searches), each a stage of
-//!   its own (`Controller::prepare_decoded`); the request is carried out, and acknowledged,
-//!   in the first tick after both.
+//!   its own (`Controller::prepare_decoded`); the request is carried out after both, and
+//!   acknowledged at the end of the next tick.
 //! - **Framing**: the next piece of the oldest queued message (`Controller::frame_piece`):
 //!   a piece of its serialization (a telemetry frame has six, the longest ≈ 110 µs in the
 //!   probe), or 32 bytes of its CRC or COBS (≈ 65 µs). Framed a piece at a time, a frame
 //!   never needs one long stretch of idle time: a period after even a slow tick has room
 //!   for several pieces, and a telemetry frame (≈ 10 pieces) is sent within a period or two.
 //!
-//! Receiving comes first (a request waits for nothing else), then deriving, then framing;
-//! a kind of work whose estimate does not fit the time left lets the next kind try.
+//! Receiving comes first (a request waits for nothing else), then carrying out, then
+//! deriving, then framing; a kind of work whose estimate does not fit the time left lets
+//! the next kind try.
 //!
 //! Each kind of work has its own [`Cost`] model, `fixed + len × per_byte` in the bytes it
 //! handles, started from the probe's figures and raised by every piece of work that took
@@ -85,6 +91,7 @@ pub struct Between {
     /// Its delimiter came and waits to be fed.
     delimiter_due: bool,
     decode: Cost,
+    carry_out: Cost,
     derive_settings: Cost,
     derive_band: Cost,
     framing: Cost,
@@ -93,7 +100,9 @@ pub struct Between {
 impl Between {
     /// Models at the probe's figures (firmware/README.md, "Step time"), with room for the
     /// interrupts: a frame's decoding at its delimiter ≈ 12 µs a byte over ≈ 23 µs fixed (a
-    /// heartbeat's 8 B 121 µs, a `Configure`'s 27 B 353 µs), taken as 40 µs + 13 µs/B; `Settings::new` 236 µs, taken
+    /// heartbeat's 8 B 121 µs, a `Configure`'s 27 B 353 µs), taken as 40 µs + 13 µs/B; a
+    /// request's carrying out (the longest, a hello into an armed session, 286 µs on the
+    /// board's test build) as 320 µs; `Settings::new` 236 µs, taken
     /// as 280 µs; the band's two threshold searches as 250 µs; a framing piece (the longest,
     /// a telemetry frame's link counters, 106 µs; an event or answer's whole message
     /// ≈ 100 µs) as 130 µs.
@@ -105,6 +114,12 @@ impl Between {
                 fixed_us: 40,
                 per_byte_q8: 13 * 256,
                 long_len: 16,
+                cap_us: RECEIVE_CAP_US,
+            },
+            carry_out: Cost {
+                fixed_us: 320,
+                per_byte_q8: 0,
+                long_len: u32::MAX,
                 cap_us: RECEIVE_CAP_US,
             },
             derive_settings: Cost {
@@ -140,6 +155,19 @@ impl Between {
             if let Some(decoded) = self.timed(Work::Decode, len, tick_us, |b| b.decode(controller))
             {
                 return decoded;
+            }
+        }
+        if controller.request_ready() {
+            // Stamped with the next tick's time: that tick's step is the first to act on it,
+            // and its answer waits for that step's end (`Controller::carry_out_next`).
+            let next_tick_us = tick_us + kneexo_firmware::CONTROL_PERIOD_US as u64;
+            if self
+                .timed(Work::CarryOut, 0, tick_us, |_| {
+                    controller.carry_out_next(next_tick_us)
+                })
+                .is_some()
+            {
+                return false;
             }
         }
         if let Some(stage) = controller.stage_due() {
@@ -212,6 +240,7 @@ impl Between {
     fn cost(&mut self, kind: Work) -> &mut Cost {
         match kind {
             Work::Decode => &mut self.decode,
+            Work::CarryOut => &mut self.carry_out,
             Work::Settings => &mut self.derive_settings,
             Work::Band => &mut self.derive_band,
             Work::Framing => &mut self.framing,
@@ -223,6 +252,7 @@ impl Between {
 #[derive(Clone, Copy)]
 enum Work {
     Decode,
+    CarryOut,
     Settings,
     Band,
     Framing,

@@ -7,17 +7,17 @@
 //!   interrupts keep running, no tick completes);
 //! - [`STOP_TIMER`]: Timer1 is stopped and the main loop goes on (no tick becomes due);
 //! - [`REPORT`]: one text line on USART1 (Mega pins 18 TX1 / 19 RX1, same rate as USART0):
-//!   `worst_step_us=<µs> overruns=<n> ticks=<n> step_sum_us=<µs> worst_latency_us=<µs> worst_tick_latency_us=<µs> worst_tick_carried_us=<µs> worst_tick_stepped_us=<µs> worst_tick_us=<µs> worst_tick_twi_interrupts=<n> stack_max=<bytes> static=<bytes> rx_overruns=<n> rx_overflows=<n> reset=<cause>`
+//!   `worst_step_us=<µs> overruns=<n> ticks=<n> step_sum_us=<µs> worst_latency_us=<µs> worst_tick_latency_us=<µs> worst_tick_stepped_us=<µs> worst_tick_us=<µs> worst_tick_twi_interrupts=<n> stack_max=<bytes> static=<bytes> rx_overruns=<n> rx_overflows=<n> reset=<cause>`
 //!   (`ticks`, `step_sum_us`, `worst_latency_us`: the ticks timed, the sum of their step
 //!   times, for the mean step, and the longest wait from a compare match to its tick's
 //!   work; `worst_tick_*`: the longest tick's marks from its compare match — its work
-//!   begun, the requests carried out, the step done, the tick's end — and the TWI
+//!   begun, the step done, the tick's end — and the TWI
 //!   interrupts served inside it; all since boot or the last [`RESTART_TIMING`]);
 //! - [`RESTART_TIMING`]: the core's worst step and overruns (as telemetry reports them) and
 //!   the sum above start again from the next tick, so that a test reads one path's ticks.
 //!
 //! The watcher runs after the timed part of each tick. Inside it the test build only reads
-//! Timer1's count twice more (two loads each) and counts its TWI interrupts. Its step
+//! Timer1's count once more (two loads) and counts its TWI interrupts. Its step
 //! times are close to the release build's, not equal: the every-path run's mean step is
 //! 273 µs with the marks and 267.5 µs without them. The marks inside a tick are that count,
 //! so they wrap past the next compare match: an overrun tick's are not meaningful.
@@ -67,8 +67,6 @@ pub struct HangTest {
 pub struct TickMarks {
     /// Its work begun.
     pub latency_us: u32,
-    /// The decoded requests carried out.
-    pub carried_us: u32,
     /// The control step done.
     pub stepped_us: u32,
     /// The tick's end (its step time).
@@ -80,7 +78,6 @@ pub struct TickMarks {
 impl TickMarks {
     const NONE: TickMarks = TickMarks {
         latency_us: 0,
-        carried_us: 0,
         stepped_us: 0,
         elapsed_us: 0,
         twi_interrupts: 0,
@@ -161,8 +158,6 @@ fn report(timing: kneexo_firmware::timing::StepTiming, counted: &HangTest) {
     put_u32(counted.worst_latency_us);
     put_str(" worst_tick_latency_us=");
     put_u32(worst.latency_us);
-    put_str(" worst_tick_carried_us=");
-    put_u32(worst.carried_us);
     put_str(" worst_tick_stepped_us=");
     put_u32(worst.stepped_us);
     put_str(" worst_tick_us=");

@@ -20,20 +20,21 @@
 //!  Idle ──no tick due──▶ Between (between.rs): bytes moved from the core's ring to the UART
 //!        ring; received bytes fed to the core's decoder; then the first piece of work that
 //!        is due and whose estimated time still ends before the next compare match: a
-//!        frame's decoding at its delimiter, a step of a Configure's derivation, or the
-//!        next piece of the oldest queued message's framing ──▶ Idle (so several a period)
-//!  Control: the decoded requests carried out (Controller::carry_out); the last closed
-//!           sensor round → step (which queues its messages, deferred framing); PORTA
+//!        frame's decoding at its delimiter, the oldest ready request carried out (stamped
+//!        with the next tick's time), a step of a Configure's derivation, or the next piece
+//!        of the oldest queued message's framing ──▶ Idle (so several a period)
+//!  Control: the last closed sensor round → step (which queues its messages, deferred framing); PORTA
 //!           written; bytes moved to the UART ring; step time recorded; the next sensor
 //!           round started; watchdog fed ──▶ Idle
 //!  any ──32 ms without a completed Control (loop hung, Timer1 stopped)──▶ watchdog reset
 //! ```
 //!
-//! The tick carries out and computes; everything that can wait for the idle time does:
-//! framing (`Controller::set_deferred_framing`: the step only queues its events, telemetry
-//! and answers), decoding the host's frames and deriving a `Configure`'s settings (the split
-//! receive path, `kneexo_firmware::received`: the request is carried out, and answered, in
-//! the first tick after it is decoded and derived), and the sensor round's interrupts
+//! The tick computes; everything that can wait for the idle time does: framing
+//! (`Controller::set_deferred_framing`: the step only queues its events, telemetry and
+//! answers), decoding the host's frames, deriving a `Configure`'s settings and carrying the
+//! requests out (the split receive path, `kneexo_firmware::received`: a request is carried
+//! out once it is decoded and derived, stamped with the next tick's time, and answered at
+//! the end of that tick, as if that tick had carried it out), and the sensor round's interrupts
 //! (started once the tick's work is done, by compare match B at 500 µs at the latest,
 //! [`sensors`]). Each piece of work between ticks is begun only if its estimated time
 //! (learned per kind, [`between`]) still ends before the next compare match; what does not
@@ -133,9 +134,6 @@ fn main() -> ! {
             let latency_us = (clock::now_us() - tick_us) as u32;
             #[cfg(feature = "hang-test")]
             let twi_before = encoders::interrupts();
-            controller.carry_out(tick_us);
-            #[cfg(feature = "hang-test")]
-            let carried = clock::count();
             let actuators = controller.step(tick_us, &sensors::latest());
             #[cfg(feature = "hang-test")]
             let stepped = clock::count();
@@ -147,7 +145,6 @@ fn main() -> ! {
             #[cfg(feature = "hang-test")]
             hang_test.after_tick(hang_test::TickMarks {
                 latency_us,
-                carried_us: u32::from(carried / TIMER1_COUNTS_PER_US as u16),
                 stepped_us: u32::from(stepped / TIMER1_COUNTS_PER_US as u16),
                 elapsed_us,
                 twi_interrupts: encoders::interrupts().wrapping_sub(twi_before),
