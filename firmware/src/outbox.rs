@@ -761,6 +761,7 @@ impl Outbox {
 
     /// Queues an event, if a session is open, and notes it (also when it is dropped). It is
     /// dropped if it does not fit with the held answers' room to spare.
+    #[inline(always)]
     pub fn event(&mut self, now_us: u64, kind: EventKind) {
         if !self.open {
             return;
