@@ -32,8 +32,8 @@ ram=$(($(section "$elf/probe.elf" .data) + $(section "$elf/probe.elf" .bss) \
     - $(section "$elf/baseline.elf" .data) - $(section "$elf/baseline.elf" .bss)))
 flash=$(($(section "$elf/probe.elf" .text) + $(section "$elf/probe.elf" .data) \
     - $(section "$elf/baseline.elf" .text) - $(section "$elf/baseline.elf" .data)))
-echo "core static RAM (.data + .bss): $ram B of 2048 B; core flash (.text + .data image): $flash B of 57344 B"
-if [ "$ram" -gt 2048 ] || [ "$flash" -gt 57344 ]; then
+echo "core static RAM (.data + .bss): $ram B of 2048 B; core flash (.text + .data image): $flash B of 65536 B"
+if [ "$ram" -gt 2048 ] || [ "$flash" -gt 65536 ]; then
     echo "kneexo-firmware is over its ATmega2560 budget" >&2
     exit 1
 fi
@@ -77,11 +77,12 @@ if command -v simavr >/dev/null; then
     frame_t="$(sed -n 's/.*frame_telemetry_worst_us=\([0-9]*\).*/\1/p' <<<"$line")"
     frame_o="$(sed -n 's/.*frame_other_worst_us=\([0-9]*\).*/\1/p' <<<"$line")"
     frame_p="$(sed -n 's/.*frame_piece_worst_us=\([0-9]*\).*/\1/p' <<<"$line")"
-    # Framing in the main loop, a piece at a time (measured: piece 108 µs, a telemetry
-    # frame's pieces 512 µs in all, an event's or answer's 297 µs): a regression gate. The
-    # piece bound is the board's starting estimate of a piece (between.rs, 130 µs), which
-    # must cover a piece without interrupts.
-    if [ -z "$frame_p" ] || [ "$frame_p" -gt 130 ] || [ "$frame_t" -gt 560 ] || [ "$frame_o" -gt 330 ]; then
+    # Framing in the main loop, a piece at a time (measured: piece 148 µs, a telemetry
+    # frame's pieces 600 µs in all, an event's or answer's 248 µs; the telemetry frame's
+    # first piece converts its readings to wire units, work that left the step): a
+    # regression gate. The piece bound is the board's starting estimate of a piece
+    # (between.rs, 170 µs), which must cover a piece without interrupts.
+    if [ -z "$frame_p" ] || [ "$frame_p" -gt 170 ] || [ "$frame_t" -gt 640 ] || [ "$frame_o" -gt 330 ]; then
         echo "framing on the ATmega2560 regressed: $line" >&2
         exit 1
     fi

@@ -46,7 +46,7 @@ pub struct Scaling {
 }
 
 /// The telemetry's conversions of ADC counts to its wire units, in integers (offset and
-/// slope with [`WIRE_FRAC_BITS`] fractional bits). Kept apart from [`Scaling`] so that the
+/// slope with `WIRE_FRAC_BITS` fractional bits). Kept apart from [`Scaling`] so that the
 /// outbox can convert a telemetry frame's readings when it frames it ([`WireScaling::convert`]).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub struct WireScaling {

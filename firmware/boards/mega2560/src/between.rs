@@ -104,8 +104,8 @@ impl Between {
     /// request's carrying out (the longest, a hello into an armed session, 286 µs on the
     /// board's test build) as 320 µs; `Settings::new` 236 µs, taken
     /// as 280 µs; the band's two threshold searches as 250 µs; a framing piece (the longest,
-    /// a telemetry frame's link counters, 106 µs; an event or answer's whole message
-    /// ≈ 100 µs) as 130 µs.
+    /// a telemetry frame's first, which converts its readings to wire units, 148 µs; an
+    /// event or answer's whole message ≈ 100 µs) as 170 µs.
     pub const fn new() -> Between {
         Between {
             frame_len: 0,
@@ -135,7 +135,7 @@ impl Between {
                 cap_us: RECEIVE_CAP_US,
             },
             framing: Cost {
-                fixed_us: 130,
+                fixed_us: 170,
                 per_byte_q8: 0,
                 long_len: u32::MAX,
                 cap_us: FRAMING_CAP_US,
