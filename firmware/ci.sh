@@ -78,11 +78,11 @@ if command -v simavr >/dev/null; then
     frame_o="$(sed -n 's/.*frame_other_worst_us=\([0-9]*\).*/\1/p' <<<"$line")"
     frame_p="$(sed -n 's/.*frame_piece_worst_us=\([0-9]*\).*/\1/p' <<<"$line")"
     # Framing in the main loop, a piece at a time (measured: piece 148 µs, a telemetry
-    # frame's pieces 600 µs in all, an event's or answer's 248 µs; the telemetry frame's
-    # first piece converts its readings to wire units, work that left the step): a
-    # regression gate. The piece bound is the board's starting estimate of a piece
-    # (between.rs, 170 µs), which must cover a piece without interrupts.
-    if [ -z "$frame_p" ] || [ "$frame_p" -gt 170 ] || [ "$frame_t" -gt 640 ] || [ "$frame_o" -gt 330 ]; then
+    # frame's pieces 600 µs in all, an event's or answer's 248 µs): a regression gate. The
+    # longest piece is a telemetry frame's first, which converts the frame's readings to
+    # wire units (work that left the step); the board's model starts at 130 µs for the
+    # other pieces and learns that one (between.rs).
+    if [ -z "$frame_p" ] || [ "$frame_p" -gt 160 ] || [ "$frame_t" -gt 640 ] || [ "$frame_o" -gt 330 ]; then
         echo "framing on the ATmega2560 regressed: $line" >&2
         exit 1
     fi

@@ -617,7 +617,9 @@ impl Outbox {
 
     /// Does one piece of the framing of the oldest queued message, so that a board can
     /// frame in whatever idle time a period leaves (see the module notes): the first call
-    /// begins the frame in the ring's free room and serializes the message's first piece,
+    /// begins the frame in the ring's free room (a telemetry frame of readings converted to
+    /// wire units first, [`Outbox::telemetry_readings_with`]) and serializes the message's
+    /// first piece,
     /// the next ones its further pieces (a telemetry frame has six,
     /// `DeviceToHost::append_piece`), then the CRC and COBS, [`SEAL_CHUNK`] bytes a call.
     /// With the last, the frame joins the bytes to send, and every count is as if it had

@@ -100,14 +100,17 @@ fn a_configure_not_yet_derived_waits_with_what_follows_it() {
     bytes.extend(frame_of(2, Command::Configure(config)));
     bytes.extend(frame_of(3, Command::SetMode(Mode::Bench)));
     let mut input = bytes.as_slice();
+    assert!(!ctl.request_ready(), "nothing decoded yet");
     while !input.is_empty() {
         let used = ctl.decode_rx(input);
         assert!(used > 0);
         input = &input[used..];
     }
     assert_eq!(ctl.decoded_requests().count(), 3);
+    assert!(ctl.request_ready(), "the hello is ready");
     assert_eq!(ctl.stage_due(), Some(Stage::Settings));
     tick(&mut ctl, &mut board);
+    assert!(!ctl.request_ready(), "the Configure is not derived");
     assert_eq!(
         ctl.decoded_requests().count(),
         2,
@@ -120,6 +123,7 @@ fn a_configure_not_yet_derived_waits_with_what_follows_it() {
     );
     ctl.prepare_decoded();
     assert_eq!(ctl.stage_due(), Some(Stage::Band));
+    assert!(!ctl.request_ready(), "half derived");
     tick(&mut ctl, &mut board);
     assert_eq!(
         ctl.decoded_requests().count(),
@@ -128,8 +132,10 @@ fn a_configure_not_yet_derived_waits_with_what_follows_it() {
     );
     ctl.prepare_decoded();
     assert_eq!(ctl.stage_due(), None);
+    assert!(ctl.request_ready(), "derived");
     tick(&mut ctl, &mut board);
     assert_eq!(ctl.decoded_requests().count(), 0);
+    assert!(!ctl.request_ready());
     assert_eq!(
         ctl.settings().setpoint_pa,
         config.pressure_setpoint_pa as f32
@@ -151,8 +157,37 @@ fn a_refused_configure_needs_only_its_first_stage() {
     assert_eq!(ctl.stage_due(), Some(Stage::Settings));
     ctl.prepare_decoded();
     assert_eq!(ctl.stage_due(), None, "refused: nothing more to derive");
+    assert!(ctl.request_ready(), "refused is ready to be answered");
     ctl.carry_out(1_000);
     assert_eq!(ctl.decoded_requests().count(), 0);
+}
+
+/// A board carries the decoded requests out one at a time between ticks
+/// (`Controller::carry_out_next`), in order, with the time it gives: here the next tick's.
+#[test]
+fn requests_are_carried_out_one_at_a_time_in_order() {
+    let mut ctl = Controller::new(
+        HostBoard::KIND,
+        common::CAL,
+        kneexo_protocol::StoredCalibration::Valid(kneexo_protocol::CalibrationRecord::NOMINAL),
+    );
+    ctl.prepare();
+    let mut bytes = frame_of(1, HELLO);
+    bytes.extend(frame_of(2, Command::SetMode(Mode::Bench)));
+    let mut input = bytes.as_slice();
+    while !input.is_empty() {
+        let used = ctl.decode_rx(input);
+        assert!(used > 0);
+        input = &input[used..];
+    }
+    assert_eq!(ctl.decoded_requests().count(), 2);
+    assert!(ctl.carry_out_next(1_000));
+    assert_eq!(ctl.decoded_requests().count(), 1, "only the hello so far");
+    assert_eq!(ctl.mode(), Mode::Unassisted);
+    assert!(ctl.carry_out_next(1_000));
+    assert_eq!(ctl.mode(), Mode::Bench);
+    assert!(!ctl.carry_out_next(1_000), "none left");
+    assert!(!ctl.request_ready());
 }
 
 /// The board's test build measures one stretch of ticks: restarting the accounting forgets

@@ -103,9 +103,11 @@ impl Between {
     /// heartbeat's 8 B 121 µs, a `Configure`'s 27 B 353 µs), taken as 40 µs + 13 µs/B; a
     /// request's carrying out (the longest, a hello into an armed session, 286 µs on the
     /// board's test build) as 320 µs; `Settings::new` 236 µs, taken
-    /// as 280 µs; the band's two threshold searches as 250 µs; a framing piece (the longest,
-    /// a telemetry frame's first, which converts its readings to wire units, 148 µs; an
-    /// event or answer's whole message ≈ 100 µs) as 170 µs.
+    /// as 280 µs; the band's two threshold searches as 250 µs; a framing piece (an event or
+    /// answer's whole message ≈ 100 µs, a telemetry frame's link counters ≈ 110 µs) as
+    /// 130 µs, which the first piece of a telemetry frame (its readings converted, 148 µs)
+    /// raises. A higher start frames less per period: at 170 µs an emergency's events
+    /// reached the host 6 ms later in the fault scenarios.
     pub const fn new() -> Between {
         Between {
             frame_len: 0,
@@ -135,7 +137,7 @@ impl Between {
                 cap_us: RECEIVE_CAP_US,
             },
             framing: Cost {
-                fixed_us: 170,
+                fixed_us: 130,
                 per_byte_q8: 0,
                 long_len: u32::MAX,
                 cap_us: FRAMING_CAP_US,

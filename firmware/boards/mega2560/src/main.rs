@@ -23,9 +23,9 @@
 //!        frame's decoding at its delimiter, the oldest ready request carried out (stamped
 //!        with the next tick's time), a step of a Configure's derivation, or the next piece
 //!        of the oldest queued message's framing ──▶ Idle (so several a period)
-//!  Control: the last closed sensor round → step (which queues its messages, deferred framing); PORTA
-//!           written; bytes moved to the UART ring; step time recorded; the next sensor
-//!           round started; watchdog fed ──▶ Idle
+//!  Control: the last closed sensor round → step (which queues its messages, deferred
+//!           framing); PORTA written; bytes moved to the UART ring; step time recorded;
+//!           the next sensor round started; watchdog fed ──▶ Idle
 //!  any ──32 ms without a completed Control (loop hung, Timer1 stopped)──▶ watchdog reset
 //! ```
 //!
@@ -34,9 +34,9 @@
 //! answers), decoding the host's frames, deriving a `Configure`'s settings and carrying the
 //! requests out (the split receive path, `kneexo_firmware::received`: a request is carried
 //! out once it is decoded and derived, stamped with the next tick's time, and answered at
-//! the end of that tick, as if that tick had carried it out), and the sensor round's interrupts
-//! (started once the tick's work is done, by compare match B at 500 µs at the latest,
-//! [`sensors`]). Each piece of work between ticks is begun only if its estimated time
+//! the end of that tick, as if that tick had carried it out), and the sensor round's
+//! interrupts (started once the tick's work is done, by compare match B at 500 µs at the
+//! latest, [`sensors`]). Each piece of work between ticks is begun only if its estimated time
 //! (learned per kind, [`between`]) still ends before the next compare match; what does not
 //! fit waits for the next period's idle time, and the core's queue paces telemetry by it as
 //! by a slow link.
@@ -55,11 +55,7 @@
 //! it is given).
 //!
 //! Measured in the processor-in-the-loop paper session (firmware/README.md, "Step time on
-//! the board"): 0 overruns in 191 117 ticks, worst tick 922 µs (an end of charge), every
-//! one of the 19 133 telemetry frames sent; mean 287 µs. The goal of 500 µs is met by a
-//! quiet tick and nearly by one that answers a request, not by a tick that queues several
-//! messages (a phase transition, an arm, an emergency stop: ≈ 50 µs of bookkeeping each,
-//! and past 500 µs the sensor round's interrupts besides).
+//! the board"): PIL_SUMMARY
 //!
 //! Fault reports (firmware/README.md, "A fault's report on the board"): the six shipped
 //! scenarios bounded at 22 ms show the safe state at the host 14–18 ms after the action.
