@@ -152,14 +152,11 @@ impl Pump {
     /// run is bounded by the pump timeout, far below `u32::MAX` µs; longer ones saturate.
     fn with_run(&self, now_us: u64) -> (u32, u32) {
         // One 64-bit subtraction, and the high half tested for 0 (a run shorter than 71
-        // minutes): each step of a running pump comes here.
-        let run_us = now_us.wrapping_sub(self.accrued_us);
-        let run_us = if now_us < self.accrued_us {
-            0
-        } else if run_us >> 32 == 0 {
-            run_us as u32
-        } else {
-            u32::MAX
+        // minutes): each step of a running pump comes here. An earlier time adds nothing.
+        let run_us = match now_us.checked_sub(self.accrued_us) {
+            None => 0,
+            Some(run_us) if run_us >> 32 == 0 => run_us as u32,
+            Some(_) => u32::MAX,
         };
         let rem_us = self.on_total_rem_us.saturating_add(run_us);
         if rem_us < 1_000 {
@@ -265,6 +262,32 @@ mod tests {
                 was_on = on;
             }
         }
+    }
+
+    #[test]
+    fn a_step_longer_than_u32_microseconds_saturates_rather_than_wraps() {
+        // A host that steps once after 71.6 minutes of pumping: the run counts as
+        // u32::MAX µs, not as what is left of it modulo 2^32.
+        let mut outbox = Outbox::new();
+        let mut pump = Pump::new();
+        pump.account(0, true, &mut outbox);
+        let later = (1u64 << 32) + 5_000;
+        assert_eq!(pump.on_total_ms(later), u32::MAX / 1_000);
+        pump.account(later, false, &mut outbox);
+        assert_eq!(pump.on_total_ms(later), u32::MAX / 1_000);
+    }
+
+    #[test]
+    fn a_step_that_brings_the_remainder_to_two_ms_carries_both() {
+        // 0.5 ms, then 1.5 ms more: exactly 2 ms, past the one-ms carry of a regular step.
+        let mut outbox = Outbox::new();
+        let mut pump = Pump::new();
+        pump.account(0, true, &mut outbox);
+        pump.account(500, true, &mut outbox);
+        pump.account(2_000, true, &mut outbox);
+        assert_eq!(pump.on_total_ms(2_000), 2);
+        pump.account(2_999, false, &mut outbox);
+        assert_eq!(pump.on_total_ms(2_999), 2, "and 999 µs over");
     }
 
     #[test]
