@@ -800,7 +800,8 @@ impl Controller {
         let unread = self.supervisor.present();
         // Written in place into the outbox's slot (no copy of the 49-byte value); the
         // pattern names every field, so none can be left stale.
-        let fill = |t: &mut Telemetry, kept: &mut crate::measure::Readings| {
+        let mean_step_us = self.timing.mean_us().min(u16::MAX as u32) as u16;
+        let fill = |t: &mut Telemetry| {
             let Telemetry {
                 time_us,
                 legs,
@@ -823,8 +824,11 @@ impl Controller {
                     } else {
                         NO_READING
                     },
-                    // The velocity itself goes to `velocities` (`WireScaling::convert`).
-                    knee_velocity_mrad_s: if angle_read { 0 } else { NO_READING },
+                    knee_velocity_mrad_s: if angle_read {
+                        self.knee_states[i].velocity_mrad_s()
+                    } else {
+                        NO_READING
+                    },
                     cylinder_force_dn: if unread.contains(force_fault(side)) {
                         NO_READING
                     } else {
@@ -832,7 +836,6 @@ impl Controller {
                     },
                     phase: self.cycle.phase(side),
                 };
-                kept.velocities[i] = self.knee_states[i].velocity;
             }
             *time_us = now_us;
             *manifold_pressure_pa = if unread.contains(Fault::PressureSensor) {
@@ -845,9 +848,7 @@ impl Controller {
             *armed = self.armed;
             *faults = self.faults;
             *worst_step_us = self.timing.worst_us().min(u16::MAX as u32) as u16;
-            // Divided when framed (`WireScaling::convert`).
-            *mean = 0;
-            kept.mean = self.timing.mean();
+            *mean = mean_step_us;
             *overruns = self.timing.overruns();
             *link_counters = link;
         };

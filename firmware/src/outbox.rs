@@ -55,9 +55,8 @@ use kneexo_protocol::{
 };
 
 use crate::board::MAX_RX_PER_TICK;
-use crate::measure::{Readings, WireScaling};
+use crate::measure::WireScaling;
 use crate::settings::DEFAULT_CONFIG;
-use crate::timing::Mean;
 use crate::{CONTROL_RATE_HZ, FIRMWARE_VERSION};
 
 /// Size of the transmit ring, bytes: the protocol's ring length, whose `u8` indices wrap
@@ -432,8 +431,6 @@ pub struct Outbox {
     /// from the first frame of readings on (a copy every frame cost the tick ≈ 20 µs on the
     /// ATmega2560).
     wire: Option<WireScaling>,
-    /// What a frame of readings keeps beside it.
-    kept: Readings,
     /// What configuration and calibration answers carry.
     carried: Carried,
     /// The frame of the oldest queued message while [`Outbox::frame_piece`] builds it.
@@ -526,13 +523,6 @@ impl Outbox {
             telemetry_queued: false,
             readings: false,
             wire: None,
-            kept: Readings {
-                velocities: [0; 2],
-                mean: Mean {
-                    sum_us: 0,
-                    steps: 0,
-                },
-            },
             carried: Carried {
                 config: DEFAULT_CONFIG,
                 calibration: StoredCalibration::Missing,
@@ -832,7 +822,7 @@ impl Outbox {
     /// outbox's telemetry slot, and only if it is queued: on the ATmega2560 this spares the
     /// step the copies of a 49-byte value (≈ 70 µs, `avr-probe`).
     pub fn telemetry_with(&mut self, fill: impl FnOnce(&mut Telemetry)) -> bool {
-        self.queue_telemetry(false, |t, _| fill(t))
+        self.queue_telemetry(false, fill)
     }
 
     /// [`Outbox::telemetry_with`] with `fill` writing readings instead of wire units (the
@@ -843,7 +833,7 @@ impl Outbox {
     pub fn telemetry_readings_with(
         &mut self,
         wire: &WireScaling,
-        fill: impl FnOnce(&mut Telemetry, &mut Readings),
+        fill: impl FnOnce(&mut Telemetry),
     ) -> bool {
         match &self.wire {
             None => self.wire = Some(*wire),
@@ -852,11 +842,7 @@ impl Outbox {
         self.queue_telemetry(true, fill)
     }
 
-    fn queue_telemetry(
-        &mut self,
-        readings: bool,
-        fill: impl FnOnce(&mut Telemetry, &mut Readings),
-    ) -> bool {
+    fn queue_telemetry(&mut self, readings: bool, fill: impl FnOnce(&mut Telemetry)) -> bool {
         if !self.open {
             return false;
         }
@@ -870,7 +856,7 @@ impl Outbox {
             let DeviceMessage::Telemetry(slot) = &mut self.telemetry.message else {
                 return false;
             };
-            fill(slot, &mut self.kept);
+            fill(slot);
             self.readings = readings;
             self.push(Queued::Telemetry, self.held_bytes + EVENT_RESERVE)
         };
@@ -1037,7 +1023,7 @@ impl Outbox {
             && let (Some(wire), DeviceMessage::Telemetry(t)) =
                 (&self.wire, &mut self.telemetry.message)
         {
-            wire.convert(t, &self.kept);
+            wire.convert(t);
         }
     }
 

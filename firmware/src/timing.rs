@@ -17,22 +17,6 @@ pub struct StepTiming {
     steps: u32,
 }
 
-/// The steps of a mean not yet divided ([`StepTiming::mean`]).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
-pub struct Mean {
-    /// Sum of the step times, µs (saturating).
-    pub sum_us: u32,
-    /// Steps.
-    pub steps: u32,
-}
-
-impl Mean {
-    /// The mean step time, µs, rounded down (0 without a step).
-    pub fn us(&self) -> u32 {
-        self.sum_us.checked_div(self.steps).unwrap_or(0)
-    }
-}
-
 impl StepTiming {
     /// Nothing measured.
     pub const fn new() -> StepTiming {
@@ -66,17 +50,7 @@ impl StepTiming {
 
     /// Mean step time since the mean restarted, µs, rounded down (0 before any step).
     pub fn mean_us(&self) -> u32 {
-        self.mean().us()
-    }
-
-    /// The steps since the mean restarted, to take their mean later ([`Mean::us`]): the
-    /// division costs an ATmega2560's tick ≈ 12 µs, so the telemetry frame divides when
-    /// it is framed.
-    pub fn mean(&self) -> Mean {
-        Mean {
-            sum_us: self.sum_us,
-            steps: self.steps,
-        }
+        self.sum_us.checked_div(self.steps).unwrap_or(0)
     }
 
     /// Starts a new mean: telemetry reports the mean of the steps between two frames.

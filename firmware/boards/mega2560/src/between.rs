@@ -84,6 +84,13 @@ const FRAMING_CAP_US: u32 = 300;
 /// up to 0.4 ms, so a request is not held up by a slower armed tick.
 const RECEIVE_CAP_US: u32 = kneexo_firmware::CONTROL_PERIOD_US - MARGIN_US - 400;
 
+/// The longest estimate of a request's carrying out, µs: the longest measured (a hello
+/// into an armed session, ≈ 290 µs) with room for interrupts. A model raised further by a
+/// burst of interrupts would leave a request, an emergency stop among them, waiting for a
+/// period whose tick ends early enough: at the decoding's cap of 550 µs, the emergency stop
+/// scenario's fault event left the board 7 ms later.
+const CARRY_OUT_CAP_US: u32 = 350;
+
 /// The main loop's work between ticks and its time models.
 pub struct Between {
     /// Bytes of the frame being received fed so far.
@@ -122,7 +129,7 @@ impl Between {
                 fixed_us: 320,
                 per_byte_q8: 0,
                 long_len: u32::MAX,
-                cap_us: RECEIVE_CAP_US,
+                cap_us: CARRY_OUT_CAP_US,
             },
             derive_settings: Cost {
                 fixed_us: 280,
