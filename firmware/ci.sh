@@ -77,8 +77,8 @@ if command -v simavr >/dev/null; then
     frame_t="$(sed -n 's/.*frame_telemetry_worst_us=\([0-9]*\).*/\1/p' <<<"$line")"
     frame_o="$(sed -n 's/.*frame_other_worst_us=\([0-9]*\).*/\1/p' <<<"$line")"
     frame_p="$(sed -n 's/.*frame_piece_worst_us=\([0-9]*\).*/\1/p' <<<"$line")"
-    # Framing in the main loop, a piece at a time (measured: piece 148 µs, a telemetry
-    # frame's pieces 600 µs in all, an event's or answer's 248 µs): a regression gate. The
+    # Framing in the main loop, a piece at a time (measured: piece 123 µs, a telemetry
+    # frame's pieces 575 µs in all, an event's or answer's 248 µs): a regression gate. The
     # longest piece is a telemetry frame's first, which converts the frame's readings to
     # wire units (work that left the step); the board's model starts at 130 µs for the
     # other pieces and learns that one (between.rs).

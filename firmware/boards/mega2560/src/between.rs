@@ -112,7 +112,7 @@ impl Between {
     /// board's test build) as 320 µs; `Settings::new` 236 µs, taken
     /// as 280 µs; the band's two threshold searches as 250 µs; a framing piece (an event or
     /// answer's whole message ≈ 100 µs, a telemetry frame's link counters ≈ 110 µs) as
-    /// 130 µs, which the first piece of a telemetry frame (its readings converted, 148 µs)
+    /// 130 µs, which the first piece of a telemetry frame (its readings converted, 123 µs)
     /// raises. A higher start frames less per period: at 170 µs an emergency's events
     /// reached the host 6 ms later in the fault scenarios.
     pub const fn new() -> Between {

@@ -55,10 +55,10 @@
 //! it is given).
 //!
 //! Measured in the processor-in-the-loop paper session (firmware/README.md, "Step time on
-//! the board"): 0 overruns in 191 123 ticks, worst tick 449 µs (an end of charge), every
-//! one of the 19 133 telemetry frames sent; mean 266 µs. Every answer path's worst is
-//! ≤ 455 µs. The goal is 500 µs. A tick that ran past 500 µs would also carry the sensor
-//! round's interrupts, which compare match B starts by then.
+//! the board"): 0 overruns in 191 115 ticks, worst tick 634 µs (the start of the first
+//! charge, just past 500 µs, where the sensor round's interrupts join it), every one of the
+//! 19 139 telemetry frames sent; mean 277 µs. Every answer path's worst is ≤ 470 µs. The
+//! goal is 500 µs.
 //!
 //! Fault reports (firmware/README.md, "A fault's report on the board"): the six shipped
 //! scenarios bounded at 22 ms show the safe state at the host 14–18 ms after the action.
