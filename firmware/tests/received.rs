@@ -78,14 +78,19 @@ fn frame_of(request_id: u16, command: Command) -> Vec<u8> {
     buf[..n].to_vec()
 }
 
-#[test]
-fn a_configure_not_yet_derived_waits_with_what_follows_it() {
-    let mut board = HostBoard::new();
-    let mut ctl = Controller::new(
+/// A host core with the nominal stored calibration.
+fn calibrated() -> Controller {
+    Controller::new(
         HostBoard::KIND,
         common::CAL,
         kneexo_protocol::StoredCalibration::Valid(kneexo_protocol::CalibrationRecord::NOMINAL),
-    );
+    )
+}
+
+#[test]
+fn a_configure_not_yet_derived_waits_with_what_follows_it() {
+    let mut board = HostBoard::new();
+    let mut ctl = calibrated();
     ctl.prepare();
     board.set_sample(common::Si::SEATED_AMBIENT.sample());
     let tick = |ctl: &mut Controller, board: &mut HostBoard| {
@@ -145,11 +150,7 @@ fn a_configure_not_yet_derived_waits_with_what_follows_it() {
 
 #[test]
 fn a_refused_configure_needs_only_its_first_stage() {
-    let mut ctl = Controller::new(
-        HostBoard::KIND,
-        common::CAL,
-        kneexo_protocol::StoredCalibration::Valid(kneexo_protocol::CalibrationRecord::NOMINAL),
-    );
+    let mut ctl = calibrated();
     let mut invalid = DEFAULT_CONFIG;
     invalid.thresholds.dwell_ms = 0;
     let bytes = frame_of(1, Command::Configure(invalid));
@@ -166,11 +167,7 @@ fn a_refused_configure_needs_only_its_first_stage() {
 /// (`Controller::carry_out_next`), in order, with the time it gives: here the next tick's.
 #[test]
 fn requests_are_carried_out_one_at_a_time_in_order() {
-    let mut ctl = Controller::new(
-        HostBoard::KIND,
-        common::CAL,
-        kneexo_protocol::StoredCalibration::Valid(kneexo_protocol::CalibrationRecord::NOMINAL),
-    );
+    let mut ctl = calibrated();
     ctl.prepare();
     let mut bytes = frame_of(1, HELLO);
     bytes.extend(frame_of(2, Command::SetMode(Mode::Bench)));
