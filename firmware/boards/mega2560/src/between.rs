@@ -113,8 +113,8 @@ impl Between {
     /// as 280 µs; the band's two threshold searches as 250 µs; a framing piece (an event or
     /// answer's whole message ≈ 100 µs, a telemetry frame's link counters ≈ 110 µs) as
     /// 130 µs, which the first piece of a telemetry frame (its readings converted, 123 µs)
-    /// raises. A higher start frames less per period: at 170 µs an emergency's events
-    /// reached the host 6 ms later in the fault scenarios.
+    /// raises: the model schedules every piece at the longest it has seen, so a longer
+    /// piece frames less per period (firmware/README.md, "Step time on the board").
     pub const fn new() -> Between {
         Between {
             frame_len: 0,
