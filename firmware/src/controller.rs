@@ -798,9 +798,9 @@ impl Controller {
         // encoder not answering or out of range, ADC outside the electrical window) shows
         // as "no reading".
         let unread = self.supervisor.present();
+        let mean_step_us = self.timing.mean_us().min(u16::MAX as u32) as u16;
         // Written in place into the outbox's slot (no copy of the 49-byte value); the
         // pattern names every field, so none can be left stale.
-        let mean_step_us = self.timing.mean_us().min(u16::MAX as u32) as u16;
         let fill = |t: &mut Telemetry| {
             let Telemetry {
                 time_us,

@@ -48,7 +48,7 @@ pub struct Scaling {
 /// The telemetry's conversions of ADC counts to its wire units, in integers (offset and
 /// slope with `WIRE_FRAC_BITS` fractional bits). Kept apart from [`Scaling`] so that the
 /// outbox can convert a telemetry frame's readings when it frames it ([`WireScaling::convert`]).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct WireScaling {
     /// The pressure line in Pa: (offset, slope).
     pressure_fixed: (i32, i32),
