@@ -765,13 +765,15 @@ impl Outbox {
                 kind,
             })
         };
-        if !self.defer {
-            return self.push_or_drop(event());
-        }
-        // Its length from the values at hand and the entry written in place: on the
-        // ATmega2560 building the message first and copying it in cost ≈ 5 µs an event.
-        let n = event_frame_len(self.seq, now_us, &kind);
-        if !self.queue_with(n, false, self.held_bytes, event) {
+        let queued = if self.defer {
+            // Its length from the values at hand and the entry written in place: on the
+            // ATmega2560 building the message first and copying it in cost ≈ 5 µs an event.
+            let n = event_frame_len(self.seq, now_us, &kind);
+            self.queue_with(n, false, self.held_bytes, event)
+        } else {
+            self.push(event(), self.held_bytes)
+        };
+        if !queued {
             self.note_drop();
         }
     }
