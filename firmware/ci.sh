@@ -38,14 +38,20 @@ if [ "$ram" -gt 2048 ] || [ "$flash" -gt 65536 ]; then
     exit 1
 fi
 
-# The step time under simavr of one steptime build (deferred framing: the step frames nothing).
+# What one steptime build reports under simavr (its command paths, its step time with
+# deferred framing, where the step frames nothing, and its division check), run once.
+steptime_run() {
+    timeout 300 simavr -m atmega2560 -f 16000000 "$1/steptime.elf" 2>&1 | tr -d '\033'
+}
+# The step-time line of that report.
 steptime() {
-    timeout 300 simavr -m atmega2560 -f 16000000 "$1/steptime.elf" 2>&1 | tr -d '\033' | grep -a -o 'steps=.*faults=[0-9]*'
+    grep -a -o 'steps=.*faults=[0-9]*' <<<"$1"
 }
 
 if command -v simavr >/dev/null; then
     echo "== step time on the ATmega2560 at 16 MHz (simavr, cycle-accurate), bitwise CRC"
-    line="$(steptime "$elf")"
+    report="$(steptime_run "$elf")"
+    line="$(steptime "$report")"
     echo "$line"
     step_worst="$(sed -n 's/.*step_worst_us=\([0-9]*\).*/\1/p' <<<"$line")"
     faults="$(sed -n 's/.*faults=\([0-9]*\).*/\1/p' <<<"$line")"
@@ -53,6 +59,13 @@ if command -v simavr >/dev/null; then
     # the 1 ms period, also in the tick that queues a phase transition's events and frame.
     if [ -z "$step_worst" ] || [ "$step_worst" -gt 900 ] || [ "$faults" != 0 ]; then
         echo "the control step on the ATmega2560 regressed: $line" >&2
+        exit 1
+    fi
+    # The telemetry mean's division, AVR assembly on this target, against the library's.
+    quotient="$(grep -a -o 'quotient_checked=[0-9]* quotient_mismatches=[0-9]*' <<<"$report")"
+    echo "$quotient"
+    if [ -z "$quotient" ] || [ "${quotient##*quotient_mismatches=}" != 0 ]; then
+        echo "the AVR division of the mean step time disagrees with the library's: $quotient" >&2
         exit 1
     fi
     echo "== the same with the protocol's crc-table feature (256-entry CRC table in SRAM)"
@@ -67,22 +80,23 @@ if command -v simavr >/dev/null; then
         echo "kneexo-firmware with the CRC table is over its ATmega2560 RAM budget" >&2
         exit 1
     fi
-    line="$(steptime "$table/avr-none/release")"
+    report="$(steptime_run "$table/avr-none/release")"
+    line="$(steptime "$report")"
     echo "$line"
     # One tick per command path (handle_rx of the request frame + step, no interrupts), as
     # the board's crc-table build decodes them.
-    timeout 300 simavr -m atmega2560 -f 16000000 "$table/avr-none/release/steptime.elf" 2>&1 \
-        | tr -d '\033' | grep -a -o 'path [a-z_]*=[0-9]*' | tr '\n' ' '
+    grep -a -o 'path [a-z_]*=[0-9]*' <<<"$report" | tr '\n' ' '
     echo
     frame_t="$(sed -n 's/.*frame_telemetry_worst_us=\([0-9]*\).*/\1/p' <<<"$line")"
     frame_o="$(sed -n 's/.*frame_other_worst_us=\([0-9]*\).*/\1/p' <<<"$line")"
     frame_p="$(sed -n 's/.*frame_piece_worst_us=\([0-9]*\).*/\1/p' <<<"$line")"
-    # Framing in the main loop, a piece at a time (measured: piece 123 µs, a telemetry
-    # frame's pieces 575 µs in all, an event's or answer's 248 µs): a regression gate. The
+    # Framing in the main loop, a piece at a time (measured: piece 163 µs, a telemetry
+    # frame's pieces 629 µs in all, an event's or answer's 248 µs): a regression gate. The
     # longest piece is a telemetry frame's first, which converts the frame's readings to
-    # wire units (work that left the step); the board's model starts at 130 µs for the
-    # other pieces and learns that one (between.rs).
-    if [ -z "$frame_p" ] || [ "$frame_p" -gt 160 ] || [ "$frame_t" -gt 640 ] || [ "$frame_o" -gt 330 ]; then
+    # wire units, the knees' velocities and the mean step time among them (work that left
+    # the step); the board schedules it on a time model of its own, starting at 190 µs, and
+    # the other pieces on one starting at 130 µs (between.rs).
+    if [ -z "$frame_p" ] || [ "$frame_p" -gt 180 ] || [ "$frame_t" -gt 700 ] || [ "$frame_o" -gt 330 ]; then
         echo "framing on the ATmega2560 regressed: $line" >&2
         exit 1
     fi

@@ -460,6 +460,13 @@ impl Controller {
         self.outbox.queued()
     }
 
+    /// Whether the next [`Controller::frame_piece`] begins a telemetry frame and converts
+    /// its readings to wire units: the longest piece of framing (the board's main loop
+    /// schedules it on its own time model).
+    pub fn next_piece_converts(&self) -> bool {
+        self.outbox.next_piece_converts()
+    }
+
     /// One piece of [`Controller::frame_pending`]'s work (`Outbox::frame_piece`): a piece
     /// of the oldest queued message's serialization, or [`crate::outbox::SEAL_CHUNK`] bytes
     /// of its CRC or COBS, ≤ ≈ 110 µs on the ATmega2560, so that a board can frame in
@@ -798,10 +805,9 @@ impl Controller {
         // encoder not answering or out of range, ADC outside the electrical window) shows
         // as "no reading".
         let unread = self.supervisor.present();
-        let mean_step_us = self.timing.mean_us().min(u16::MAX as u32) as u16;
         // Written in place into the outbox's slot (no copy of the 49-byte value); the
         // pattern names every field, so none can be left stale.
-        let fill = |t: &mut Telemetry| {
+        let fill = |t: &mut Telemetry, kept: &mut crate::measure::Readings| {
             let Telemetry {
                 time_us,
                 legs,
@@ -824,11 +830,8 @@ impl Controller {
                     } else {
                         NO_READING
                     },
-                    knee_velocity_mrad_s: if angle_read {
-                        self.knee_states[i].velocity_mrad_s()
-                    } else {
-                        NO_READING
-                    },
+                    // The velocity itself goes to `velocities` (`WireScaling::convert`).
+                    knee_velocity_mrad_s: if angle_read { 0 } else { NO_READING },
                     cylinder_force_dn: if unread.contains(force_fault(side)) {
                         NO_READING
                     } else {
@@ -836,6 +839,7 @@ impl Controller {
                     },
                     phase: self.cycle.phase(side),
                 };
+                kept.velocities[i] = self.knee_states[i].velocity;
             }
             *time_us = now_us;
             *manifold_pressure_pa = if unread.contains(Fault::PressureSensor) {
@@ -848,7 +852,9 @@ impl Controller {
             *armed = self.armed;
             *faults = self.faults;
             *worst_step_us = self.timing.worst_us().min(u16::MAX as u32) as u16;
-            *mean = mean_step_us;
+            // Divided when framed (`WireScaling::convert`).
+            *mean = 0;
+            kept.mean = self.timing.mean();
             *overruns = self.timing.overruns();
             *link_counters = link;
         };

@@ -71,12 +71,18 @@ impl KneeState {
     /// The filtered velocity in mrad/s (the telemetry's unit), saturated, without
     /// soft-float.
     pub fn velocity_mrad_s(&self) -> i16 {
-        // The factor with 14 fractional bits; the clamp keeps the product in 32 bits and
-        // saturates the result.
-        const FACTOR_Q14: i32 = (RAD_S_PER_UNIT * 1e3 * 16_384.0 + 0.5) as i32;
-        const LIMIT: i32 = (i16::MAX as i32) * 16_384 / FACTOR_Q14;
-        ((self.velocity.clamp(-LIMIT, LIMIT) * FACTOR_Q14) >> 14) as i16
+        mrad_s_from_velocity(self.velocity)
     }
+}
+
+/// A filtered velocity ([`KneeState::velocity`]) in mrad/s (the telemetry's unit),
+/// saturated, without soft-float.
+pub fn mrad_s_from_velocity(velocity: i32) -> i16 {
+    // The factor with 14 fractional bits; the clamp keeps the product in 32 bits and
+    // saturates the result.
+    const FACTOR_Q14: i32 = (RAD_S_PER_UNIT * 1e3 * 16_384.0 + 0.5) as i32;
+    const LIMIT: i32 = (i16::MAX as i32) * 16_384 / FACTOR_Q14;
+    ((velocity.clamp(-LIMIT, LIMIT) * FACTOR_Q14) >> 14) as i16
 }
 
 /// The estimator of one knee.

@@ -30,6 +30,7 @@
 //! tick's messages; between ticks the board calls [`Controller::frame_pending`] until it
 //! returns false (or its time is up) and sends the ring ([`board::transmit_pending`]).
 #![cfg_attr(not(any(test, feature = "std")), no_std)]
+#![cfg_attr(target_arch = "avr", feature(asm_experimental_arch))]
 #![deny(unsafe_code)]
 #![warn(missing_docs)]
 

@@ -94,18 +94,22 @@ impl WireScaling {
 
     /// Converts, in place, a telemetry frame that the control step filled with readings
     /// instead of wire units, for the outbox to convert when it frames it (on the board
-    /// between ticks, which spares the tick three 32-bit products and their clamps): a leg's
-    /// `knee_angle_mrad` holds the knee's encoder counts and `cylinder_force_dn` the force
-    /// ADC counts (as `i16`), each [`NO_READING`] when not read; `manifold_pressure_pa`
-    /// holds the pressure ADC counts, or [`RAW_NO_READING_PA`] when not read. No reading
-    /// collides with a marker: counts are 12 and 10 bit (a failed read is [`READ_FAILED`],
-    /// −1 as `i16`). The velocity and the mean step time are the step's: deferred as well,
-    /// they made the frame's first piece so long that the board framed less per period and
-    /// a fault's report reached the host ≈ 6 ms later.
-    pub fn convert(&self, t: &mut Telemetry) {
-        for leg in &mut t.legs {
+    /// between ticks, which spares the tick the frame's seven 32-bit products, their clamps
+    /// and the mean's division): a leg's `knee_angle_mrad` holds the knee's encoder counts and
+    /// `cylinder_force_dn` the force ADC counts (as `i16`), each [`NO_READING`] when not
+    /// read; its `knee_velocity_mrad_s` is [`NO_READING`] when not read and anything else
+    /// when read, the knee's filtered velocity being in `readings`; `manifold_pressure_pa`
+    /// holds the pressure ADC counts, or [`RAW_NO_READING_PA`] when not read; the mean
+    /// step time is `readings`'. No reading collides with a marker: counts are 12 and 10
+    /// bit (a failed read is [`READ_FAILED`], −1 as `i16`).
+    pub fn convert(&self, t: &mut Telemetry, readings: &Readings) {
+        t.mean_step_us = readings.mean.us_u16();
+        for (leg, &velocity) in t.legs.iter_mut().zip(&readings.velocities) {
             if leg.knee_angle_mrad != NO_READING {
                 leg.knee_angle_mrad = mrad_from_counts(leg.knee_angle_mrad);
+            }
+            if leg.knee_velocity_mrad_s != NO_READING {
+                leg.knee_velocity_mrad_s = crate::detect::mrad_s_from_velocity(velocity);
             }
             if leg.cylinder_force_dn != NO_READING {
                 leg.cylinder_force_dn = self.force_wire_dn(leg.cylinder_force_dn as u16);
@@ -116,6 +120,16 @@ impl WireScaling {
             Err(_) => NO_READING_PA,
         };
     }
+}
+
+/// What a telemetry frame filled with readings keeps beside the frame until it is
+/// converted ([`WireScaling::convert`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct Readings {
+    /// The knees' filtered velocities ([`crate::detect::KneeState::velocity`]).
+    pub velocities: [i32; 2],
+    /// The steps of the frame's mean step time.
+    pub mean: crate::timing::Mean,
 }
 
 /// "Pressure not read" in a telemetry frame filled with readings ([`WireScaling::convert`]):
@@ -360,18 +374,24 @@ mod tests {
         let wire = *Scaling::new(&SensorCalibration::DEFAULT).wire();
         for (counts, adc, pressure_adc) in [(0, 0, 0), (1_000, 1_023, 700), (-2_047, 512, 1_023)] {
             let mut t = frame();
-            t.legs = [
-                leg(counts, -321, adc),
-                leg(NO_READING, NO_READING, NO_READING),
-            ];
+            t.legs = [leg(counts, 0, adc), leg(NO_READING, NO_READING, NO_READING)];
             t.manifold_pressure_pa = pressure_adc;
-            wire.convert(&mut t);
-            // Each reading converted as the step once did it; the velocity is the step's.
+            let velocity = counts as i32 * 321;
+            let readings = Readings {
+                velocities: [velocity, 77],
+                mean: crate::timing::Mean {
+                    sum_us: 2_999,
+                    steps: 10,
+                },
+            };
+            wire.convert(&mut t, &readings);
+            assert_eq!(t.mean_step_us, 299);
+            // Each reading converted as the step once did it.
             assert_eq!(
                 t.legs[0],
                 leg(
                     mrad_from_counts(counts),
-                    -321,
+                    crate::detect::mrad_s_from_velocity(velocity),
                     wire.force_wire_dn(adc as u16)
                 )
             );
@@ -383,7 +403,8 @@ mod tests {
         }
         let mut t = frame();
         t.manifold_pressure_pa = RAW_NO_READING_PA;
-        wire.convert(&mut t);
+        wire.convert(&mut t, &Readings::default());
+        assert_eq!(t.mean_step_us, 0, "no step");
         assert_eq!(t.manifold_pressure_pa, NO_READING_PA);
     }
 

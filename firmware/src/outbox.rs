@@ -55,8 +55,9 @@ use kneexo_protocol::{
 };
 
 use crate::board::MAX_RX_PER_TICK;
-use crate::measure::WireScaling;
+use crate::measure::{Readings, WireScaling};
 use crate::settings::DEFAULT_CONFIG;
+use crate::timing::Mean;
 use crate::{CONTROL_RATE_HZ, FIRMWARE_VERSION};
 
 /// Size of the transmit ring, bytes: the protocol's ring length, whose `u8` indices wrap
@@ -431,6 +432,8 @@ pub struct Outbox {
     /// from the first frame of readings on (a copy every frame cost the tick ≈ 20 µs on the
     /// ATmega2560).
     wire: Option<WireScaling>,
+    /// What a frame of readings keeps beside it.
+    kept: Readings,
     /// What configuration and calibration answers carry.
     carried: Carried,
     /// The frame of the oldest queued message while [`Outbox::frame_piece`] builds it.
@@ -523,6 +526,13 @@ impl Outbox {
             telemetry_queued: false,
             readings: false,
             wire: None,
+            kept: Readings {
+                velocities: [0; 2],
+                mean: Mean {
+                    sum_us: 0,
+                    steps: 0,
+                },
+            },
             carried: Carried {
                 config: DEFAULT_CONFIG,
                 calibration: StoredCalibration::Missing,
@@ -718,6 +728,18 @@ impl Outbox {
         self.queue_len
     }
 
+    /// Whether the next [`Outbox::frame_piece`] begins a telemetry frame of readings, and
+    /// so converts them to wire units first ([`WireScaling::convert`]): the longest piece,
+    /// which a board may schedule on a time model of its own.
+    pub fn next_piece_converts(&self) -> bool {
+        // Readings wait only in a queued telemetry frame not yet begun (its first piece or
+        // its framing whole converts them; one not queued leaves none), so the queue is
+        // not empty.
+        self.readings
+            && self.building.is_none()
+            && matches!(self.queue[self.queue_head].message, Queued::Telemetry)
+    }
+
     /// Opens or closes the stream of events and telemetry.
     pub fn set_open(&mut self, open: bool) {
         self.open = open;
@@ -822,7 +844,7 @@ impl Outbox {
     /// outbox's telemetry slot, and only if it is queued: on the ATmega2560 this spares the
     /// step the copies of a 49-byte value (≈ 70 µs, `avr-probe`).
     pub fn telemetry_with(&mut self, fill: impl FnOnce(&mut Telemetry)) -> bool {
-        self.queue_telemetry(false, fill)
+        self.queue_telemetry(false, |t, _| fill(t))
     }
 
     /// [`Outbox::telemetry_with`] with `fill` writing readings instead of wire units (the
@@ -833,7 +855,7 @@ impl Outbox {
     pub fn telemetry_readings_with(
         &mut self,
         wire: &WireScaling,
-        fill: impl FnOnce(&mut Telemetry),
+        fill: impl FnOnce(&mut Telemetry, &mut Readings),
     ) -> bool {
         match &self.wire {
             None => self.wire = Some(*wire),
@@ -842,7 +864,11 @@ impl Outbox {
         self.queue_telemetry(true, fill)
     }
 
-    fn queue_telemetry(&mut self, readings: bool, fill: impl FnOnce(&mut Telemetry)) -> bool {
+    fn queue_telemetry(
+        &mut self,
+        readings: bool,
+        fill: impl FnOnce(&mut Telemetry, &mut Readings),
+    ) -> bool {
         if !self.open {
             return false;
         }
@@ -856,9 +882,15 @@ impl Outbox {
             let DeviceMessage::Telemetry(slot) = &mut self.telemetry.message else {
                 return false;
             };
-            fill(slot);
+            fill(slot, &mut self.kept);
+            // Set before the push, which frames a frame at once without deferred framing
+            // and converts it there; a frame that did not fit leaves no readings waiting.
             self.readings = readings;
-            self.push(Queued::Telemetry, self.held_bytes + EVENT_RESERVE)
+            let pushed = self.push(Queued::Telemetry, self.held_bytes + EVENT_RESERVE);
+            if !pushed {
+                self.readings = false;
+            }
+            pushed
         };
         if !queued {
             self.defer_telemetry();
@@ -1023,7 +1055,7 @@ impl Outbox {
             && let (Some(wire), DeviceMessage::Telemetry(t)) =
                 (&self.wire, &mut self.telemetry.message)
         {
-            wire.convert(t);
+            wire.convert(t, &self.kept);
         }
     }
 
@@ -1741,6 +1773,46 @@ mod tests {
             assert_eq!(outbox.telemetry(telemetry(1)), ready);
             assert_eq!(outbox.telemetry_deferred(), u32::from(!ready));
         }
+    }
+
+    /// `next_piece_converts` names exactly the piece that converts a frame of readings:
+    /// the first of a telemetry frame of readings at the queue's head, not an event's
+    /// before it, not its later pieces, not a frame of wire units.
+    #[test]
+    fn the_converting_piece_is_the_first_of_a_telemetry_frame_of_readings() {
+        let wire =
+            *crate::measure::Scaling::new(&kneexo_protocol::sensor::SensorCalibration::DEFAULT)
+                .wire();
+        let mut outbox = Outbox::new();
+        outbox.set_deferred_framing(true);
+        outbox.set_open(true);
+        assert!(!outbox.next_piece_converts(), "nothing queued");
+        outbox.event(5, EventKind::ArmChanged { armed: true });
+        assert!(outbox.telemetry_readings_with(&wire, |t, _| *t = telemetry(6)));
+        outbox.end_tick();
+        assert!(!outbox.next_piece_converts(), "an event is first");
+        while outbox.queued() == 2 {
+            assert!(!outbox.next_piece_converts(), "the event's pieces");
+            outbox.frame_piece();
+        }
+        assert!(
+            outbox.next_piece_converts(),
+            "the telemetry frame's first piece"
+        );
+        outbox.frame_piece();
+        assert!(!outbox.next_piece_converts(), "converted: its second piece");
+        while outbox.frame_piece() {
+            assert!(!outbox.next_piece_converts());
+        }
+        all_bytes(&mut outbox);
+        assert!(outbox.telemetry(telemetry(7)), "a frame of wire units");
+        outbox.end_tick();
+        assert!(!outbox.next_piece_converts(), "nothing to convert");
+        outbox.frame_pending();
+        all_bytes(&mut outbox);
+        assert!(outbox.telemetry_readings_with(&wire, |t, _| *t = telemetry(8)));
+        outbox.end_tick();
+        assert!(outbox.next_piece_converts(), "readings again");
     }
 
     #[test]

@@ -55,6 +55,18 @@ fn framing_piece_by_piece_sends_the_same_bytes_over_a_command_heavy_sequence() {
     assert!(in_step.wire == pieces.wire, "the byte streams differ");
 }
 
+/// `Controller::next_piece_converts`, which the board schedules the converting piece by,
+/// names one piece per telemetry frame: its first.
+#[test]
+fn one_piece_of_each_telemetry_frame_converts() {
+    let mut pieces = Rig::new();
+    pieces.defer_framing_in_pieces(usize::MAX);
+    command_heavy(&mut pieces);
+    let frames = pieces.telemetry().len() as u64;
+    assert!(frames > 100, "{frames} telemetry frames");
+    assert_eq!(pieces.converting_pieces, frames);
+}
+
 #[test]
 fn framing_a_few_pieces_a_tick_keeps_every_message_in_order() {
     let mut in_step = Rig::new();

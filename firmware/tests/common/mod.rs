@@ -67,6 +67,8 @@ pub struct Rig {
     /// The split receive path (`Controller::decode_rx`, `prepare_decoded`, `carry_out`)
     /// instead of `handle_rx`, everything decoded and derived before the tick.
     pub split_receive: bool,
+    /// Pieces framed in pieces that `Controller::next_piece_converts` named as converting.
+    pub converting_pieces: u64,
 }
 
 impl Default for Rig {
@@ -98,6 +100,7 @@ impl Rig {
             frames_per_tick: None,
             in_pieces: false,
             split_receive: false,
+            converting_pieces: 0,
         };
         rig.set(Si::SEATED_AMBIENT);
         rig
@@ -200,6 +203,7 @@ impl Rig {
         if let Some(per_tick) = self.frames_per_tick {
             for _ in 0..per_tick {
                 if self.in_pieces {
+                    self.converting_pieces += u64::from(self.ctl.next_piece_converts());
                     if !self.ctl.frame_piece() {
                         break;
                     }

@@ -34,3 +34,8 @@ unsafe extern "C" {}
 // flash. Linked here, before compiler_builtins, so the linker resolves them from libm.
 #[link(name = "m")]
 unsafe extern "C" {}
+
+// libgcc's integer division (hand-written assembly), before compiler_builtins' weak generic
+// one, as the board firmware links it (its main.rs).
+#[link(name = "gcc")]
+unsafe extern "C" {}

@@ -239,6 +239,8 @@ extern "C" fn main() -> ! {
         let cycles8 = timer1().wrapping_sub(start) as u32;
         // SAFETY: keeps the output alive.
         unsafe { write_volatile(addr_of_mut!(SINK), out.bits()) };
+        // As the board does: the telemetry's mean step time is a division of these.
+        controller.record_step_time(cycles8 / 2);
         let queued = controller.queued_messages();
         let step_cycles8 = cycles8;
         if controller.pending_tx().len() != 0 {
@@ -321,6 +323,7 @@ extern "C" fn main() -> ! {
     put_str(" telemetry_step_worst_us=");
     put_u32(telemetry_step_worst / 2);
     put(b'\n');
+    check_quotient();
     // SAFETY: sleep with interrupts disabled ends the simulation.
     unsafe { core::arch::asm!("cli", "sleep") };
     loop {}
@@ -328,8 +331,63 @@ extern "C" fn main() -> ! {
 
 static mut SINK: u8 = 0;
 
-// avr-libc's `memcpy`/`memset` and libm, as the board firmware links them (its main.rs).
+/// The telemetry mean's division (`kneexo_firmware::timing::quotient_u16`, AVR assembly on
+/// this target) against the library's `/` on the chip: edge cases and 4 000 pseudo-random
+/// pairs, the divisors of both kinds (≤ 16 bits and wider). Reported as
+/// `quotient_checked=<n> quotient_mismatches=<n>`; `firmware/ci.sh` requires 0 mismatches.
+fn check_quotient() {
+    use core::hint::black_box;
+    let expected = |n: u32, d: u32| n.checked_div(d).map_or(0, |q| q.min(65_535) as u16);
+    let edges: [(u32, u32); 10] = [
+        (0, 1),
+        (65_535, 1),
+        (65_536, 1),
+        (u32::MAX, 65_535),
+        (u32::MAX, 65_536),
+        (0xFFFE_FFFF, 0xFFFF),
+        (0x8000_0000, 0x8001),
+        (0xC000_0000, 0xC001),
+        (9_999, 10),
+        (5, 0),
+    ];
+    let (mut checked, mut mismatches) = (0u32, 0u32);
+    let mut check = |n: u32, d: u32| {
+        checked += 1;
+        if kneexo_firmware::timing::quotient_u16(black_box(n), black_box(d)) != expected(n, d) {
+            mismatches += 1;
+        }
+    };
+    for (n, d) in edges {
+        check(n, d);
+    }
+    let mut x: u32 = 0x1234_5678;
+    let mut next = || {
+        x = x.wrapping_mul(1_664_525).wrapping_add(1_013_904_223);
+        x
+    };
+    for i in 0..4_000u32 {
+        let n = next();
+        let d = match i % 4 {
+            0 => next() >> 16,
+            1 => next() >> 24,
+            2 => next(),
+            _ => (next() >> 20) + 1,
+        };
+        let n = if i % 4 == 3 { n >> 8 } else { n };
+        check(n, d);
+    }
+    put_str("quotient_checked=");
+    put_u32(checked);
+    put_str(" quotient_mismatches=");
+    put_u32(mismatches);
+    put(b'\n');
+}
+
+// avr-libc's `memcpy`/`memset`, libm and libgcc's integer division, as the board firmware
+// links them (its main.rs).
 #[link(name = "c")]
 unsafe extern "C" {}
 #[link(name = "m")]
+unsafe extern "C" {}
+#[link(name = "gcc")]
 unsafe extern "C" {}

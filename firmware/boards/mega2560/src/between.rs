@@ -20,7 +20,9 @@
 //!   acknowledged at the end of the next tick.
 //! - **Framing**: the next piece of the oldest queued message (`Controller::frame_piece`):
 //!   a piece of its serialization (a telemetry frame has six, the longest ≈ 110 µs in the
-//!   probe), or 32 bytes of its CRC or COBS (≈ 65 µs). Framed a piece at a time, a frame
+//!   probe; the first also converts the frame's readings to wire units, 163 µs with that,
+//!   and is scheduled on a time model of its own, `Controller::next_piece_converts`), or
+//!   32 bytes of its CRC or COBS (≈ 65 µs). Framed a piece at a time, a frame
 //!   never needs one long stretch of idle time: a period after even a slow tick has room
 //!   for several pieces, and a telemetry frame (≈ 10 pieces) is sent within a period or two.
 //!
@@ -102,6 +104,9 @@ pub struct Between {
     derive_settings: Cost,
     derive_band: Cost,
     framing: Cost,
+    /// A telemetry frame's first piece, which converts its readings first: the longest
+    /// piece, on a model of its own, so that it does not raise every other piece's.
+    converting: Cost,
 }
 
 impl Between {
@@ -112,9 +117,13 @@ impl Between {
     /// board's test build) as 320 µs; `Settings::new` 236 µs, taken
     /// as 280 µs; the band's two threshold searches as 250 µs; a framing piece (an event or
     /// answer's whole message ≈ 100 µs, a telemetry frame's link counters ≈ 110 µs) as
-    /// 130 µs, which the first piece of a telemetry frame (its readings converted, 123 µs)
-    /// raises: the model schedules every piece at the longest it has seen, so a longer
-    /// piece frames less per period (firmware/README.md, "Step time on the board").
+    /// 130 µs; a telemetry frame's first piece (its readings converted: the encoder counts,
+    /// forces, pressure, the knees' velocities and the mean step time, then its first
+    /// piece, 163 µs) as 190 µs. That piece has a model of its own because a model
+    /// schedules each of its pieces at the longest it has seen: in one model with the
+    /// others it made every piece wait for a gap that long, the board framed less per
+    /// period, and a fault's report reached the host later (firmware/README.md, "Step time
+    /// on the board").
     pub const fn new() -> Between {
         Between {
             frame_len: 0,
@@ -145,6 +154,12 @@ impl Between {
             },
             framing: Cost {
                 fixed_us: 130,
+                per_byte_q8: 0,
+                long_len: u32::MAX,
+                cap_us: FRAMING_CAP_US,
+            },
+            converting: Cost {
+                fixed_us: 190,
                 per_byte_q8: 0,
                 long_len: u32::MAX,
                 cap_us: FRAMING_CAP_US,
@@ -192,7 +207,12 @@ impl Between {
             }
         }
         if controller.queued_messages() > 0 {
-            self.timed(Work::Framing, 0, tick_us, |_| controller.frame_piece());
+            let work = if controller.next_piece_converts() {
+                Work::Converting
+            } else {
+                Work::Framing
+            };
+            self.timed(work, 0, tick_us, |_| controller.frame_piece());
         }
         false
     }
@@ -253,6 +273,7 @@ impl Between {
             Work::Settings => &mut self.derive_settings,
             Work::Band => &mut self.derive_band,
             Work::Framing => &mut self.framing,
+            Work::Converting => &mut self.converting,
         }
     }
 }
@@ -265,4 +286,5 @@ enum Work {
     Settings,
     Band,
     Framing,
+    Converting,
 }

@@ -16,6 +16,7 @@
 //! the bus model) however long the tick's work takes.
 
 use core::cell::Cell;
+use core::sync::atomic::{AtomicU8, Ordering};
 
 use avr_device::atmega2560::TC1;
 use avr_device::interrupt::{self, Mutex};
@@ -24,6 +25,9 @@ use kneexo_mega2560_map::{TIMER1_COUNTS_PER_US, TIMER1_PRESCALER, TIMER1_TOP};
 
 /// Time of the latest compare match, µs since [`start`] (ticks × [`CONTROL_PERIOD_US`]).
 static TICK_US: Mutex<Cell<u64>> = Mutex::new(Cell::new(0));
+/// Compare matches A served, wrapping: one byte, read without turning interrupts off
+/// ([`ticks`]).
+static TICKS: AtomicU8 = AtomicU8::new(0);
 
 /// How far into a period the sensor round starts at the latest, µs.
 pub const SENSOR_DEADLINE_US: u32 = 500;
@@ -65,6 +69,13 @@ pub fn tick_us() -> u64 {
     interrupt::free(|cs| TICK_US.borrow(cs).get())
 }
 
+/// Compare matches served so far, wrapping at 256: a change is a tick due. A single-byte
+/// load, so the main loop can wait for the compare match in a loop of a few cycles
+/// (`main.rs`).
+pub fn ticks() -> u8 {
+    TICKS.load(Ordering::Relaxed)
+}
+
 /// Timer1's count into the current period (0.5 µs a count), read as it stands: the test
 /// build's cheap marks inside a tick (`hang_test`), which wrap at the next compare match.
 #[cfg(feature = "hang-test")]
@@ -94,6 +105,10 @@ fn TIMER1_COMPA() {
     interrupt::free(|cs| {
         let tick_us = TICK_US.borrow(cs);
         tick_us.set(tick_us.get() + CONTROL_PERIOD_US as u64);
+        TICKS.store(
+            TICKS.load(Ordering::Relaxed).wrapping_add(1),
+            Ordering::Relaxed,
+        );
         crate::sensors::on_tick(cs);
     });
 }

@@ -22,10 +22,12 @@
 //!        is due and whose estimated time still ends before the next compare match: a
 //!        frame's decoding at its delimiter, the oldest ready request carried out (stamped
 //!        with the next tick's time), a step of a Configure's derivation, or the next piece
-//!        of the oldest queued message's framing ──▶ Idle (so several a period)
+//!        of the oldest queued message's framing ──▶ Idle (so several a period); in the
+//!        last 50 µs of the period, where none can start, it waits for the compare match
+//!        on the one-byte tick count instead
 //!  Control: the last closed sensor round → step (which queues its messages, deferred
-//!           framing); PORTA written; bytes moved to the UART ring; step time recorded;
-//!           the next sensor round started; watchdog fed ──▶ Idle
+//!           framing); PORTA written; step time recorded; the next sensor round started;
+//!           watchdog fed ──▶ Idle
 //!  any ──32 ms without a completed Control (loop hung, Timer1 stopped)──▶ watchdog reset
 //! ```
 //!
@@ -55,13 +57,12 @@
 //! it is given).
 //!
 //! Measured in the processor-in-the-loop paper session (firmware/README.md, "Step time on
-//! the board"): 0 overruns in 191 115 ticks, worst tick 634 µs (the start of the first
-//! charge, just past 500 µs, where the sensor round's interrupts join it), every one of the
-//! 19 139 telemetry frames sent; mean 277 µs. Every answer path's worst is ≤ 470 µs. The
-//! goal is 500 µs.
+//! the board"): 0 overruns, worst tick 438 µs (the end of a top-up: both legs' phase
+//! changes, the pump's event and a telemetry frame), every one of the 19 143 telemetry
+//! frames sent; mean 251.6 µs. Every answer path's worst is ≤ 426 µs. The goal is 500 µs.
 //!
 //! Fault reports (firmware/README.md, "A fault's report on the board"): the six shipped
-//! scenarios bounded at 22 ms show the safe state at the host 14–18 ms after the action.
+//! scenarios bounded at 22 ms show the safe state at the host 15–21 ms after the action.
 #![no_std]
 #![no_main]
 #![feature(abi_avr_interrupt, asm_experimental_arch)]
@@ -137,7 +138,9 @@ fn main() -> ! {
             #[cfg(feature = "hang-test")]
             let stepped = clock::count();
             outputs::drive(actuators);
-            move_tx(controller);
+            // The bytes go to the UART's ring in the next pass of the loop, first thing
+            // (topping up its 16 B had cost a tick up to ≈ 35 µs after a long piece of
+            // work between ticks had let it run low).
             let elapsed_us = (clock::now_us() - tick_us).min(u32::MAX as u64) as u32;
             controller.record_step_time(elapsed_us);
             sensors::start_round();
@@ -158,7 +161,26 @@ fn main() -> ! {
             }
             #[cfg(not(feature = "hang-test"))]
             let _ = decoded;
+            wait_for_tick_when_nothing_can_start(tick_us, served_us);
         }
+    }
+}
+
+/// In the last [`between::MARGIN_US`] of a period no work between ticks can start (each
+/// must end that long before the compare match): the loop waits for the compare match in
+/// a loop of a few cycles on [`clock::ticks`], so the tick's work begins as soon as the
+/// compare interrupt returns, not when a pass of the loop (≈ 10–20 µs: the rings, the
+/// core's queues, the clock) comes round to it. Received bytes wait in their ring meanwhile
+/// (128 B, 11 ms of the line), and the UART's ring was just topped up.
+fn wait_for_tick_when_nothing_can_start(tick_us: u64, served_us: u64) {
+    let into_period_us = clock::now_us().saturating_sub(tick_us);
+    if into_period_us < u64::from(kneexo_firmware::CONTROL_PERIOD_US - between::MARGIN_US) {
+        return;
+    }
+    let seen = clock::ticks();
+    // A compare match served before `seen` was read has moved the tick time already.
+    if clock::tick_us() == served_us {
+        while clock::ticks() == seen {}
     }
 }
 
@@ -196,4 +218,14 @@ unsafe extern "C" {}
 // hand-written libm instead of compiler_builtins' generic ones (≈ 1 KB instead of ≈ 7.5 KB of
 // flash), linked before compiler_builtins so the linker resolves them here.
 #[link(name = "m")]
+unsafe extern "C" {}
+
+// The integer division routines (`__udivmodsi4`, `__divmodsi4`, `__udivmodhi4`, the 64-bit
+// ones) from libgcc's hand-written assembly instead of compiler_builtins' generic Rust ones,
+// which are weak symbols: linked before compiler_builtins, libgcc's strong ones are taken.
+// The telemetry's mean step time (a 32-bit division each frame, then in the step) took
+// 72 µs with compiler_builtins' and 44 µs with libgcc's (the test build's marks in the
+// processor-in-the-loop paper session); it is now 16 steps of assembly at framing
+// (`kneexo_firmware::timing::quotient_u16`), and libgcc's serve the other divisions.
+#[link(name = "gcc")]
 unsafe extern "C" {}
