@@ -647,6 +647,10 @@ pub fn open_bench(
         }),
         firmware_sha256: firmware.as_ref().map(|f| f.sha256.clone()),
         emulator: firmware.as_ref().map(|f| f.emulator.clone()),
+        unlike_sim: firmware
+            .as_ref()
+            .map(|f| f.differences.clone())
+            .unwrap_or_default(),
         identified: Vec::new(),
     };
     let writer = TraceWriter::create(trace, header)?;

@@ -204,6 +204,7 @@ pub fn confirm(port: &str, trace: &Path, interrupt: Interrupt) -> Result<HelloRe
         schema_id: SCHEMA_ID,
         firmware_sha256: None,
         emulator: None,
+        unlike_sim: Vec::new(),
         identified: Vec::new(),
         started_unix_s: Some(
             std::time::SystemTime::now()

@@ -331,6 +331,10 @@ pub fn run_scenario_operated(
         started_unix_s: (!simulated).then(unix_now),
         firmware_sha256: firmware.as_ref().map(|f| f.sha256.clone()),
         emulator: firmware.as_ref().map(|f| f.emulator.clone()),
+        unlike_sim: firmware
+            .as_ref()
+            .map(|f| f.differences.clone())
+            .unwrap_or_default(),
         identified: scenario.sim.identified.clone(),
     };
     if let Some(tap) = live {

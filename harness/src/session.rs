@@ -1092,6 +1092,7 @@ stand_up_s = 2.0
             started_unix_s: None,
             firmware_sha256: None,
             emulator: None,
+            unlike_sim: Vec::new(),
             identified: Vec::new(),
         };
         let mut trace = TraceWriter::create(&path, header).unwrap();

@@ -296,6 +296,11 @@ fn the_same_scenario_and_seed_give_the_same_trace_bit_for_bit() {
     assert!(header.contains("\"target\":\"avr:"), "{header}");
     assert!(header.contains("\"firmware_sha256\":\""), "{header}");
     assert!(header.contains("simavr via avr-tester 0.6.4"), "{header}");
+    // How the run differs from the simulator's, as the report says it.
+    assert!(
+        header.contains("\"unlike_sim\":[\"ADC and encoder quantisation"),
+        "{header}"
+    );
 }
 
 // ---- The board's reset state: every gate driven low before any firmware code runs -----------

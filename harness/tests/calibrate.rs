@@ -41,6 +41,7 @@ fn header() -> Header {
         started_unix_s: None,
         firmware_sha256: None,
         emulator: None,
+        unlike_sim: Vec::new(),
         identified: Vec::new(),
     }
 }

@@ -481,6 +481,7 @@ impl Client {
             started_unix_s: None,
             firmware_sha256: None,
             emulator: None,
+            unlike_sim: Vec::new(),
             identified: Vec::new(),
         };
         let trace = TraceWriter::create(&scratch(&format!("{name}.jsonl")), header).unwrap();

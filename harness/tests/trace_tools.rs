@@ -260,3 +260,46 @@ fn another_target_is_a_set_up_difference_not_a_behaviour_difference() {
         vec!["target: A sim, B avr:firmware.elf".to_string()]
     );
 }
+
+/// The summary of a board run in the emulator names the ELF and the emulator, says how the
+/// run differs from the simulator's, and does not call its link ideal: its bytes crossed
+/// the emulated UART at the UART's rate. A simulator trace says none of that.
+#[test]
+fn the_summary_of_an_emulated_board_names_its_firmware_and_how_it_differs_from_sim() {
+    let sim = stop_trace();
+    let plain = summary(&sim);
+    assert!(
+        plain.contains("link       ideal (no line rate, no damage)"),
+        "{plain}"
+    );
+    assert!(
+        !plain.contains("firmware   ") && !plain.contains("unlike sim"),
+        "{plain}"
+    );
+    let mut board = sim.clone();
+    board.header.target = "avr:firmware.elf".into();
+    board.header.firmware_sha256 = Some("ab".repeat(32));
+    board.header.emulator = Some("simavr, ATmega2560 @ 16 MHz".into());
+    board.header.unlike_sim = vec![
+        "step time is the board's".into(),
+        "bytes at 117 647 baud".into(),
+    ];
+    let s = summary(&board);
+    assert!(
+        s.contains(&format!(
+            "firmware   ELF sha256 {} in simavr, ATmega2560 @ 16 MHz",
+            "ab".repeat(32)
+        )),
+        "{s}"
+    );
+    assert!(
+        s.contains("unlike sim step time is the board's\nunlike sim bytes at 117 647 baud\n"),
+        "{s}"
+    );
+    assert!(
+        s.contains(
+            "link       no damage; the bytes cross the emulated board's UART0 at its own rate"
+        ),
+        "{s}"
+    );
+}

@@ -84,6 +84,11 @@ pub struct Header {
     /// The emulator and the chip it emulates, on such a target.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub emulator: Option<String>,
+    /// On such a target, how its run differs from one on the host simulator
+    /// (`--target sim`): quantisation, step time, byte timing, a sentence each, as the
+    /// report's "unlike sim" line says them.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub unlike_sim: Vec<String>,
     /// The identification results the scenario's `[sim] identified` named, as they were
     /// read: the plant's and the model's measured values.
     #[serde(default, skip_serializing_if = "Vec::is_empty")]

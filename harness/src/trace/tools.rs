@@ -128,6 +128,29 @@ pub fn describe_link(setup: &LinkSetup) -> String {
     parts.join(", ")
 }
 
+/// [`describe_link`] for a trace's link: on an emulated board (`emulated`) a link without a
+/// line rate of its own still carries the bytes at the emulated UART's rate, so it is not
+/// called ideal there.
+fn describe_link_of(setup: &LinkSetup, emulated: bool) -> String {
+    if !emulated || setup.baud > 0 {
+        return describe_link(setup);
+    }
+    let damage = if [
+        setup.flip_ppb,
+        setup.drop_ppb,
+        setup.dup_ppb,
+        setup.delay_us,
+    ]
+    .iter()
+    .all(|&v| v == 0)
+    {
+        "no damage".to_string()
+    } else {
+        describe_link(setup)
+    };
+    format!("{damage}; the bytes cross the emulated board's UART0 at its own rate")
+}
+
 fn leg_name(leg: Leg) -> &'static str {
     match leg {
         Leg::Left => "left",
@@ -151,6 +174,12 @@ pub fn summary(trace: &Trace) -> String {
     let mut out = String::new();
     let _ = writeln!(out, "scenario   {} ({})", h.scenario, h.scenario_file);
     let _ = writeln!(out, "target     {} (seed {})", h.target, h.seed);
+    if let (Some(sha256), Some(emulator)) = (&h.firmware_sha256, &h.emulator) {
+        let _ = writeln!(out, "firmware   ELF sha256 {sha256} in {emulator}");
+    }
+    for difference in &h.unlike_sim {
+        let _ = writeln!(out, "unlike sim {difference}");
+    }
     let _ = writeln!(
         out,
         "host       kneexo-harness {}, protocol v{}, schema 0x{:08x}",
@@ -269,7 +298,11 @@ pub fn summary(trace: &Trace) -> String {
         );
     }
     if let Some(setup) = &rec.link {
-        let _ = writeln!(out, "link       {}", describe_link(setup));
+        let _ = writeln!(
+            out,
+            "link       {}",
+            describe_link_of(setup, h.emulator.is_some())
+        );
     }
     if let Some(damage) = &rec.link_damage {
         for (dir, d) in [("to device", damage[0]), ("to host  ", damage[1])] {
