@@ -27,13 +27,8 @@ pub struct Mean {
 }
 
 impl Mean {
-    /// The mean step time, µs, rounded down (0 without a step).
-    pub fn us(&self) -> u32 {
-        self.sum_us.checked_div(self.steps).unwrap_or(0)
-    }
-
-    /// [`Mean::us`] saturated to the telemetry's u16, without a library division
-    /// ([`quotient_u16`]).
+    /// The mean step time, µs, rounded down and saturated to the telemetry's u16 (0
+    /// without a step), without a library division ([`quotient_u16`]).
     pub fn us_u16(&self) -> u16 {
         quotient_u16(self.sum_us, self.steps)
     }
@@ -68,11 +63,6 @@ impl StepTiming {
     /// Steps longer than the control period.
     pub fn overruns(&self) -> u32 {
         self.overruns
-    }
-
-    /// Mean step time since the mean restarted, µs, rounded down (0 before any step).
-    pub fn mean_us(&self) -> u32 {
-        self.mean().us()
     }
 
     /// The steps since the mean restarted, to take their mean later ([`Mean::us_u16`]):
@@ -199,16 +189,16 @@ mod tests {
     #[test]
     fn the_mean_covers_the_steps_since_it_restarted() {
         let mut t = StepTiming::new();
-        assert_eq!(t.mean_us(), 0, "no step yet");
+        assert_eq!(t.mean().us_u16(), 0, "no step yet");
         for us in [100, 200, 301] {
             t.record(us);
         }
-        assert_eq!(t.mean_us(), 200, "601 / 3 rounded down");
+        assert_eq!(t.mean().us_u16(), 200, "601 / 3 rounded down");
         t.restart_mean();
-        assert_eq!(t.mean_us(), 0);
+        assert_eq!(t.mean().us_u16(), 0);
         t.record(40);
         t.record(60);
-        assert_eq!(t.mean_us(), 50);
+        assert_eq!(t.mean().us_u16(), 50);
         assert_eq!(t.worst_us(), 301, "the worst stays since boot");
     }
 

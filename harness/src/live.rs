@@ -12,8 +12,9 @@
 //!
 //! Topics: `/telemetry` (the columns of [`crate::trace::derived`], as the MCAP export),
 //! `/phase` (per sample: each leg's phase and the paper's state number, mode, armed),
-//! `/events` (the event rows of the exports), `/verdicts`, `/session` (scenario, target and
-//! the torque's provenance, when a run begins).
+//! `/events` (the event rows of the exports), `/verdicts`, `/session` (scenario, target,
+//! the torque's provenance and, on an emulated board, the firmware's SHA-256 and the
+//! emulator, when a run begins).
 
 use std::io::{IsTerminal as _, Write as _};
 use std::net::SocketAddr;
@@ -285,7 +286,7 @@ const VERDICT_FIELDS: [(&str, Kind, &str); 4] = [
     ("detail", Kind::Text, "measured against expected"),
 ];
 
-const SESSION_FIELDS: [(&str, Kind, &str); 4] = [
+const SESSION_FIELDS: [(&str, Kind, &str); 6] = [
     ("scenario", Kind::Text, "scenario name"),
     ("scenario_file", Kind::Text, "scenario file as given"),
     ("target", Kind::Text, "where the session runs"),
@@ -293,6 +294,16 @@ const SESSION_FIELDS: [(&str, Kind, &str); 4] = [
         "torque_provenance",
         Kind::Text,
         "how the torque is computed",
+    ),
+    (
+        "firmware_sha256",
+        Kind::OptionalText,
+        "SHA-256 of the board firmware's ELF, on an emulated board (null elsewhere)",
+    ),
+    (
+        "emulator",
+        Kind::OptionalText,
+        "the emulator and the chip it emulates (null off an emulated board)",
     ),
 ];
 
@@ -458,6 +469,17 @@ impl Worker {
                     ("scenario_file", Value::Text(header.scenario_file.clone())),
                     ("target", Value::Text(header.target.clone())),
                     ("torque_provenance", Value::Text(self.deriver.provenance())),
+                    (
+                        "firmware_sha256",
+                        header
+                            .firmware_sha256
+                            .clone()
+                            .map_or(Value::Missing, Value::Text),
+                    ),
+                    (
+                        "emulator",
+                        header.emulator.clone().map_or(Value::Missing, Value::Text),
+                    ),
                 ];
                 self.publish(|c| &c.session, fields.into_iter());
             }

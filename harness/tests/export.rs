@@ -1,7 +1,7 @@
 //! The exports against the trace they come from: the CSV (header names with units, one row
 //! per telemetry sample, values and the torque of the analysis), the events CSV, and the
 //! MCAP file read back by an independent reader, the Python `mcap` package (message counts
-//! per topic, time range, schemas, a few values). Python with `mcap` is found as
+//! per topic, time range, schemas, the metadata, a few values). Python with `mcap` is found as
 //! `$KNEEXO_PYTHON` (default `python3`); without it the MCAP test says so and passes, unless
 //! `KNEEXO_REQUIRE_PYTHON_MCAP=1` (CI sets it) makes that a failure.
 
@@ -178,6 +178,7 @@ with open(sys.argv[1], "rb") as f:
             t["first"] = data
         t["last"] = data
         out["channels"][channel.topic] = {"message_encoding": channel.message_encoding, "schema_encoding": schema.encoding, "schema_name": schema.name, "schema": json.loads(schema.data)}
+    out["metadata"] = {m.name: dict(m.metadata) for m in reader.iter_metadata()}
 print(json.dumps(out))
 "#;
 
@@ -264,6 +265,43 @@ fn the_mcap_reads_back_in_pythons_mcap_with_the_traces_counts_times_and_values()
         assert_eq!(c["message_encoding"], "json", "{name}");
         assert_eq!(c["schema_encoding"], "jsonschema", "{name}");
     }
+    // Off an emulated board the firmware's identity is null, and its schema says it may be.
+    assert_eq!(
+        topic("/scenario")["first"].get("firmware_sha256"),
+        Some(&serde_json::Value::Null)
+    );
+    assert_eq!(
+        got["channels"]["/scenario"]["schema"]["properties"]["emulator"]["type"],
+        serde_json::json!(["string", "null"])
+    );
+    assert!(got["metadata"]["kneexo"].get("firmware_sha256").is_none());
+    // The same trace as an emulated board's would be: the export names the firmware.
+    let text = std::fs::read_to_string(&result.trace).unwrap();
+    let (head, rest) = text.split_once('\n').unwrap();
+    let mut header: serde_json::Value = serde_json::from_str(head).unwrap();
+    let sha256 = "ab".repeat(32);
+    header["data"]["firmware_sha256"] = sha256.clone().into();
+    header["data"]["emulator"] = "simavr, ATmega2560 @ 16 MHz".into();
+    header["data"]["unlike_sim"] = serde_json::json!(["step time", "byte timing"]);
+    let board = scratch("board.jsonl");
+    std::fs::write(&board, format!("{header}\n{rest}")).unwrap();
+    let board_mcap = scratch("board.mcap");
+    export::mcap(&board, &board_mcap).unwrap();
+    let o = Command::new(python())
+        .args(["-c", READER])
+        .arg(&board_mcap)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let board_got: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    let scenario = &board_got["topics"]["/scenario"]["first"];
+    assert_eq!(scenario["firmware_sha256"], sha256.as_str());
+    assert_eq!(scenario["emulator"], "simavr, ATmega2560 @ 16 MHz");
+    assert_eq!(scenario["unlike_sim"], "step time; byte timing");
+    assert_eq!(
+        board_got["metadata"]["kneexo"]["firmware_sha256"],
+        sha256.as_str()
+    );
     let props = &got["channels"]["/telemetry"]["schema"]["properties"];
     assert_eq!(props["left_torque_nm"]["type"], "number");
     assert_eq!(

@@ -225,6 +225,11 @@ fn a_foxglove_client_receives_a_sessions_telemetry_phases_events_and_verdict() {
     );
     assert!(got["/events"].iter().any(|e| e["kind"] == "cue"));
     assert_eq!(got["/session"][0]["scenario"], "live-one-rep");
+    // A simulator run names no firmware.
+    assert_eq!(
+        got["/session"][0].get("firmware_sha256"),
+        Some(&serde_json::Value::Null)
+    );
     assert_eq!(got["/verdicts"][0]["passed"], true);
     live.finish();
     let _ = std::fs::remove_dir_all(&dir);

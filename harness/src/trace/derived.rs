@@ -201,6 +201,8 @@ pub enum Kind {
     Text,
     /// `integer` or `null`.
     OptionalInteger,
+    /// `string` or `null`.
+    OptionalText,
 }
 
 /// One derived signal: its name (unit suffix), type, meaning and how to read it.

@@ -441,6 +441,11 @@ pub fn csv(trace: &Path, out: &Path) -> Result<Exported, ExportError> {
     Ok(done)
 }
 
+/// A text that may be absent: JSON null when it is.
+fn optional_text(text: Option<String>) -> Value {
+    text.map_or(Value::Missing, Value::Text)
+}
+
 fn schema_type(kind: Kind) -> serde_json::Value {
     match kind {
         Kind::Number => "number".into(),
@@ -448,6 +453,7 @@ fn schema_type(kind: Kind) -> serde_json::Value {
         Kind::Flag => "boolean".into(),
         Kind::Text => "string".into(),
         Kind::OptionalInteger => serde_json::json!(["integer", "null"]),
+        Kind::OptionalText => serde_json::json!(["string", "null"]),
     }
 }
 
@@ -528,6 +534,21 @@ pub fn mcap(trace: &Path, out: &Path) -> Result<Exported, ExportError> {
             "trace format version",
         ),
         text("torque_provenance", "how the torque is computed"),
+        (
+            "firmware_sha256",
+            Kind::OptionalText,
+            "SHA-256 of the board firmware's ELF, on an emulated board (null elsewhere)",
+        ),
+        (
+            "emulator",
+            Kind::OptionalText,
+            "the emulator and the chip it emulates (null off an emulated board)",
+        ),
+        (
+            "unlike_sim",
+            Kind::OptionalText,
+            "how a run on the emulated board differs from one on the simulator, sentences joined by '; ' (null elsewhere)",
+        ),
     ];
     let schemas = [
         object_schema(
@@ -608,6 +629,12 @@ pub fn mcap(trace: &Path, out: &Path) -> Result<Exported, ExportError> {
                 Value::Integer(h.format_version.into()),
             ),
             ("torque_provenance", Value::Text(provenance.clone())),
+            ("firmware_sha256", optional_text(h.firmware_sha256.clone())),
+            ("emulator", optional_text(h.emulator.clone())),
+            (
+                "unlike_sim",
+                optional_text((!h.unlike_sim.is_empty()).then(|| h.unlike_sim.join("; "))),
+            ),
         ]
         .into_iter(),
         &mut buf,
@@ -617,6 +644,10 @@ pub fn mcap(trace: &Path, out: &Path) -> Result<Exported, ExportError> {
     metadata.insert("scenario".to_string(), h.scenario.clone());
     metadata.insert("target".to_string(), h.target.clone());
     metadata.insert("torque_provenance".to_string(), provenance);
+    if let (Some(sha256), Some(emulator)) = (&h.firmware_sha256, &h.emulator) {
+        metadata.insert("firmware_sha256".to_string(), sha256.clone());
+        metadata.insert("emulator".to_string(), emulator.clone());
+    }
     w.write_metadata(&mcap::records::Metadata {
         name: "kneexo".into(),
         metadata,
