@@ -9,6 +9,7 @@ use kneexo_harness::targets::transport::TargetSpec;
 use kneexo_harness::trace::tools::{Tolerances, diff, force_count_n, pressure_count_bar, summary};
 use kneexo_harness::trace::{Record, Trace};
 use kneexo_protocol::sensor::SensorCalibration;
+use kneexo_protocol::sim::SimReply;
 use kneexo_protocol::{Actuators, DeviceMessage, EventKind, Telemetry, Valve};
 
 /// Charged with the large pump, one rise, then an emergency stop while standing.
@@ -302,4 +303,17 @@ fn the_summary_of_an_emulated_board_names_its_firmware_and_how_it_differs_from_s
         ),
         "{s}"
     );
+    // A scenario's own line rate is said as it is, on the board as on the simulator.
+    let mut paced = board.clone();
+    for r in &mut paced.records {
+        if let Record::Sim {
+            reply: SimReply::Link { setup, .. },
+            ..
+        } = r
+        {
+            setup.baud = 115_200;
+        }
+    }
+    let s = summary(&paced);
+    assert!(s.contains("link       115200 baud 8N1\n"), "{s}");
 }
