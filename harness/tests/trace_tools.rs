@@ -262,6 +262,36 @@ fn another_target_is_a_set_up_difference_not_a_behaviour_difference() {
     );
 }
 
+/// Two runs of the same ELF path whose builds differ: the set-up says which firmware each
+/// ran, and the behaviour is compared as ever.
+#[test]
+fn another_build_of_the_firmware_is_a_set_up_difference() {
+    let mut a = stop_trace();
+    a.header.target = "avr:firmware.elf".into();
+    let mut b = a.clone();
+    a.header.firmware_sha256 = Some("ab".repeat(32));
+    b.header.firmware_sha256 = Some("cd".repeat(32));
+    let d = diff(&a, &b, Tolerances::default());
+    assert!(d.same(), "{:?}", d.differences);
+    assert_eq!(
+        d.setup,
+        vec![format!(
+            "firmware: A ELF sha256 {}, B ELF sha256 {}",
+            "ab".repeat(32),
+            "cd".repeat(32)
+        )]
+    );
+    b.header.firmware_sha256 = None;
+    assert_eq!(
+        diff(&a, &b, Tolerances::default()).setup,
+        vec![format!(
+            "firmware: A ELF sha256 {}, B no emulated firmware",
+            "ab".repeat(32)
+        )]
+    );
+    assert!(diff(&a, &a, Tolerances::default()).setup.is_empty());
+}
+
 /// The summary of a board run in the emulator names the ELF and the emulator, says how the
 /// run differs from the simulator's, and does not call its link ideal: its bytes crossed
 /// the emulated UART at the UART's rate. A simulator trace says none of that.

@@ -867,6 +867,18 @@ pub fn diff(a: &Trace, b: &Trace, tol: Tolerances) -> Diff {
     if ha.seed != hb.seed {
         d.setup.push(format!("seed: A {}, B {}", ha.seed, hb.seed));
     }
+    if ha.firmware_sha256 != hb.firmware_sha256 {
+        // Another build of the board firmware (or an emulated board against none).
+        let name = |sha256: &Option<String>| match sha256 {
+            Some(sha256) => format!("ELF sha256 {sha256}"),
+            None => "no emulated firmware".to_string(),
+        };
+        d.setup.push(format!(
+            "firmware: A {}, B {}",
+            name(&ha.firmware_sha256),
+            name(&hb.firmware_sha256)
+        ));
+    }
     compare_verdicts(a, b, &mut d.differences);
     let (ra, rb) = (recording(a), recording(b));
     let (Some(last_a), Some(last_b)) = (ra.telemetry.last(), rb.telemetry.last()) else {
