@@ -6,7 +6,7 @@
 //! a fault whose event the link lost, but whose phase or flag the telemetry shows, counts here
 //! exactly as it counts in the verdicts.
 //!
-//! The diff reports, in this order: what differs in the set-up (scenario, target, seed; not
+//! The diff reports, in this order: what differs in the set-up (scenario, target, seed, the board firmware's build; not
 //! itself a difference of behaviour), verdicts that changed, a trace that ends early, phase
 //! transitions and faults paired by time (per leg, each with its nearest counterpart of the
 //! same kind within the time tolerance, so two legs' events of the same millisecond in
