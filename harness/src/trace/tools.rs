@@ -6,11 +6,12 @@
 //! a fault whose event the link lost, but whose phase or flag the telemetry shows, counts here
 //! exactly as it counts in the verdicts.
 //!
-//! The diff reports, in this order: what differs in the set-up (scenario, target, seed, the board firmware's build; not
-//! itself a difference of behaviour), verdicts that changed, a trace that ends early, phase
-//! transitions and faults paired by time (per leg, each with its nearest counterpart of the
-//! same kind within the time tolerance, so two legs' events of the same millisecond in
-//! either order are equal), then the signals sample by sample up to the shorter trace's end.
+//! The diff reports, in this order: what differs in the set-up (scenario, target, seed, the
+//! board firmware's build; not itself a difference of behaviour), verdicts that changed, a
+//! trace that ends early, phase transitions and faults paired by time (per leg, each with
+//! its nearest counterpart of the same kind within the time tolerance, so two legs' events
+//! of the same millisecond in either order are equal), then the signals sample by sample up
+//! to the shorter trace's end.
 //! Default tolerances are derived from the sensor calibration: one and a half counts of the
 //! pressure transducer and of the load cell, so that a difference of one count (rounding on
 //! either side of a step) passes and two counts do not.
