@@ -187,23 +187,7 @@ mod tests {
     }
 
     #[test]
-    fn the_mean_covers_the_steps_since_it_restarted() {
-        let mut t = StepTiming::new();
-        assert_eq!(t.mean().us_u16(), 0, "no step yet");
-        for us in [100, 200, 301] {
-            t.record(us);
-        }
-        assert_eq!(t.mean().us_u16(), 200, "601 / 3 rounded down");
-        t.restart_mean();
-        assert_eq!(t.mean().us_u16(), 0);
-        t.record(40);
-        t.record(60);
-        assert_eq!(t.mean().us_u16(), 50);
-        assert_eq!(t.worst_us(), 301, "the worst stays since boot");
-    }
-
-    #[test]
-    fn the_u16_mean_is_the_mean_saturated() {
+    fn the_mean_covers_the_steps_since_it_restarted_saturated_to_the_u16() {
         let mut t = StepTiming::new();
         assert_eq!(t.mean().us_u16(), 0, "no step yet");
         for us in [100, 200, 301] {
@@ -217,6 +201,12 @@ mod tests {
             }
         );
         assert_eq!(t.mean().us_u16(), 200, "601 / 3 rounded down");
+        t.restart_mean();
+        assert_eq!(t.mean().us_u16(), 0);
+        t.record(40);
+        t.record(60);
+        assert_eq!(t.mean().us_u16(), 50);
+        assert_eq!(t.worst_us(), 301, "the worst stays since boot");
         t.restart_mean();
         t.record(70_000);
         assert_eq!(t.mean().us_u16(), u16::MAX, "one step past the u16");

@@ -13,8 +13,8 @@
 //! Topics: `/telemetry` (the columns of [`crate::trace::derived`], as the MCAP export),
 //! `/phase` (per sample: each leg's phase and the paper's state number, mode, armed),
 //! `/events` (the event rows of the exports), `/verdicts`, `/session` (scenario, target,
-//! the torque's provenance and, on an emulated board, the firmware's SHA-256 and the
-//! emulator, when a run begins).
+//! the torque's provenance and, on an emulated board, the firmware's SHA-256, the emulator
+//! and how the run differs from the simulator's, when a run begins).
 
 use std::io::{IsTerminal as _, Write as _};
 use std::net::SocketAddr;
@@ -286,7 +286,8 @@ const VERDICT_FIELDS: [(&str, Kind, &str); 4] = [
     ("detail", Kind::Text, "measured against expected"),
 ];
 
-const SESSION_FIELDS: [(&str, Kind, &str); 6] = [
+/// With [`export::FIRMWARE_FIELDS`] after them.
+const SESSION_FIELDS: [(&str, Kind, &str); 4] = [
     ("scenario", Kind::Text, "scenario name"),
     ("scenario_file", Kind::Text, "scenario file as given"),
     ("target", Kind::Text, "where the session runs"),
@@ -294,16 +295,6 @@ const SESSION_FIELDS: [(&str, Kind, &str); 6] = [
         "torque_provenance",
         Kind::Text,
         "how the torque is computed",
-    ),
-    (
-        "firmware_sha256",
-        Kind::OptionalText,
-        "SHA-256 of the board firmware's ELF, on an emulated board (null elsewhere)",
-    ),
-    (
-        "emulator",
-        Kind::OptionalText,
-        "the emulator and the chip it emulates (null off an emulated board)",
     ),
 ];
 
@@ -349,7 +340,11 @@ impl Channels {
                 "/session",
                 "kneexo.Session",
                 "what runs, where, and how the torque is computed",
-                SESSION_FIELDS.to_vec(),
+                SESSION_FIELDS
+                    .iter()
+                    .chain(&export::FIRMWARE_FIELDS)
+                    .copied()
+                    .collect(),
             )?,
         })
     }
@@ -469,19 +464,11 @@ impl Worker {
                     ("scenario_file", Value::Text(header.scenario_file.clone())),
                     ("target", Value::Text(header.target.clone())),
                     ("torque_provenance", Value::Text(self.deriver.provenance())),
-                    (
-                        "firmware_sha256",
-                        header
-                            .firmware_sha256
-                            .clone()
-                            .map_or(Value::Missing, Value::Text),
-                    ),
-                    (
-                        "emulator",
-                        header.emulator.clone().map_or(Value::Missing, Value::Text),
-                    ),
                 ];
-                self.publish(|c| &c.session, fields.into_iter());
+                self.publish(
+                    |c| &c.session,
+                    fields.into_iter().chain(export::firmware_values(&header)),
+                );
             }
             LiveItem::Telemetry {
                 t_s,

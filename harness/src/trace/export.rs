@@ -441,9 +441,37 @@ pub fn csv(trace: &Path, out: &Path) -> Result<Exported, ExportError> {
     Ok(done)
 }
 
-/// A text that may be absent: JSON null when it is.
-fn optional_text(text: Option<String>) -> Value {
-    text.map_or(Value::Missing, Value::Text)
+/// The emulated board's firmware, as the MCAP's `/scenario` message and the live view's
+/// `/session` message carry it: each `null` off an emulated board.
+pub(crate) const FIRMWARE_FIELDS: [(&str, Kind, &str); 3] = [
+    (
+        "firmware_sha256",
+        Kind::OptionalText,
+        "SHA-256 of the board firmware's ELF, on an emulated board (null elsewhere)",
+    ),
+    (
+        "emulator",
+        Kind::OptionalText,
+        "the emulator and the chip it emulates (null off an emulated board)",
+    ),
+    (
+        "unlike_sim",
+        Kind::OptionalText,
+        "how a run on the emulated board differs from one on the simulator, sentences joined by '; ' (null elsewhere)",
+    ),
+];
+
+/// [`FIRMWARE_FIELDS`]' values of a trace's header.
+pub(crate) fn firmware_values(h: &Header) -> [(&'static str, Value); 3] {
+    let text = |t: Option<String>| t.map_or(Value::Missing, Value::Text);
+    [
+        ("firmware_sha256", text(h.firmware_sha256.clone())),
+        ("emulator", text(h.emulator.clone())),
+        (
+            "unlike_sim",
+            text((!h.unlike_sim.is_empty()).then(|| h.unlike_sim.join("; "))),
+        ),
+    ]
 }
 
 fn schema_type(kind: Kind) -> serde_json::Value {
@@ -534,21 +562,6 @@ pub fn mcap(trace: &Path, out: &Path) -> Result<Exported, ExportError> {
             "trace format version",
         ),
         text("torque_provenance", "how the torque is computed"),
-        (
-            "firmware_sha256",
-            Kind::OptionalText,
-            "SHA-256 of the board firmware's ELF, on an emulated board (null elsewhere)",
-        ),
-        (
-            "emulator",
-            Kind::OptionalText,
-            "the emulator and the chip it emulates (null off an emulated board)",
-        ),
-        (
-            "unlike_sim",
-            Kind::OptionalText,
-            "how a run on the emulated board differs from one on the simulator, sentences joined by '; ' (null elsewhere)",
-        ),
     ];
     let schemas = [
         object_schema(
@@ -575,7 +588,7 @@ pub fn mcap(trace: &Path, out: &Path) -> Result<Exported, ExportError> {
         object_schema(
             "kneexo.Scenario",
             "what ran, where, with which software",
-            scenario_fields.into_iter(),
+            scenario_fields.into_iter().chain(FIRMWARE_FIELDS),
         ),
     ];
     let mut channels = [0u16; 4];
@@ -629,14 +642,9 @@ pub fn mcap(trace: &Path, out: &Path) -> Result<Exported, ExportError> {
                 Value::Integer(h.format_version.into()),
             ),
             ("torque_provenance", Value::Text(provenance.clone())),
-            ("firmware_sha256", optional_text(h.firmware_sha256.clone())),
-            ("emulator", optional_text(h.emulator.clone())),
-            (
-                "unlike_sim",
-                optional_text((!h.unlike_sim.is_empty()).then(|| h.unlike_sim.join("; "))),
-            ),
         ]
-        .into_iter(),
+        .into_iter()
+        .chain(firmware_values(&h)),
         &mut buf,
     );
     put(&mut w, 3, 0.0, &buf)?;
