@@ -67,12 +67,6 @@ impl KneeState {
     pub fn velocity_rad_s(&self) -> f32 {
         self.velocity as f32 * RAD_S_PER_UNIT
     }
-
-    /// The filtered velocity in mrad/s (the telemetry's unit), saturated, without
-    /// soft-float.
-    pub fn velocity_mrad_s(&self) -> i16 {
-        mrad_s_from_velocity(self.velocity)
-    }
 }
 
 /// A filtered velocity ([`KneeState::velocity`]) in mrad/s (the telemetry's unit),
@@ -258,7 +252,7 @@ mod tests {
             };
             let want = (k.velocity_rad_s() * 1e3).clamp(-32_768.0, 32_767.0);
             assert!(
-                (k.velocity_mrad_s() as f32 - want).abs() <= 1.0,
+                (mrad_s_from_velocity(k.velocity) as f32 - want).abs() <= 1.0,
                 "{v}: {want}"
             );
         }
